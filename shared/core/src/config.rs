@@ -1,0 +1,302 @@
+//! The model's configuration file: every parameter, with the paper's values as defaults.
+
+use crate::assist::AssistParams;
+use crate::dynamics::DynamicsParams;
+use crate::env::{EnvParams, MAX_COMMAND_DELAY_TICKS};
+use crate::geometry::TrackingParams;
+use crate::patient::PatientParams;
+use crate::reward::RewardParams;
+use crate::shapes::{MAX_EXTENT_CM, ShapeParams};
+use serde::{Deserialize, Serialize};
+
+/// Every parameter of the model. Sections and keys are those of the TOML file; a
+/// missing key takes its default, an unknown key is an error.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub patient: PatientParams,
+    pub dynamics: DynamicsParams,
+    pub assist: AssistParams,
+    pub reward: RewardParams,
+    pub env: EnvParams,
+    pub tracking: TrackingParams,
+    pub shapes: ShapeParams,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read configuration file {file}: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("configuration {origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("configuration {origin}: `{key}` = {value}: {reason}")]
+    Invalid {
+        origin: String,
+        key: &'static str,
+        value: String,
+        reason: String,
+    },
+}
+
+impl Config {
+    /// Parses and validates a TOML document; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_owned(),
+            message: e.to_string(),
+        })?;
+        cfg.validate(origin)?;
+        Ok(cfg)
+    }
+
+    /// Reads, parses and validates a TOML file.
+    pub fn load(file: &std::path::Path) -> Result<Config, ConfigError> {
+        let shown = file.display().to_string();
+        let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Io {
+            file: shown.clone(),
+            source,
+        })?;
+        Config::from_toml_str(&text, &shown)
+    }
+
+    /// The configuration as TOML, every key written out.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("the configuration always serialises")
+    }
+
+    /// Checks every value against its meaningful range; the error names the key.
+    pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        let mut v = Validator { origin, err: None };
+        let p = &self.patient;
+        v.non_negative("patient.lambda_t", p.lambda_t);
+        v.non_negative("patient.lambda_n", p.lambda_n);
+        v.non_negative("patient.lambda_w_min", p.lambda_w_min);
+        v.at_least(
+            "patient.lambda_w_max",
+            p.lambda_w_max,
+            p.lambda_w_min,
+            "patient.lambda_w_min",
+        );
+        v.range(
+            "patient.wind_angle_min_rad",
+            p.wind_angle_min_rad,
+            -std::f64::consts::PI,
+            std::f64::consts::PI,
+        );
+        v.range(
+            "patient.wind_angle_max_rad",
+            p.wind_angle_max_rad,
+            -std::f64::consts::PI,
+            std::f64::consts::PI,
+        );
+        v.at_least(
+            "patient.wind_angle_max_rad",
+            p.wind_angle_max_rad,
+            p.wind_angle_min_rad,
+            "patient.wind_angle_min_rad",
+        );
+        v.positive("patient.wind_interval_min_s", p.wind_interval_min_s);
+        v.at_least(
+            "patient.wind_interval_max_s",
+            p.wind_interval_max_s,
+            p.wind_interval_min_s,
+            "patient.wind_interval_min_s",
+        );
+        v.positive("patient.force_unit_n", p.force_unit_n);
+        v.non_negative(
+            "patient.normal_stiffness_n_per_cm",
+            p.normal_stiffness_n_per_cm,
+        );
+
+        let d = &self.dynamics;
+        v.positive("dynamics.mass_kg", d.mass_kg);
+        v.non_negative("dynamics.damping_n_s_per_m", d.damping_n_s_per_m);
+
+        let a = &self.assist;
+        v.non_negative("assist.rho_n_per_cm", a.rho_n_per_cm);
+        v.non_negative("assist.er_zone_cm", a.er_zone_cm);
+        v.non_negative("assist.er_gain_n_per_cm", a.er_gain_n_per_cm);
+        v.positive("assist.force_limit_n", a.force_limit_n);
+
+        let r = &self.reward;
+        v.non_negative("reward.alpha", r.alpha);
+        v.non_negative("reward.beta", r.beta);
+        v.non_negative("reward.delta", r.delta);
+
+        let e = &self.env;
+        if e.control_hz == 0 || e.physics_hz == 0 || e.physics_hz % e.control_hz != 0 {
+            v.fail(
+                "env.physics_hz",
+                e.physics_hz.to_string(),
+                format!(
+                    "must be a positive multiple of env.control_hz ({})",
+                    e.control_hz
+                ),
+            );
+        }
+        if !(1..=1024).contains(&e.history_len) {
+            v.fail(
+                "env.history_len",
+                e.history_len.to_string(),
+                "must be between 1 and 1024".into(),
+            );
+        }
+        v.positive("env.time_limit_s", e.time_limit_s);
+        v.non_negative("env.end_tolerance_cm", e.end_tolerance_cm);
+        if e.command_delay_ticks > MAX_COMMAND_DELAY_TICKS {
+            v.fail(
+                "env.command_delay_ticks",
+                e.command_delay_ticks.to_string(),
+                format!("must be at most {MAX_COMMAND_DELAY_TICKS}"),
+            );
+        }
+        if e.physics_hz > 0 && d.mass_kg > 0.0 {
+            // Semi-implicit Euler on the damper is stable for dt·b/m < 2; keep a margin.
+            let stiff = d.damping_n_s_per_m / d.mass_kg / e.physics_hz as f64;
+            if stiff >= 1.0 {
+                v.fail(
+                    "dynamics.damping_n_s_per_m",
+                    d.damping_n_s_per_m.to_string(),
+                    format!(
+                        "too stiff for {} Hz physics with {} kg (damping / mass / rate = {stiff:.2}, must be < 1); \
+                         raise env.physics_hz or dynamics.mass_kg",
+                        e.physics_hz, d.mass_kg
+                    ),
+                );
+            }
+        }
+
+        let t = &self.tracking;
+        v.non_negative("tracking.window_back_cm", t.window_back_cm);
+        v.positive("tracking.spacing_cm", t.spacing_cm);
+        v.at_least(
+            "tracking.window_ahead_cm",
+            t.window_ahead_cm,
+            t.spacing_cm,
+            "tracking.spacing_cm",
+        );
+        v.range("shapes.size_cm", self.shapes.size_cm, 1.0, MAX_EXTENT_CM);
+        v.err.map_or(Ok(()), Err)
+    }
+}
+
+struct Validator<'a> {
+    origin: &'a str,
+    err: Option<ConfigError>,
+}
+
+impl Validator<'_> {
+    fn fail(&mut self, key: &'static str, value: String, reason: String) {
+        if self.err.is_none() {
+            self.err = Some(ConfigError::Invalid {
+                origin: self.origin.to_owned(),
+                key,
+                value,
+                reason,
+            });
+        }
+    }
+    fn positive(&mut self, key: &'static str, x: f64) {
+        if !(x.is_finite() && x > 0.0) {
+            self.fail(
+                key,
+                x.to_string(),
+                "must be a positive finite number".into(),
+            );
+        }
+    }
+    fn non_negative(&mut self, key: &'static str, x: f64) {
+        if !(x.is_finite() && x >= 0.0) {
+            self.fail(key, x.to_string(), "must be a finite number ≥ 0".into());
+        }
+    }
+    fn range(&mut self, key: &'static str, x: f64, lo: f64, hi: f64) {
+        if !(x.is_finite() && x >= lo && x <= hi) {
+            self.fail(key, x.to_string(), format!("must be between {lo} and {hi}"));
+        }
+    }
+    fn at_least(&mut self, key: &'static str, x: f64, lo: f64, lo_key: &str) {
+        if !(x.is_finite() && x >= lo) {
+            self.fail(
+                key,
+                x.to_string(),
+                format!("must be finite and ≥ {lo_key} ({lo})"),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reward::ErrorTerm;
+
+    #[test]
+    fn defaults_are_the_papers_and_valid() {
+        let c = Config::default();
+        c.validate("defaults").unwrap();
+        assert_eq!((c.patient.lambda_t, c.patient.lambda_n), (1.0, 0.4));
+        assert_eq!((c.patient.lambda_w_min, c.patient.lambda_w_max), (1.8, 2.2));
+        assert_eq!(
+            (c.reward.alpha, c.reward.beta, c.reward.delta),
+            (1.0, 0.45, 0.5)
+        );
+        assert_eq!(c.env.history_len, 25);
+        assert_eq!(c.env.substeps(), 20);
+        assert_eq!(c.assist.rho_n_per_cm, 3.0);
+        assert_eq!(c.assist.force_limit_n, 3.3);
+        assert_eq!((c.assist.er_zone_cm, c.assist.er_gain_n_per_cm), (0.3, 3.0));
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let c = Config::default();
+        let back = Config::from_toml_str(&c.to_toml(), "round trip").unwrap();
+        assert_eq!(c, back);
+    }
+
+    #[test]
+    fn partial_file_keeps_other_defaults() {
+        let c = Config::from_toml_str(
+            "[reward]\nerror_term = \"squared-mean\"\n[patient]\nlambda_n = 0.5\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.reward.error_term, ErrorTerm::SquaredMean);
+        assert_eq!(c.patient.lambda_n, 0.5);
+        assert_eq!(c.patient.lambda_t, 1.0);
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let e = Config::from_toml_str("[patient]\nlamda_n = 0.5\n", "t").unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("lamda_n") && s.contains("lambda_n"), "{s}");
+
+        let e = Config::from_toml_str("[reward]\nbeta = \"high\"\n", "t").unwrap_err();
+        assert!(e.to_string().contains("beta"), "{e}");
+
+        let e = Config::from_toml_str("[patient]\nlambda_w_max = 1.0\n", "t").unwrap_err();
+        let s = e.to_string();
+        assert!(
+            s.contains("patient.lambda_w_max") && s.contains("patient.lambda_w_min"),
+            "{s}"
+        );
+
+        let e = Config::from_toml_str("[env]\ncontrol_hz = 30\n", "t").unwrap_err();
+        assert!(e.to_string().contains("env.physics_hz"), "{e}");
+
+        let e = Config::from_toml_str("[dynamics]\nmass_kg = 0.01\n", "t").unwrap_err();
+        assert!(e.to_string().contains("too stiff"), "{e}");
+
+        let e = Config::from_toml_str("[assist]\nforce_limit_n = -1\n", "t").unwrap_err();
+        assert!(e.to_string().contains("assist.force_limit_n"), "{e}");
+
+        let e = Config::from_toml_str("[wind]\n", "t").unwrap_err();
+        assert!(e.to_string().contains("wind"), "{e}");
+    }
+}

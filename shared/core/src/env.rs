@@ -1,0 +1,413 @@
+//! The 50 Hz environment: each decision holds κ for 20 ticks of 1 kHz physics and
+//! assistance, exactly as the live servo and device run.
+
+use crate::Vec2;
+use crate::assist::AssistLaw;
+use crate::config::Config;
+use crate::dynamics::BodyState;
+use crate::geometry::{Projection, Tracker};
+use crate::metrics::{EpisodeMetrics, MetricsAccumulator};
+use crate::patient::VirtualPatient;
+use crate::reward::RewardTerms;
+use crate::shapes::Shape;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+/// Timing and episode parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvParams {
+    /// Physics and assistance rate, Hz. Geomagic Touch: 1000.
+    pub physics_hz: u32,
+    /// Decision rate of the gain, Hz. Paper: 50.
+    pub control_hz: u32,
+    /// n: length of the error history (the state) and of the reward's window. Paper: 25.
+    pub history_len: usize,
+    /// An episode that has not reached the end of the path stops after this long, s.
+    pub time_limit_s: f64,
+    /// The episode is complete when progress is this close to the end of the path, cm.
+    pub end_tolerance_cm: f64,
+    /// Ticks between computing a force command and the device applying it. The live
+    /// pipeline (device state → servo → device) applies a command one tick later.
+    pub command_delay_ticks: u32,
+}
+
+/// Longest command delay the model supports, ticks.
+pub const MAX_COMMAND_DELAY_TICKS: u32 = 10;
+
+impl Default for EnvParams {
+    fn default() -> Self {
+        EnvParams {
+            physics_hz: 1000,
+            control_hz: 50,
+            history_len: 25,
+            time_limit_s: 60.0,
+            end_tolerance_cm: 0.1,
+            command_delay_ticks: 1,
+        }
+    }
+}
+
+impl EnvParams {
+    pub fn physics_dt(&self) -> f64 {
+        1.0 / self.physics_hz as f64
+    }
+    pub fn control_dt(&self) -> f64 {
+        1.0 / self.control_hz as f64
+    }
+    /// Physics ticks per decision (20 at the defaults).
+    pub fn substeps(&self) -> u32 {
+        self.physics_hz / self.control_hz
+    }
+}
+
+/// The result of one 50 Hz decision.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome {
+    pub reward: f64,
+    pub terms: RewardTerms,
+    /// The effective gain applied over the step: mean law gain / ρ.
+    pub kappa_applied: f64,
+    /// The path's end was reached.
+    pub completed: bool,
+    /// The time limit was reached first.
+    pub truncated: bool,
+}
+
+impl StepOutcome {
+    pub fn done(&self) -> bool {
+        self.completed || self.truncated
+    }
+}
+
+/// One 50 Hz sample of an episode, for plots.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TracePoint {
+    pub t_s: f64,
+    pub x: f64,
+    pub y: f64,
+    pub xd: f64,
+    pub yd: f64,
+    pub error_cm: f64,
+    pub progress_cm: f64,
+    pub kappa: f64,
+    /// Mean ‖u‖ over the step, N.
+    pub force_n: f64,
+}
+
+/// The training and evaluation environment.
+pub struct Env {
+    cfg: Config,
+    law: AssistLaw,
+    shape: Shape,
+    seed: u64,
+    patient: VirtualPatient,
+    body: BodyState,
+    tracker: Tracker,
+    last_proj: Projection,
+    /// e sampled at 50 Hz, newest first.
+    errors: Vec<f64>,
+    /// Mean ‖u‖ per 50 Hz step, newest first.
+    forces: Vec<f64>,
+    kappa_prev: f64,
+    pending: VecDeque<Vec2>,
+    tick: u64,
+    tick_limit: u64,
+    done: bool,
+    completed: bool,
+    metrics: MetricsAccumulator,
+    trace: Option<Vec<TracePoint>>,
+}
+
+impl Env {
+    /// An environment running `law` on `shape`; `cfg` must have passed validation.
+    pub fn new(cfg: &Config, law: AssistLaw, shape: &Shape, seed: u64) -> Env {
+        let n = cfg.env.history_len;
+        let mut env = Env {
+            cfg: cfg.clone(),
+            law,
+            shape: shape.clone(),
+            seed,
+            patient: VirtualPatient::new(&cfg.patient, cfg.env.physics_hz as f64, seed),
+            body: BodyState::default(),
+            tracker: Tracker::new(&cfg.tracking),
+            last_proj: shape.path.project(shape.path.start()),
+            errors: vec![0.0; n],
+            forces: vec![0.0; n],
+            kappa_prev: 0.0,
+            pending: VecDeque::with_capacity(MAX_COMMAND_DELAY_TICKS as usize + 2),
+            tick: 0,
+            tick_limit: (cfg.env.time_limit_s * cfg.env.physics_hz as f64).round() as u64,
+            done: false,
+            completed: false,
+            metrics: MetricsAccumulator::default(),
+            trace: None,
+        };
+        env.reset(shape, seed);
+        env
+    }
+
+    /// Starts a new episode on `shape`: the patient at rest at the path's start, a fresh
+    /// wind schedule from `seed`, empty histories.
+    pub fn reset(&mut self, shape: &Shape, seed: u64) -> &[f64] {
+        if !std::sync::Arc::ptr_eq(&self.shape.path, &shape.path) {
+            self.shape = shape.clone();
+        }
+        self.seed = seed;
+        self.patient = VirtualPatient::new(&self.cfg.patient, self.cfg.env.physics_hz as f64, seed);
+        self.body = BodyState::at_rest(shape.path.start());
+        self.tracker.reset();
+        self.last_proj = self.tracker.update(&shape.path, self.body.position);
+        self.errors.fill(0.0);
+        self.forces.fill(0.0);
+        self.kappa_prev = 0.0;
+        self.pending.clear();
+        self.tick = 0;
+        self.done = false;
+        self.completed = false;
+        self.metrics.reset();
+        if let Some(t) = self.trace.as_mut() {
+            t.clear();
+        }
+        &self.errors
+    }
+
+    /// Records a 50 Hz trace of the following episodes (see [`Env::trace`]).
+    pub fn set_recording(&mut self, on: bool) {
+        self.trace = if on { Some(Vec::new()) } else { None };
+    }
+
+    pub fn trace(&self) -> Option<&[TracePoint]> {
+        self.trace.as_deref()
+    }
+
+    /// The state: the last n errors sampled at 50 Hz, newest first, cm.
+    pub fn observation(&self) -> &[f64] {
+        &self.errors
+    }
+
+    pub fn law(&self) -> AssistLaw {
+        self.law
+    }
+
+    pub fn set_law(&mut self, law: AssistLaw) {
+        self.law = law;
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    pub fn shape(&self) -> &Shape {
+        &self.shape
+    }
+
+    pub fn body(&self) -> &BodyState {
+        &self.body
+    }
+
+    pub fn projection(&self) -> &Projection {
+        &self.last_proj
+    }
+
+    pub fn done(&self) -> bool {
+        self.done
+    }
+
+    /// Physics ticks since reset.
+    pub fn ticks(&self) -> u64 {
+        self.tick
+    }
+
+    /// One decision: holds `kappa` (clamped to [0, 1]) for one control period of
+    /// physics ticks, then samples the error and computes the reward.
+    ///
+    /// # Panics
+    /// If `kappa` is not finite or the episode has ended: both are caller bugs.
+    pub fn step(&mut self, kappa: f64) -> StepOutcome {
+        assert!(
+            kappa.is_finite(),
+            "the gain passed to Env::step must be finite, got {kappa}"
+        );
+        assert!(
+            !self.done,
+            "Env::step after the episode ended: call reset first"
+        );
+        let kappa = kappa.clamp(0.0, 1.0);
+        let substeps = self.cfg.env.substeps();
+        let dt = self.cfg.env.physics_dt();
+        let limit = self.cfg.assist.force_limit_n;
+        let delay = self.cfg.env.command_delay_ticks as usize;
+        let path = &*self.shape.path;
+        let mut sum_u = 0.0;
+        let mut sum_gain = 0.0;
+        for _ in 0..substeps {
+            let x = self.body.position;
+            let proj = self.tracker.update(path, x);
+            let cmd = self.law.command(kappa, x, &proj, limit);
+            let patient = self.patient.forces(x, &proj).total();
+            self.pending.push_back(cmd.force);
+            let applied = if self.pending.len() > delay {
+                self.pending.pop_front().unwrap_or_default()
+            } else {
+                Vec2::zeros()
+            };
+            self.cfg
+                .dynamics
+                .step(&mut self.body, patient + applied, dt);
+            let u = cmd.force.norm();
+            self.metrics
+                .tick(proj.error, u, (self.body.position - x).norm());
+            sum_u += u;
+            sum_gain += cmd.gain_n_per_cm;
+            self.last_proj = proj;
+            self.patient.tick();
+            self.tick += 1;
+        }
+        self.errors.rotate_right(1);
+        self.errors[0] = self.last_proj.error;
+        self.forces.rotate_right(1);
+        self.forces[0] = sum_u / substeps as f64;
+        let rho = self.cfg.assist.rho_n_per_cm;
+        let kappa_applied = if rho > 0.0 {
+            sum_gain / substeps as f64 / rho
+        } else {
+            0.0
+        };
+        let dkappa = kappa_applied - self.kappa_prev;
+        self.kappa_prev = kappa_applied;
+        let control_dt = self.cfg.env.control_dt();
+        let terms = self
+            .cfg
+            .reward
+            .reward(&self.errors, &self.forces, dkappa, control_dt);
+        self.metrics.step(
+            terms.total,
+            kappa_applied,
+            self.cfg.reward.kappa_rate(dkappa, control_dt),
+        );
+        let completed = self.tracker.progress() >= path.length() - self.cfg.env.end_tolerance_cm;
+        let truncated = !completed && self.tick >= self.tick_limit;
+        self.completed = completed;
+        self.done = completed || truncated;
+        if let Some(trace) = self.trace.as_mut() {
+            let p = &self.last_proj;
+            trace.push(TracePoint {
+                t_s: self.tick as f64 * dt,
+                x: self.body.position.x,
+                y: self.body.position.y,
+                xd: p.point.x,
+                yd: p.point.y,
+                error_cm: p.error,
+                progress_cm: self.tracker.progress(),
+                kappa: kappa_applied,
+                force_n: self.forces[0],
+            });
+        }
+        StepOutcome {
+            reward: terms.total,
+            terms,
+            kappa_applied,
+            completed,
+            truncated,
+        }
+    }
+
+    /// The metrics of the episode so far.
+    pub fn metrics(&self) -> EpisodeMetrics {
+        self.metrics.finish(
+            &self.shape.name,
+            self.seed,
+            self.cfg.env.physics_dt(),
+            self.shape.path.length(),
+            self.completed,
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::shapes::{Shape, Split};
+
+    fn run(law: AssistLaw, kappa: f64, shape: &Shape, seed: u64) -> EpisodeMetrics {
+        let cfg = Config::default();
+        let mut env = Env::new(&cfg, law, shape, seed);
+        while !env.step(kappa).done() {}
+        env.metrics()
+    }
+
+    #[test]
+    fn same_seed_same_metrics_bit_for_bit() {
+        let cfg = Config::default();
+        for shape in Shape::split(Split::Train, &cfg).unwrap() {
+            let law = AssistLaw::error_reduction(&cfg.assist);
+            let a = run(law, 0.0, &shape, 42);
+            let b = run(law, 0.0, &shape, 42);
+            assert_eq!(a, b);
+            for ((_, x), (_, y)) in a.scalars().iter().zip(b.scalars().iter()) {
+                assert_eq!(x.to_bits(), y.to_bits());
+            }
+            let c = run(law, 0.0, &shape, 43);
+            assert_ne!(a.mean_error_cm, c.mean_error_cm);
+        }
+    }
+
+    #[test]
+    fn episodes_complete_and_assistance_reduces_error() {
+        let cfg = Config::default();
+        for shape in Shape::all(&cfg).unwrap() {
+            let none = run(AssistLaw::None, 0.0, &shape, 5);
+            let er = run(AssistLaw::error_reduction(&cfg.assist), 0.0, &shape, 5);
+            let full = run(AssistLaw::proportional(&cfg.assist), 1.0, &shape, 5);
+            for m in [&none, &er, &full] {
+                assert!(m.completed, "{}: did not complete: {m:?}", shape.name);
+            }
+            assert_eq!(none.mean_force_n, 0.0);
+            assert!(er.mean_error_cm < none.mean_error_cm, "{}", shape.name);
+            assert!(full.mean_error_cm < er.mean_error_cm, "{}", shape.name);
+            // ER never switches on below its zone.
+            assert!(er.assist_on_errors_cm.iter().all(|&e| e > 0.3));
+        }
+    }
+
+    #[test]
+    fn reset_restores_the_start() {
+        let cfg = Config::default();
+        let shape = Shape::builtin("circle", &cfg).unwrap();
+        let mut env = Env::new(&cfg, AssistLaw::proportional(&cfg.assist), &shape, 1);
+        env.set_recording(true);
+        for _ in 0..30 {
+            env.step(0.5);
+        }
+        assert!(env.observation().iter().any(|&e| e > 0.0));
+        assert_eq!(env.trace().unwrap().len(), 30);
+        env.reset(&shape, 1);
+        assert!(env.observation().iter().all(|&e| e == 0.0));
+        assert_eq!(env.ticks(), 0);
+        assert_eq!(env.body().position, shape.path.start());
+        assert!(env.trace().unwrap().is_empty());
+        let o = env.step(0.5);
+        assert!((o.kappa_applied - 0.5).abs() < 1e-12);
+        assert_eq!(env.ticks(), 20);
+    }
+
+    #[test]
+    fn time_limit_truncates() {
+        let mut cfg = Config::default();
+        cfg.env.time_limit_s = 0.5;
+        let shape = Shape::builtin("circle", &cfg).unwrap();
+        let mut env = Env::new(&cfg, AssistLaw::None, &shape, 1);
+        let mut n = 0;
+        loop {
+            n += 1;
+            let o = env.step(0.0);
+            if o.done() {
+                assert!(o.truncated && !o.completed);
+                break;
+            }
+        }
+        assert_eq!(n, 25);
+        assert!(!env.metrics().completed);
+    }
+}
