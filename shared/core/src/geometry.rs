@@ -214,6 +214,12 @@ impl Path {
                 best_t = t;
             }
         }
+        // At a vertex the path continues along the next segment: report that tangent, or a
+        // patient who overshot a corner would be pushed on along the finished leg forever.
+        if best_i + 1 < self.dirs.len() && best_t >= self.segment_len(best_i) {
+            best_i += 1;
+            best_t = 0.0;
+        }
         let point = self.points[best_i] + self.dirs[best_i] * best_t;
         let tangent = self.dirs[best_i];
         Projection {

@@ -28,3 +28,4 @@ pub use geometry::{Path, PathError, Projection, Tracker, TrackingParams};
 pub use metrics::EpisodeMetrics;
 pub use patient::{PatientParams, VirtualPatient};
 pub use reward::{ErrorTerm, KappaRate, RewardParams, RewardTerms};
+pub use shapes::{Shape, ShapeError, Split};

@@ -1,0 +1,189 @@
+//! `ar3n simulate`: the paper's simulated comparison on the offline environment.
+
+use anyhow::{Context, bail};
+use ar3n_plot::Run;
+use ar3n_sim::{ControllerSpec, ShapeSelection, episode_plan, run_controller, summarise};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// A controller to run: `none`, `er` or `const:K` (0 ≤ K ≤ 1). Repeat to compare.
+    #[arg(long = "controller", default_values = ["none", "er"])]
+    controllers: Vec<String>,
+    /// `train`, `test`, a built-in shape name, or a CSV file of `x,y` per line (cm);
+    /// comma-separated lists are allowed.
+    #[arg(long, default_value = "test")]
+    shapes: ShapeSelection,
+    /// Episodes per controller; episode i runs shape i mod (number of shapes).
+    #[arg(long, default_value_t = 50)]
+    episodes: usize,
+    /// Seed of the episode plan: the same seed gives the same patients to every controller.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Model configuration file (TOML); defaults are the paper's values.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Write every metric, per controller and per episode, to this JSON file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write PNG plots (trajectories, force along the path, switch-on errors) here.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct Report<'a> {
+    seed: u64,
+    episodes: usize,
+    shapes: Vec<&'a str>,
+    config: &'a ar3n_core::Config,
+    controllers: Vec<ar3n_sim::ControllerReport>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let cfg = crate::load_config(args.config.as_deref())?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let mut specs = Vec::new();
+    for (i, name) in args.controllers.iter().enumerate() {
+        if args.controllers[..i].contains(name) {
+            bail!("controller `{name}` is given twice; each controller's results are named by it");
+        }
+        let spec: ControllerSpec = name.parse()?;
+        specs.push((name.as_str(), spec));
+    }
+    let shapes = args.shapes.resolve(&cfg)?;
+    let plan = episode_plan(shapes.len(), args.episodes, args.seed);
+    let started = Instant::now();
+    let runs: Vec<_> = specs
+        .iter()
+        .map(|(name, spec)| {
+            let mut c = spec.build();
+            run_controller(&cfg, name, c.as_mut(), &shapes, &plan)
+        })
+        .collect();
+    let ticks: f64 = runs
+        .iter()
+        .flat_map(|r| {
+            r.episodes
+                .iter()
+                .map(|e| e.duration_s * cfg.env.physics_hz as f64)
+        })
+        .sum();
+    let secs = started.elapsed().as_secs_f64();
+    tracing::info!(
+        "simulated {} episodes in {secs:.2} s ({:.2} M physics steps/s)",
+        runs.len() * args.episodes,
+        ticks / secs / 1e6
+    );
+
+    print_table(&runs);
+
+    if let Some(file) = &args.json {
+        let report = Report {
+            seed: args.seed,
+            episodes: args.episodes,
+            shapes: shapes.iter().map(|s| s.name.as_str()).collect(),
+            config: &cfg,
+            controllers: runs.iter().map(|r| r.report()).collect(),
+        };
+        let text = serde_json::to_string_pretty(&report)?;
+        std::fs::write(file, text)
+            .with_context(|| format!("cannot write the JSON report to {}", file.display()))?;
+        tracing::info!("wrote {}", file.display());
+    }
+    if let Some(dir) = &args.plot {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create the plot directory {}", dir.display()))?;
+        let limit = cfg.assist.force_limit_n;
+        for (si, shape) in shapes.iter().enumerate() {
+            let recorded: Vec<Run> = runs
+                .iter()
+                .filter_map(|r| {
+                    r.traces[si].as_deref().map(|t| Run {
+                        name: &r.name,
+                        trace: t,
+                    })
+                })
+                .collect();
+            if recorded.is_empty() {
+                continue; // fewer episodes than shapes: this one never ran
+            }
+            let stem = file_stem(&shape.name);
+            ar3n_plot::trajectories(
+                &dir.join(format!("trajectory-{si}-{stem}.png")),
+                shape,
+                &recorded,
+                limit,
+            )?;
+            ar3n_plot::force_profile(
+                &dir.join(format!("force-{si}-{stem}.png")),
+                shape,
+                &recorded,
+                limit,
+            )?;
+        }
+        let groups: Vec<(&str, Vec<f64>)> = runs
+            .iter()
+            .map(|r| (r.name.as_str(), r.assist_on_errors()))
+            .collect();
+        ar3n_plot::assist_on_violins(&dir.join("assist-on-errors.png"), &groups)?;
+        tracing::info!("wrote plots to {}", dir.display());
+    }
+    Ok(())
+}
+
+/// A shape name made safe for a file name (user CSV names can be anything).
+fn file_stem(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+fn print_table(runs: &[ar3n_sim::ControllerRun]) {
+    const COLS: [(&str, &str, f64); 10] = [
+        ("mean_reward", "reward/step", 1.0),
+        ("mean_error_cm", "mean e cm", 1.0),
+        ("rms_error_cm", "rms e cm", 1.0),
+        ("max_error_cm", "max e cm", 1.0),
+        ("mean_force_n", "mean |u| N", 1.0),
+        ("impulse_n_s", "impulse Ns", 1.0),
+        ("mean_kappa", "mean k", 1.0),
+        ("mean_kappa_rate_sq", "mean dk^2", 1.0),
+        ("assisted_fraction", "assisted %", 100.0),
+        ("completed", "done %", 100.0),
+    ];
+    let width = runs.iter().map(|r| r.name.len()).max().unwrap_or(0).max(10);
+    print!("{:<width$}", "controller");
+    for (_, h, _) in COLS {
+        print!(" {h:>17}");
+    }
+    println!();
+    for r in runs {
+        let stats = summarise(&r.episodes);
+        print!("{:<width$}", r.name);
+        for (key, _, scale) in COLS {
+            let s = &stats
+                .iter()
+                .find(|(k, _)| *k == key)
+                .expect("every column is a metric")
+                .1;
+            let cell = format!("{:.4} ±{:.4}", s.mean * scale, s.sd * scale);
+            print!(" {cell:>17}");
+        }
+        println!();
+    }
+    println!(
+        "(mean ± sd over {} episodes)",
+        runs.first().map_or(0, |r| r.episodes.len())
+    );
+}

@@ -1,0 +1,352 @@
+//! Offline simulation: every controller runs on the same episode plan (shape and seed
+//! per episode), so differences come from the controllers alone.
+
+use ar3n_core::rng::derive_seed;
+use ar3n_core::shapes::{BUILTINS, ShapeError, Split};
+use ar3n_core::{AssistLaw, AssistParams, Config, Env, EpisodeMetrics, Shape, TracePoint};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::str::FromStr;
+
+/// Decides κ at 50 Hz and names the 1 kHz law it runs under.
+pub trait Controller {
+    /// The assistance law the servo (or the environment) evaluates every tick.
+    fn law(&self, assist: &AssistParams) -> AssistLaw;
+    /// κ ∈ [0, 1] for the next decision, from the error history (newest first, cm).
+    fn gain(&mut self, observation: &[f64]) -> f64;
+    /// Called at the start of every episode.
+    fn reset(&mut self) {}
+}
+
+/// No assistance at all.
+pub struct NoAssistance;
+
+impl Controller for NoAssistance {
+    fn law(&self, _: &AssistParams) -> AssistLaw {
+        AssistLaw::None
+    }
+    fn gain(&mut self, _: &[f64]) -> f64 {
+        0.0
+    }
+}
+
+/// The rule-based error-reduction baseline; its switching happens in the 1 kHz law.
+pub struct ErrorReduction;
+
+impl Controller for ErrorReduction {
+    fn law(&self, assist: &AssistParams) -> AssistLaw {
+        AssistLaw::error_reduction(assist)
+    }
+    fn gain(&mut self, _: &[f64]) -> f64 {
+        0.0
+    }
+}
+
+/// The proportional law with a constant κ.
+pub struct ConstantGain(pub f64);
+
+impl Controller for ConstantGain {
+    fn law(&self, assist: &AssistParams) -> AssistLaw {
+        AssistLaw::proportional(assist)
+    }
+    fn gain(&mut self, _: &[f64]) -> f64 {
+        self.0
+    }
+}
+
+/// A controller as named on the command line.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControllerSpec {
+    None,
+    ErrorReduction,
+    Constant(f64),
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SpecError {
+    #[error("unknown controller `{0}`: use `none`, `er` or `const:K` with 0 ≤ K ≤ 1")]
+    UnknownController(String),
+    #[error("controller `{spec}`: the gain must be a number between 0 and 1, got `{value}`")]
+    BadGain { spec: String, value: String },
+}
+
+impl FromStr for ControllerSpec {
+    type Err = SpecError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "none" => Ok(ControllerSpec::None),
+            "er" => Ok(ControllerSpec::ErrorReduction),
+            _ => match s.strip_prefix("const:") {
+                Some(v) => match v.parse::<f64>() {
+                    Ok(k) if (0.0..=1.0).contains(&k) => Ok(ControllerSpec::Constant(k)),
+                    _ => Err(SpecError::BadGain {
+                        spec: s.to_owned(),
+                        value: v.to_owned(),
+                    }),
+                },
+                None => Err(SpecError::UnknownController(s.to_owned())),
+            },
+        }
+    }
+}
+
+impl ControllerSpec {
+    pub fn build(&self) -> Box<dyn Controller> {
+        match *self {
+            ControllerSpec::None => Box::new(NoAssistance),
+            ControllerSpec::ErrorReduction => Box::new(ErrorReduction),
+            ControllerSpec::Constant(k) => Box::new(ConstantGain(k)),
+        }
+    }
+}
+
+/// Which shapes to run: a split, a built-in name, or a CSV file; comma-separated
+/// lists of these are allowed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShapeSelection(Vec<ShapeItem>);
+
+#[derive(Debug, Clone, PartialEq)]
+enum ShapeItem {
+    Split(Split),
+    Builtin(String),
+    File(PathBuf),
+}
+
+impl FromStr for ShapeSelection {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let mut items = Vec::new();
+        for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            items.push(match part {
+                "train" => ShapeItem::Split(Split::Train),
+                "test" => ShapeItem::Split(Split::Test),
+                _ if BUILTINS.iter().any(|b| b.name == part) => ShapeItem::Builtin(part.into()),
+                _ if part.ends_with(".csv") || std::path::Path::new(part).exists() => {
+                    ShapeItem::File(part.into())
+                }
+                _ => {
+                    return Err(format!(
+                        "`{part}` is neither `train`, `test`, a built-in shape ({}) nor a CSV file",
+                        BUILTINS.map(|b| b.name).join(", ")
+                    ));
+                }
+            });
+        }
+        if items.is_empty() {
+            return Err("no shapes given".into());
+        }
+        Ok(ShapeSelection(items))
+    }
+}
+
+impl ShapeSelection {
+    pub fn resolve(&self, cfg: &Config) -> Result<Vec<Shape>, ShapeError> {
+        let mut out = Vec::new();
+        for item in &self.0 {
+            match item {
+                ShapeItem::Split(s) => out.extend(Shape::split(*s, cfg)?),
+                ShapeItem::Builtin(n) => out.push(Shape::builtin(n, cfg)?),
+                ShapeItem::File(f) => out.push(Shape::load_csv(f, cfg)?),
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// The shape and seed of each episode: shapes in turn, seeds derived from one seed.
+pub fn episode_plan(shapes: usize, episodes: usize, seed: u64) -> Vec<(usize, u64)> {
+    (0..episodes)
+        .map(|i| (i % shapes, derive_seed(seed, i as u64)))
+        .collect()
+}
+
+/// What one controller did over the plan.
+pub struct ControllerRun {
+    pub name: String,
+    pub episodes: Vec<EpisodeMetrics>,
+    /// The 50 Hz trace of the first episode on each shape, by shape index.
+    pub traces: Vec<Option<Vec<TracePoint>>>,
+}
+
+/// Runs `controller` over `plan`, recording the first episode of every shape.
+pub fn run_controller(
+    cfg: &Config,
+    name: &str,
+    controller: &mut dyn Controller,
+    shapes: &[Shape],
+    plan: &[(usize, u64)],
+) -> ControllerRun {
+    let mut traces: Vec<Option<Vec<TracePoint>>> = vec![None; shapes.len()];
+    let mut episodes = Vec::with_capacity(plan.len());
+    let law = controller.law(&cfg.assist);
+    let mut env: Option<Env> = None;
+    for &(si, seed) in plan {
+        let shape = &shapes[si];
+        let env = match env.as_mut() {
+            Some(e) => {
+                e.reset(shape, seed);
+                e
+            }
+            None => env.insert(Env::new(cfg, law, shape, seed)),
+        };
+        let record = traces[si].is_none();
+        env.set_recording(record);
+        controller.reset();
+        loop {
+            let kappa = controller.gain(env.observation());
+            if env.step(kappa).done() {
+                break;
+            }
+        }
+        episodes.push(env.metrics());
+        if record {
+            traces[si] = env.trace().map(<[TracePoint]>::to_vec);
+        }
+    }
+    ControllerRun {
+        name: name.to_owned(),
+        episodes,
+        traces,
+    }
+}
+
+/// Mean and sample standard deviation of every scalar metric over episodes.
+#[derive(Debug, Clone, Serialize)]
+pub struct MetricStats {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+/// The JSON entry of one controller.
+#[derive(Debug, Clone, Serialize)]
+pub struct ControllerReport {
+    pub name: String,
+    pub summary: serde_json::Map<String, serde_json::Value>,
+    pub episodes: Vec<EpisodeMetrics>,
+}
+
+pub fn summarise(episodes: &[EpisodeMetrics]) -> Vec<(&'static str, MetricStats)> {
+    let Some(first) = episodes.first() else {
+        return Vec::new();
+    };
+    let n = episodes.len() as f64;
+    first
+        .scalars()
+        .iter()
+        .enumerate()
+        .map(|(i, (name, _))| {
+            let xs: Vec<f64> = episodes.iter().map(|e| e.scalars()[i].1).collect();
+            let mean = xs.iter().sum::<f64>() / n;
+            let sd = if xs.len() > 1 {
+                (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+            } else {
+                0.0
+            };
+            (*name, MetricStats { mean, sd })
+        })
+        .collect()
+}
+
+impl ControllerRun {
+    pub fn report(&self) -> ControllerReport {
+        let mut summary = serde_json::Map::new();
+        for (name, stats) in summarise(&self.episodes) {
+            summary.insert(
+                name.to_owned(),
+                serde_json::to_value(stats).expect("plain numbers serialise"),
+            );
+        }
+        ControllerReport {
+            name: self.name.clone(),
+            summary,
+            episodes: self.episodes.clone(),
+        }
+    }
+
+    /// Every assistance-on error over all episodes.
+    pub fn assist_on_errors(&self) -> Vec<f64> {
+        self.episodes
+            .iter()
+            .flat_map(|e| e.assist_on_errors_cm.iter().copied())
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_controllers() {
+        assert_eq!("none".parse(), Ok(ControllerSpec::None));
+        assert_eq!("er".parse(), Ok(ControllerSpec::ErrorReduction));
+        assert_eq!("const:0.5".parse(), Ok(ControllerSpec::Constant(0.5)));
+        assert!(matches!(
+            "const:1.5".parse::<ControllerSpec>(),
+            Err(SpecError::BadGain { .. })
+        ));
+        assert!(matches!(
+            "const:abc".parse::<ControllerSpec>(),
+            Err(SpecError::BadGain { .. })
+        ));
+        assert!(matches!(
+            "pid".parse::<ControllerSpec>(),
+            Err(SpecError::UnknownController(_))
+        ));
+    }
+
+    #[test]
+    fn parses_shape_selections() {
+        let cfg = Config::default();
+        let s: ShapeSelection = "train".parse().unwrap();
+        assert_eq!(s.resolve(&cfg).unwrap().len(), 4);
+        let s: ShapeSelection = "test,circle".parse().unwrap();
+        let names: Vec<_> = s
+            .resolve(&cfg)
+            .unwrap()
+            .into_iter()
+            .map(|s| s.name)
+            .collect();
+        assert_eq!(
+            names,
+            ["triangle", "spiral", "lissajous", "loops", "circle"]
+        );
+        assert!("hexagon".parse::<ShapeSelection>().is_err());
+        assert!(
+            "missing.csv"
+                .parse::<ShapeSelection>()
+                .unwrap()
+                .resolve(&cfg)
+                .is_err()
+        );
+    }
+
+    #[test]
+    fn plan_cycles_shapes_with_distinct_seeds() {
+        let p = episode_plan(4, 10, 1);
+        assert_eq!(
+            p.iter().map(|x| x.0).collect::<Vec<_>>(),
+            [0, 1, 2, 3, 0, 1, 2, 3, 0, 1]
+        );
+        let mut seeds: Vec<_> = p.iter().map(|x| x.1).collect();
+        seeds.sort();
+        seeds.dedup();
+        assert_eq!(seeds.len(), 10);
+        assert_eq!(p, episode_plan(4, 10, 1));
+    }
+
+    #[test]
+    fn same_plan_same_results_and_traces_per_shape() {
+        let cfg = Config::default();
+        let shapes = Shape::split(Split::Test, &cfg).unwrap();
+        let plan = episode_plan(shapes.len(), 6, 3);
+        let a = run_controller(&cfg, "er", &mut ErrorReduction, &shapes, &plan);
+        let b = run_controller(&cfg, "er", &mut ErrorReduction, &shapes, &plan);
+        assert_eq!(a.episodes, b.episodes);
+        assert!(a.traces.iter().all(Option::is_some));
+        assert_eq!(a.episodes[0].shape, "triangle");
+        assert_eq!(a.episodes[4].shape, "triangle");
+        let summary = a.report().summary;
+        assert!(summary.contains_key("mean_error_cm"));
+    }
+}
