@@ -16,6 +16,10 @@ pub struct AssistParams {
     pub er_gain_n_per_cm: f64,
     /// Largest assistive force the device may exert, N. Geomagic Touch: 3.3.
     pub force_limit_n: f64,
+    /// Largest change of the assistive force per second, N/s (per tick: this / physics rate).
+    /// A guard against force steps, set high enough (1 N per 1 kHz tick) that ER's switching
+    /// at 0.9 N passes unchanged.
+    pub force_rate_limit_n_per_s: f64,
 }
 
 impl Default for AssistParams {
@@ -25,6 +29,7 @@ impl Default for AssistParams {
             er_zone_cm: 0.3,
             er_gain_n_per_cm: 3.0,
             force_limit_n: 3.3,
+            force_rate_limit_n_per_s: 1000.0,
         }
     }
 }
@@ -112,6 +117,60 @@ impl AssistLaw {
     }
 }
 
+/// An assistance law with its saturation and rate limit: the force stage shared by the
+/// environment and the servo, so both compute the same force from the same inputs.
+#[derive(Debug, Clone, Copy)]
+pub struct Assistant {
+    law: AssistLaw,
+    force_limit_n: f64,
+    max_step_n: f64,
+    last: Vec2,
+}
+
+impl Assistant {
+    /// `force_limit_n` may be lower than the configuration's (a servo's own limit), never higher.
+    pub fn new(law: AssistLaw, params: &AssistParams, physics_hz: f64, force_limit_n: f64) -> Self {
+        Assistant {
+            law,
+            force_limit_n: force_limit_n.min(params.force_limit_n),
+            max_step_n: params.force_rate_limit_n_per_s / physics_hz,
+            last: Vec2::zeros(),
+        }
+    }
+
+    pub fn law(&self) -> AssistLaw {
+        self.law
+    }
+
+    pub fn set_law(&mut self, law: AssistLaw) {
+        self.law = law;
+    }
+
+    /// Forgets the last force, so the next may step from zero within the rate limit.
+    pub fn reset(&mut self) {
+        self.last = Vec2::zeros();
+    }
+
+    /// Starts the rate limit from `force` (e.g. zero after a fault).
+    pub fn set_last(&mut self, force: Vec2) {
+        self.last = force;
+    }
+
+    /// The force for this tick: the law, then saturation, then the rate limit.
+    #[inline]
+    pub fn command(&mut self, kappa: f64, x: Vec2, proj: &Projection) -> AssistCommand {
+        let mut c = self.law.command(kappa, x, proj, self.force_limit_n);
+        let step = c.force - self.last;
+        let n = step.norm();
+        if n > self.max_step_n {
+            c.force = self.last + step * (self.max_step_n / n);
+            c.saturated = true;
+        }
+        self.last = c.force;
+        c
+    }
+}
+
 /// Scales `f` down to magnitude `limit` if it is larger; direction is kept.
 pub fn saturate(f: Vec2, limit: f64) -> (Vec2, bool) {
     let n = f.norm();
@@ -170,6 +229,30 @@ mod tests {
             AssistLaw::None.command(1.0, x, &p, 3.3),
             AssistCommand::ZERO
         );
+    }
+
+    #[test]
+    fn rate_limit_bounds_each_step() {
+        let p = AssistParams::default();
+        let mut a = Assistant::new(AssistLaw::proportional(&p), &p, 1000.0, 3.3);
+        let (x, pr) = proj_at(1.0);
+        // 3 N wanted at once: 1 N per tick at 1000 N/s.
+        let c1 = a.command(1.0, x, &pr);
+        assert!((c1.force.norm() - 1.0).abs() < 1e-12 && c1.saturated);
+        let c2 = a.command(1.0, x, &pr);
+        assert!((c2.force.norm() - 2.0).abs() < 1e-12);
+        let c3 = a.command(1.0, x, &pr);
+        assert!((c3.force.norm() - 3.0).abs() < 1e-12 && !c3.saturated);
+        // ER's 0.9 N switch-on step passes unchanged.
+        let mut er = Assistant::new(AssistLaw::error_reduction(&p), &p, 1000.0, 3.3);
+        let (x, pr) = proj_at(0.30001);
+        assert!(!er.command(0.0, x, &pr).saturated);
+        // A lower servo limit wins; a higher one does not.
+        let mut lo = Assistant::new(AssistLaw::proportional(&p), &p, 1.0, 2.0);
+        let (x, pr) = proj_at(5.0);
+        assert!((lo.command(1.0, x, &pr).force.norm() - 2.0).abs() < 1e-12);
+        let mut hi = Assistant::new(AssistLaw::proportional(&p), &p, 1.0, 10.0);
+        assert!((hi.command(1.0, x, &pr).force.norm() - 3.3).abs() < 1e-12);
     }
 
     proptest! {

@@ -121,6 +121,10 @@ impl Config {
         v.non_negative("assist.er_zone_cm", a.er_zone_cm);
         v.non_negative("assist.er_gain_n_per_cm", a.er_gain_n_per_cm);
         v.positive("assist.force_limit_n", a.force_limit_n);
+        v.positive(
+            "assist.force_rate_limit_n_per_s",
+            a.force_rate_limit_n_per_s,
+        );
 
         let r = &self.reward;
         v.non_negative("reward.alpha", r.alpha);

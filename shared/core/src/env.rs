@@ -2,14 +2,15 @@
 //! assistance, exactly as the live servo and device run.
 
 use crate::Vec2;
-use crate::assist::AssistLaw;
+use crate::assist::{AssistLaw, Assistant};
 use crate::config::Config;
 use crate::dynamics::BodyState;
 use crate::geometry::{Projection, Tracker};
 use crate::metrics::{EpisodeMetrics, MetricsAccumulator};
-use crate::patient::VirtualPatient;
+use crate::patient::Plant;
 use crate::reward::RewardTerms;
 use crate::shapes::Shape;
+use crate::window::DecisionWindow;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -96,20 +97,18 @@ pub struct TracePoint {
 }
 
 /// The training and evaluation environment.
+///
+/// Each tick composes the same parts the live processes run: the tracker and assistant
+/// (the servo), the plant (the simulated device), and the decision window (the task).
 pub struct Env {
     cfg: Config,
-    law: AssistLaw,
     shape: Shape,
     seed: u64,
-    patient: VirtualPatient,
-    body: BodyState,
+    plant: Plant,
     tracker: Tracker,
+    assistant: Assistant,
+    window: DecisionWindow,
     last_proj: Projection,
-    /// e sampled at 50 Hz, newest first.
-    errors: Vec<f64>,
-    /// Mean ‖u‖ per 50 Hz step, newest first.
-    forces: Vec<f64>,
-    kappa_prev: f64,
     pending: VecDeque<Vec2>,
     tick: u64,
     tick_limit: u64,
@@ -122,19 +121,21 @@ pub struct Env {
 impl Env {
     /// An environment running `law` on `shape`; `cfg` must have passed validation.
     pub fn new(cfg: &Config, law: AssistLaw, shape: &Shape, seed: u64) -> Env {
-        let n = cfg.env.history_len;
+        let start = shape.path.start();
         let mut env = Env {
             cfg: cfg.clone(),
-            law,
             shape: shape.clone(),
             seed,
-            patient: VirtualPatient::new(&cfg.patient, cfg.env.physics_hz as f64, seed),
-            body: BodyState::default(),
+            plant: Plant::new(cfg, start, seed),
             tracker: Tracker::new(&cfg.tracking),
-            last_proj: shape.path.project(shape.path.start()),
-            errors: vec![0.0; n],
-            forces: vec![0.0; n],
-            kappa_prev: 0.0,
+            assistant: Assistant::new(
+                law,
+                &cfg.assist,
+                cfg.env.physics_hz as f64,
+                cfg.assist.force_limit_n,
+            ),
+            window: DecisionWindow::new(cfg),
+            last_proj: shape.path.project(start),
             pending: VecDeque::with_capacity(MAX_COMMAND_DELAY_TICKS as usize + 2),
             tick: 0,
             tick_limit: (cfg.env.time_limit_s * cfg.env.physics_hz as f64).round() as u64,
@@ -154,13 +155,12 @@ impl Env {
             self.shape = shape.clone();
         }
         self.seed = seed;
-        self.patient = VirtualPatient::new(&self.cfg.patient, self.cfg.env.physics_hz as f64, seed);
-        self.body = BodyState::at_rest(shape.path.start());
+        let start = shape.path.start();
+        self.plant.reset(&self.cfg.patient, start, seed);
         self.tracker.reset();
-        self.last_proj = self.tracker.update(&shape.path, self.body.position);
-        self.errors.fill(0.0);
-        self.forces.fill(0.0);
-        self.kappa_prev = 0.0;
+        self.last_proj = self.tracker.update(&shape.path, start);
+        self.assistant.reset();
+        self.window.reset();
         self.pending.clear();
         self.tick = 0;
         self.done = false;
@@ -169,7 +169,7 @@ impl Env {
         if let Some(t) = self.trace.as_mut() {
             t.clear();
         }
-        &self.errors
+        self.window.observation()
     }
 
     /// Records a 50 Hz trace of the following episodes (see [`Env::trace`]).
@@ -183,15 +183,15 @@ impl Env {
 
     /// The state: the last n errors sampled at 50 Hz, newest first, cm.
     pub fn observation(&self) -> &[f64] {
-        &self.errors
+        self.window.observation()
     }
 
     pub fn law(&self) -> AssistLaw {
-        self.law
+        self.assistant.law()
     }
 
     pub fn set_law(&mut self, law: AssistLaw) {
-        self.law = law;
+        self.assistant.set_law(law);
     }
 
     pub fn config(&self) -> &Config {
@@ -203,7 +203,7 @@ impl Env {
     }
 
     pub fn body(&self) -> &BodyState {
-        &self.body
+        self.plant.body()
     }
 
     pub fn projection(&self) -> &Projection {
@@ -234,57 +234,31 @@ impl Env {
             "Env::step after the episode ended: call reset first"
         );
         let kappa = kappa.clamp(0.0, 1.0);
-        let substeps = self.cfg.env.substeps();
-        let dt = self.cfg.env.physics_dt();
-        let limit = self.cfg.assist.force_limit_n;
         let delay = self.cfg.env.command_delay_ticks as usize;
         let path = &*self.shape.path;
-        let mut sum_u = 0.0;
-        let mut sum_gain = 0.0;
-        for _ in 0..substeps {
-            let x = self.body.position;
+        let decision = loop {
+            let x = self.plant.body().position;
             let proj = self.tracker.update(path, x);
-            let cmd = self.law.command(kappa, x, &proj, limit);
-            let patient = self.patient.forces(x, &proj).total();
+            let cmd = self.assistant.command(kappa, x, &proj);
             self.pending.push_back(cmd.force);
             let applied = if self.pending.len() > delay {
                 self.pending.pop_front().unwrap_or_default()
             } else {
                 Vec2::zeros()
             };
-            self.cfg
-                .dynamics
-                .step(&mut self.body, patient + applied, dt);
+            let moved = self.plant.step(&proj, applied);
             let u = cmd.force.norm();
-            self.metrics
-                .tick(proj.error, u, (self.body.position - x).norm());
-            sum_u += u;
-            sum_gain += cmd.gain_n_per_cm;
+            self.metrics.tick(proj.error, u, moved);
             self.last_proj = proj;
-            self.patient.tick();
             self.tick += 1;
-        }
-        self.errors.rotate_right(1);
-        self.errors[0] = self.last_proj.error;
-        self.forces.rotate_right(1);
-        self.forces[0] = sum_u / substeps as f64;
-        let rho = self.cfg.assist.rho_n_per_cm;
-        let kappa_applied = if rho > 0.0 {
-            sum_gain / substeps as f64 / rho
-        } else {
-            0.0
+            if let Some(d) = self.window.tick(proj.error, u, cmd.gain_n_per_cm) {
+                break d;
+            }
         };
-        let dkappa = kappa_applied - self.kappa_prev;
-        self.kappa_prev = kappa_applied;
-        let control_dt = self.cfg.env.control_dt();
-        let terms = self
-            .cfg
-            .reward
-            .reward(&self.errors, &self.forces, dkappa, control_dt);
         self.metrics.step(
-            terms.total,
-            kappa_applied,
-            self.cfg.reward.kappa_rate(dkappa, control_dt),
+            decision.terms.total,
+            decision.kappa_applied,
+            decision.kappa_rate,
         );
         let completed = self.tracker.progress() >= path.length() - self.cfg.env.end_tolerance_cm;
         let truncated = !completed && self.tick >= self.tick_limit;
@@ -292,22 +266,23 @@ impl Env {
         self.done = completed || truncated;
         if let Some(trace) = self.trace.as_mut() {
             let p = &self.last_proj;
+            let b = self.plant.body();
             trace.push(TracePoint {
-                t_s: self.tick as f64 * dt,
-                x: self.body.position.x,
-                y: self.body.position.y,
+                t_s: self.tick as f64 * self.cfg.env.physics_dt(),
+                x: b.position.x,
+                y: b.position.y,
                 xd: p.point.x,
                 yd: p.point.y,
                 error_cm: p.error,
                 progress_cm: self.tracker.progress(),
-                kappa: kappa_applied,
-                force_n: self.forces[0],
+                kappa: decision.kappa_applied,
+                force_n: self.window.forces()[0],
             });
         }
         StepOutcome {
-            reward: terms.total,
-            terms,
-            kappa_applied,
+            reward: decision.terms.total,
+            terms: decision.terms,
+            kappa_applied: decision.kappa_applied,
             completed,
             truncated,
         }

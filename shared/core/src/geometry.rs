@@ -18,6 +18,10 @@ pub enum PathError {
         length_cm: f64,
         min_length_cm: f64,
     },
+    #[error(
+        "samples are not uniformly spaced: a gap of {gap_cm} cm exceeds the spacing of {spacing_cm} cm"
+    )]
+    NotUniform { spacing_cm: f64, gap_cm: f64 },
     #[error("resampling spacing must be a positive, finite number of centimetres, got {0}")]
     BadSpacing(f64),
     #[error(
@@ -126,22 +130,79 @@ impl Path {
             let t = ((s - cum[j]) / seg_len).clamp(0.0, 1.0);
             points.push(pts[j] + (pts[j + 1] - pts[j]) * t);
         }
-        let dirs = points
-            .windows(2)
-            .map(|w| {
-                let d = w[1] - w[0];
-                let n = d.norm();
-                // A resampled chord across a sharp corner can be shorter than the spacing,
-                // never zero unless the input doubles back exactly; keep a usable direction.
-                if n > 0.0 { d / n } else { Vec2::new(1.0, 0.0) }
-            })
-            .collect();
-        Ok(Path {
+        let mut path = Path {
             points,
-            dirs,
+            dirs: Vec::with_capacity(segments),
             spacing,
             length,
-        })
+        };
+        path.fill_dirs();
+        Ok(path)
+    }
+
+    fn fill_dirs(&mut self) {
+        self.dirs.clear();
+        self.dirs.extend(self.points.windows(2).map(|w| {
+            let d = w[1] - w[0];
+            let n = d.norm();
+            // A resampled chord across a sharp corner can be shorter than the spacing,
+            // never zero unless the input doubles back exactly; keep a usable direction.
+            if n > 0.0 { d / n } else { Vec2::new(1.0, 0.0) }
+        }));
+    }
+
+    /// An empty path with room for `samples` points, to be filled by [`Path::assign_samples`]
+    /// without allocating (the realtime processes build each trial's path this way).
+    pub fn with_capacity(samples: usize) -> Path {
+        let samples = samples.max(2);
+        let mut p = Path {
+            points: Vec::with_capacity(samples),
+            dirs: Vec::with_capacity(samples - 1),
+            spacing: 1.0,
+            length: 1.0,
+        };
+        p.points.extend([Vec2::zeros(), Vec2::new(1.0, 0.0)]);
+        p.fill_dirs();
+        p
+    }
+
+    /// Rebuilds this path from already resampled points (as [`Path::points`] gives them)
+    /// and the original arc length, exactly reproducing the path they came from.
+    ///
+    /// Allocates nothing when the capacity suffices. On error the path is unchanged.
+    pub fn assign_samples(&mut self, samples: &[Vec2], length_cm: f64) -> Result<(), PathError> {
+        for (index, p) in samples.iter().enumerate() {
+            if !(p.x.is_finite() && p.y.is_finite()) {
+                return Err(PathError::NonFinite {
+                    index,
+                    x: p.x,
+                    y: p.y,
+                });
+            }
+        }
+        if samples.len() < 2 || !(length_cm.is_finite() && length_cm >= MIN_PATH_LENGTH_CM) {
+            return Err(PathError::TooShort {
+                points: samples.len(),
+                length_cm,
+                min_length_cm: MIN_PATH_LENGTH_CM,
+            });
+        }
+        let spacing = length_cm / (samples.len() - 1) as f64;
+        for w in samples.windows(2) {
+            let d = (w[1] - w[0]).norm();
+            if d > spacing * (1.0 + 1e-9) + 1e-12 {
+                return Err(PathError::NotUniform {
+                    spacing_cm: spacing,
+                    gap_cm: d,
+                });
+            }
+        }
+        self.points.clear();
+        self.points.extend_from_slice(samples);
+        self.spacing = spacing;
+        self.length = length_cm;
+        self.fill_dirs();
+        Ok(())
     }
 
     /// Total arc length, cm.
@@ -180,7 +241,8 @@ impl Path {
     pub fn point_at(&self, s: f64) -> Vec2 {
         let s = s.clamp(0.0, self.length);
         let i = self.segment_of(s);
-        let t = (s - i as f64 * self.spacing).clamp(0.0, self.spacing);
+        // A chord across a corner is shorter than the spacing: stop at its end.
+        let t = (s - i as f64 * self.spacing).clamp(0.0, self.segment_len(i));
         self.points[i] + self.dirs[i] * t
     }
 
@@ -338,6 +400,31 @@ mod tests {
         assert!((p.spacing() - 0.2).abs() < 1e-12);
         assert_eq!(p.start(), Vec2::new(0.0, 0.0));
         assert!((p.end() - Vec2::new(0.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn samples_rebuild_the_same_path_without_allocating_more() {
+        let a = eight();
+        let mut b = Path::with_capacity(a.points().len());
+        let cap = b.points.capacity();
+        b.assign_samples(a.points(), a.length()).unwrap();
+        assert_eq!(b.points.capacity(), cap);
+        assert_eq!(a.points(), b.points());
+        assert_eq!(a.spacing().to_bits(), b.spacing().to_bits());
+        let x = Vec2::new(1.3, 0.4);
+        assert_eq!(a.project(x), b.project(x));
+        let mut bad = a.points().to_vec();
+        bad[3].x = f64::NAN;
+        assert!(matches!(
+            b.assign_samples(&bad, a.length()),
+            Err(PathError::NonFinite { index: 3, .. })
+        ));
+        bad[3] = Vec2::new(100.0, 0.0);
+        assert!(matches!(
+            b.assign_samples(&bad, a.length()),
+            Err(PathError::NotUniform { .. })
+        ));
+        assert_eq!(a.points(), b.points());
     }
 
     #[test]

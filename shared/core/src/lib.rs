@@ -17,15 +17,18 @@ pub mod patient;
 pub mod reward;
 pub mod rng;
 pub mod shapes;
+pub mod window;
 
 /// A point or vector in the device's horizontal workspace plane, in centimetres.
 pub type Vec2 = nalgebra::Vector2<f64>;
 
+pub use assist::Assistant;
 pub use assist::{AssistCommand, AssistLaw, AssistParams};
 pub use config::{Config, ConfigError};
 pub use env::{Env, EnvParams, StepOutcome, TracePoint};
 pub use geometry::{Path, PathError, Projection, Tracker, TrackingParams};
 pub use metrics::EpisodeMetrics;
-pub use patient::{PatientParams, VirtualPatient};
+pub use patient::{PatientParams, Plant, VirtualPatient};
 pub use reward::{ErrorTerm, KappaRate, RewardParams, RewardTerms};
 pub use shapes::{Shape, ShapeError, Split};
+pub use window::{Decision, DecisionWindow};

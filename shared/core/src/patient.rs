@@ -1,6 +1,8 @@
 //! The virtual patient of the paper's eq. 1: F_P1 = λ_T F_T + λ_N F_N + λ_W F_W.
 
 use crate::Vec2;
+use crate::config::Config;
+use crate::dynamics::{BodyState, DynamicsParams};
 use crate::geometry::Projection;
 use crate::rng::{ModelRng, rng_for, stream};
 use rand::Rng;
@@ -184,6 +186,59 @@ impl VirtualPatient {
     /// Advances the patient's clock by one physics tick.
     pub fn tick(&mut self) {
         self.wind.tick();
+    }
+}
+
+/// The patient's arm on the device: the virtual patient's forces plus the device's
+/// force, integrated by the dynamics. The simulated device and the environment both step
+/// this, so they move the same way.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    patient: VirtualPatient,
+    body: BodyState,
+    dynamics: DynamicsParams,
+    physics_hz: f64,
+}
+
+impl Plant {
+    pub fn new(cfg: &Config, start: Vec2, seed: u64) -> Plant {
+        let physics_hz = cfg.env.physics_hz as f64;
+        Plant {
+            patient: VirtualPatient::new(&cfg.patient, physics_hz, seed),
+            body: BodyState::at_rest(start),
+            dynamics: cfg.dynamics,
+            physics_hz,
+        }
+    }
+
+    /// At rest at `start`, with a fresh wind schedule from `seed`.
+    pub fn reset(&mut self, patient: &PatientParams, start: Vec2, seed: u64) {
+        self.patient = VirtualPatient::new(patient, self.physics_hz, seed);
+        self.body = BodyState::at_rest(start);
+    }
+
+    pub fn body(&self) -> &BodyState {
+        &self.body
+    }
+
+    pub fn patient(&self) -> &VirtualPatient {
+        &self.patient
+    }
+
+    /// One physics tick: the patient pushes (seeing `proj`, its view of the path at the
+    /// current position), the device adds `applied`; returns the distance moved, cm.
+    #[inline]
+    pub fn step(&mut self, proj: &Projection, applied: Vec2) -> f64 {
+        let before = self.body.position;
+        let f = self.patient.forces(before, proj).total() + applied;
+        self.dynamics.step(&mut self.body, f, 1.0 / self.physics_hz);
+        self.patient.tick();
+        (self.body.position - before).norm()
+    }
+
+    /// Holds the pen still where it is (between trials).
+    pub fn hold(&mut self) {
+        self.body.velocity = Vec2::zeros();
     }
 }
 
