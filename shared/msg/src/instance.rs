@@ -1,0 +1,137 @@
+//! An instance of the system: one name, one run directory, one iceoryx2 configuration.
+//! Every process of an instance uses the same; two instances never see each other, so
+//! tests run in parallel and several systems can share a machine.
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::{FileName, Path as IoxPath, SemanticString};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum InstanceError {
+    #[error("instance name `{0}` is not valid: use 1 to 40 characters among a-z, 0-9, `-` and `_`")]
+    BadName(String),
+    #[error("the run directory {dir} is not usable for iceoryx2: {reason}")]
+    BadRunDir { dir: String, reason: String },
+    #[error("cannot create the run directory {dir}: {source}")]
+    Create {
+        dir: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// The parent of every instance's run directory unless `AR3N_RUN_DIR` says otherwise
+/// (systemd units set it to a directory under /run).
+pub const DEFAULT_RUN_ROOT: &str = "/tmp/ar3n";
+
+#[derive(Debug, Clone)]
+pub struct Instance {
+    name: String,
+    run_dir: PathBuf,
+    config: Config,
+}
+
+impl Instance {
+    /// The instance `name`, under `AR3N_RUN_DIR` (default /tmp/ar3n).
+    pub fn new(name: &str) -> Result<Instance, InstanceError> {
+        let root = std::env::var_os("AR3N_RUN_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| PathBuf::from(DEFAULT_RUN_ROOT));
+        Instance::with_root(name, &root)
+    }
+
+    pub fn with_root(name: &str, root: &Path) -> Result<Instance, InstanceError> {
+        let valid = !name.is_empty()
+            && name.len() <= 40
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
+        if !valid {
+            return Err(InstanceError::BadName(name.to_owned()));
+        }
+        let run_dir = root.join(name);
+        let iox_root = run_dir.join("iox2");
+        let bad = |reason: String| InstanceError::BadRunDir {
+            dir: run_dir.display().to_string(),
+            reason,
+        };
+        let mut config = Config::default();
+        let root_str = format!("{}/", iox_root.display());
+        let path = IoxPath::new(root_str.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+        config.global.set_root_path(&path);
+        let prefix = format!("ar3n_{name}_");
+        config.global.prefix =
+            FileName::new(prefix.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+        Ok(Instance {
+            name: name.to_owned(),
+            run_dir,
+            config,
+        })
+    }
+
+    /// A fresh instance with a unique name, for tests: `tag` plus pid, time and a counter.
+    pub fn isolated(tag: &str) -> Result<Instance, InstanceError> {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static N: AtomicU32 = AtomicU32::new(0);
+        let tag: String = tag
+            .chars()
+            .filter(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || *c == '-')
+            .take(16)
+            .collect();
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        let name = format!(
+            "{tag}-{}-{nanos:x}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        );
+        Instance::new(&name)
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Where the instance keeps its iceoryx2 root, logs, summaries and statistics.
+    pub fn run_dir(&self) -> &Path {
+        &self.run_dir
+    }
+
+    /// Creates the run directory (and the iceoryx2 root under it).
+    pub fn create_dirs(&self) -> Result<(), InstanceError> {
+        let dir = self.run_dir.join("iox2");
+        std::fs::create_dir_all(&dir).map_err(|source| InstanceError::Create {
+            dir: dir.display().to_string(),
+            source,
+        })
+    }
+
+    pub fn iceoryx_config(&self) -> &Config {
+        &self.config
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_validated_and_isolated_ones_are_unique() {
+        assert!(Instance::new("main").is_ok());
+        for bad in ["", "Main", "a b", "../x", &"x".repeat(41)] {
+            assert!(
+                matches!(Instance::new(bad), Err(InstanceError::BadName(_))),
+                "{bad}"
+            );
+        }
+        let a = Instance::isolated("t").unwrap();
+        let b = Instance::isolated("t").unwrap();
+        assert_ne!(a.name(), b.name());
+        assert_ne!(
+            a.iceoryx_config().global.prefix,
+            b.iceoryx_config().global.prefix
+        );
+    }
+}
