@@ -28,8 +28,9 @@ pub struct EnvParams {
     pub time_limit_s: f64,
     /// The episode is complete when progress is this close to the end of the path, cm.
     pub end_tolerance_cm: f64,
-    /// Ticks between computing a force command and the device applying it. The live
-    /// pipeline (device state → servo → device) applies a command one tick later.
+    /// Extra ticks between computing a force command and the device applying it. 0 is the
+    /// live pipeline when the servo answers within the tick: the command computed from the
+    /// state at tick k acts over the interval k → k + 1, as here.
     pub command_delay_ticks: u32,
 }
 
@@ -44,7 +45,7 @@ impl Default for EnvParams {
             history_len: 25,
             time_limit_s: 60.0,
             end_tolerance_cm: 0.1,
-            command_delay_ticks: 1,
+            command_delay_ticks: 0,
         }
     }
 }

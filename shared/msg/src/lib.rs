@@ -314,7 +314,7 @@ pub struct PolicyGain {
 }
 
 /// Percentiles of a timing distribution, ns.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[repr(C)]
 #[type_name("ar3n::Percentiles")]
 pub struct Percentiles {
@@ -326,7 +326,7 @@ pub struct Percentiles {
 }
 
 /// A daemon's loop health, published once a second and kept as history for `ar3n status`.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[repr(C)]
 #[type_name("ar3n::LoopStatus")]
 pub struct LoopStatus {

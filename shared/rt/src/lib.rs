@@ -5,7 +5,7 @@
 //! only with weaker timing guarantees, and the status says which measures are in effect.
 
 mod stats;
-pub use stats::{Histo, LoopStats, describe};
+pub use stats::{Histo, LoopStats, StatusReporter, describe};
 
 use ar3n_msg::monotonic_ns;
 use serde::{Deserialize, Serialize};
@@ -343,4 +343,15 @@ mod tests {
             unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
         }
     }
+}
+
+/// Logs to stderr through `tracing`, filtered by `RUST_LOG` (default `info`).
+pub fn init_logging() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(false)
+        .try_init();
 }

@@ -73,3 +73,74 @@ pub fn describe(p: &Percentiles) -> String {
         p.count
     )
 }
+
+/// Publishes a daemon's [`ar3n_msg::LoopStatus`] once a second, and writes the final one
+/// to the run directory at exit so `ar3n up` can report it.
+pub struct StatusReporter {
+    publisher: ar3n_msg::Pub<ar3n_msg::LoopStatus>,
+    granted: crate::RtGranted,
+    seq: u64,
+    last_t_ns: u64,
+    last_cycles: u64,
+    rate_hz: f64,
+}
+
+impl StatusReporter {
+    pub fn new(publisher: ar3n_msg::Pub<ar3n_msg::LoopStatus>, granted: crate::RtGranted) -> Self {
+        StatusReporter {
+            publisher,
+            granted,
+            seq: 0,
+            last_t_ns: ar3n_msg::monotonic_ns(),
+            last_cycles: 0,
+            rate_hz: 0.0,
+        }
+    }
+
+    pub fn snapshot(&self, now_ns: u64, stats: &LoopStats) -> ar3n_msg::LoopStatus {
+        ar3n_msg::LoopStatus {
+            seq: self.seq,
+            t_ns: now_ns,
+            pid: std::process::id(),
+            fifo_priority: self.granted.fifo_priority as u32,
+            cycles: stats.cycles,
+            rate_hz: self.rate_hz,
+            overruns: stats.overruns,
+            faults: stats.faults,
+            memory_locked: self.granted.memory_locked as u32,
+            cpu_plus_one: self.granted.cpu.map_or(0, |c| c as u32 + 1),
+            wake_latency: stats.wake_latency.percentiles(),
+            period_jitter: stats.period_jitter.percentiles(),
+            compute: stats.compute.percentiles(),
+            latency: stats.latency.percentiles(),
+        }
+    }
+
+    pub fn published(&self) -> u64 {
+        self.seq
+    }
+
+    /// Publishes when a second has passed since the last report. Allocation-free.
+    #[inline]
+    pub fn maybe_publish(&mut self, now_ns: u64, stats: &LoopStats) {
+        let dt = now_ns.saturating_sub(self.last_t_ns);
+        if dt < 1_000_000_000 {
+            return;
+        }
+        self.rate_hz = (stats.cycles - self.last_cycles) as f64 * 1e9 / dt as f64;
+        self.last_cycles = stats.cycles;
+        self.last_t_ns = now_ns;
+        self.seq += 1;
+        let _ = self.publisher.send_copy(self.snapshot(now_ns, stats));
+    }
+
+    /// Writes the final status as JSON to `<run_dir>/<daemon>-stats.json`.
+    pub fn write_final(&self, run_dir: &std::path::Path, daemon: &str, stats: &LoopStats) {
+        let s = self.snapshot(ar3n_msg::monotonic_ns(), stats);
+        let file = run_dir.join(format!("{daemon}-stats.json"));
+        let text = serde_json::to_string_pretty(&s).expect("plain numbers serialise");
+        if let Err(e) = std::fs::write(&file, text) {
+            tracing::warn!("cannot write {}: {e}", file.display());
+        }
+    }
+}

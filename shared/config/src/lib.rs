@@ -1,0 +1,239 @@
+//! One TOML file configures the whole system: the model's sections (as `ar3n config`
+//! prints them) and one section per daemon. Every process reads the same file, so the
+//! device, servo, task and offline simulator can never disagree on a parameter.
+
+use ar3n_core::assist::AssistParams;
+use ar3n_core::config::{Config, ConfigError};
+use ar3n_core::dynamics::DynamicsParams;
+use ar3n_core::env::EnvParams;
+use ar3n_core::geometry::TrackingParams;
+use ar3n_core::patient::PatientParams;
+use ar3n_core::reward::RewardParams;
+use ar3n_core::shapes::ShapeParams;
+use ar3n_rt::RtParams;
+use serde::{Deserialize, Serialize};
+
+/// The simulated device's own parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DeviceParams {
+    pub rt: RtParams,
+    /// The device's own force clamp, N, enforced whatever the servo sends (Touch: 3.3).
+    pub force_limit_n: f64,
+    /// Longest command life the device accepts, ms: a command's own expiry is capped to it.
+    pub max_command_expiry_ms: f64,
+}
+
+impl Default for DeviceParams {
+    fn default() -> Self {
+        DeviceParams {
+            rt: RtParams {
+                cpu: 0,
+                ..RtParams::default()
+            },
+            force_limit_n: 3.3,
+            max_command_expiry_ms: 10.0,
+        }
+    }
+}
+
+/// The servo's safety chain and timing.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoParams {
+    pub rt: RtParams,
+    /// The servo's force limit, N; never above `assist.force_limit_n` or the device's.
+    pub force_limit_n: f64,
+    /// Life of each command: the device zeroes force when the newest is older, ms.
+    pub command_expiry_ms: f64,
+    /// No new device state for this long: stale device, zero force and fault, ms.
+    pub state_timeout_ms: f64,
+    /// No policy gain for this long (policy mode): the gain is stale and κ ramps to zero, ms.
+    pub gain_stale_ms: f64,
+    /// Rate at which κ ramps to zero when the gain is stale, per second.
+    pub kappa_ramp_per_s: f64,
+    /// Consecutive overruns (cycles over budget or missed device states) that make a fault.
+    pub max_consecutive_overruns: u32,
+    /// A cycle whose compute time exceeds this is an overrun, µs.
+    pub compute_budget_us: f64,
+    /// Inputs valid again for this long clear a fault, ms.
+    pub fault_clear_ms: f64,
+}
+
+impl Default for ServoParams {
+    fn default() -> Self {
+        ServoParams {
+            rt: RtParams {
+                cpu: 1,
+                ..RtParams::default()
+            },
+            force_limit_n: 3.3,
+            command_expiry_ms: 5.0,
+            state_timeout_ms: 5.0,
+            gain_stale_ms: 60.0,
+            kappa_ramp_per_s: 2.0,
+            max_consecutive_overruns: 5,
+            compute_budget_us: 500.0,
+            fault_clear_ms: 500.0,
+        }
+    }
+}
+
+/// The task (game state) daemon.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskParams {
+    /// Pause between two trials, s.
+    pub inter_trial_s: f64,
+    /// How long to wait for the device and servo before starting a session, s.
+    pub startup_timeout_s: f64,
+}
+
+impl Default for TaskParams {
+    fn default() -> Self {
+        TaskParams {
+            inter_trial_s: 0.5,
+            startup_timeout_s: 10.0,
+        }
+    }
+}
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SystemConfig {
+    pub patient: PatientParams,
+    pub dynamics: DynamicsParams,
+    pub assist: AssistParams,
+    pub reward: RewardParams,
+    pub env: EnvParams,
+    pub tracking: TrackingParams,
+    pub shapes: ShapeParams,
+    pub device: DeviceParams,
+    pub servo: ServoParams,
+    pub task: TaskParams,
+}
+
+impl SystemConfig {
+    /// The model's part, shared with the offline simulator and the trainer.
+    pub fn model(&self) -> Config {
+        Config {
+            patient: self.patient,
+            dynamics: self.dynamics,
+            assist: self.assist,
+            reward: self.reward,
+            env: self.env,
+            tracking: self.tracking,
+            shapes: self.shapes,
+        }
+    }
+
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<SystemConfig, ConfigError> {
+        let c: SystemConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_owned(),
+            message: e.to_string(),
+        })?;
+        c.validate(origin)?;
+        Ok(c)
+    }
+
+    pub fn load(file: &std::path::Path) -> Result<SystemConfig, ConfigError> {
+        let shown = file.display().to_string();
+        let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Io {
+            file: shown.clone(),
+            source,
+        })?;
+        SystemConfig::from_toml_str(&text, &shown)
+    }
+
+    /// Loads `file`, or the defaults when there is none.
+    pub fn load_or_default(file: Option<&std::path::Path>) -> Result<SystemConfig, ConfigError> {
+        file.map_or(Ok(SystemConfig::default()), SystemConfig::load)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("the configuration always serialises")
+    }
+
+    pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        self.model().validate(origin)?;
+        let bad = |key: &'static str, value: f64, reason: &str| {
+            Err(ConfigError::Invalid {
+                origin: origin.to_owned(),
+                key,
+                value: value.to_string(),
+                reason: reason.to_owned(),
+            })
+        };
+        let pos = |x: f64| x.is_finite() && x > 0.0;
+        let s = &self.servo;
+        let d = &self.device;
+        for (key, v) in [
+            ("device.force_limit_n", d.force_limit_n),
+            ("device.max_command_expiry_ms", d.max_command_expiry_ms),
+            ("servo.force_limit_n", s.force_limit_n),
+            ("servo.command_expiry_ms", s.command_expiry_ms),
+            ("servo.state_timeout_ms", s.state_timeout_ms),
+            ("servo.gain_stale_ms", s.gain_stale_ms),
+            ("servo.kappa_ramp_per_s", s.kappa_ramp_per_s),
+            ("servo.compute_budget_us", s.compute_budget_us),
+            ("servo.fault_clear_ms", s.fault_clear_ms),
+            ("task.startup_timeout_s", self.task.startup_timeout_s),
+        ] {
+            if !pos(v) {
+                return bad(key, v, "must be a positive finite number");
+            }
+        }
+        if !(self.task.inter_trial_s.is_finite() && self.task.inter_trial_s >= 0.0) {
+            return bad("task.inter_trial_s", self.task.inter_trial_s, "must be ≥ 0");
+        }
+        if d.force_limit_n > self.assist.force_limit_n + 1e-12 {
+            return bad(
+                "device.force_limit_n",
+                d.force_limit_n,
+                "must not exceed assist.force_limit_n (the device's rating)",
+            );
+        }
+        if s.max_consecutive_overruns == 0 {
+            return bad("servo.max_consecutive_overruns", 0.0, "must be at least 1");
+        }
+        for (key, rt) in [
+            ("device.rt.fifo_priority", d.rt),
+            ("servo.rt.fifo_priority", s.rt),
+        ] {
+            if rt.fifo_priority > 99 {
+                return bad(key, rt.fifo_priority as f64, "must be 0 (off) to 99");
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_and_model_matches_core_defaults() {
+        let c = SystemConfig::default();
+        c.validate("defaults").unwrap();
+        assert_eq!(c.model(), Config::default());
+        let back = SystemConfig::from_toml_str(&c.to_toml(), "rt").unwrap();
+        assert_eq!(back, c);
+        // A model-only file (as `ar3n config` prints) is a valid system file.
+        let m = SystemConfig::from_toml_str(&Config::default().to_toml(), "model").unwrap();
+        assert_eq!(m, c);
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let e = SystemConfig::from_toml_str("[servo]\ncommand_expiry_ms = 0\n", "t").unwrap_err();
+        assert!(e.to_string().contains("servo.command_expiry_ms"), "{e}");
+        let e = SystemConfig::from_toml_str("[servo]\nexpiry = 3\n", "t").unwrap_err();
+        assert!(e.to_string().contains("expiry"), "{e}");
+        let e = SystemConfig::from_toml_str("[device]\nforce_limit_n = 5\n", "t").unwrap_err();
+        assert!(e.to_string().contains("device.force_limit_n"), "{e}");
+        let e = SystemConfig::from_toml_str("[servo.rt]\nfifo_priority = 120\n", "t").unwrap_err();
+        assert!(e.to_string().contains("fifo_priority"), "{e}");
+    }
+}
