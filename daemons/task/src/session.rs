@@ -1,0 +1,283 @@
+//! Session files: a list of trials, each a set of shapes traced a number of times under
+//! one assistance mode.
+
+use ar3n_core::rng::derive_seed;
+use ar3n_core::{Config, Shape};
+use ar3n_sim::{ControllerSpec, ShapeSelection};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The session `ar3n up` runs when given none: the same shape without assistance, with
+/// ER, and with a constant gain.
+pub const DEFAULT_SESSION: &str = r#"
+seed = 1
+
+[[trial]]
+name = "no assistance"
+shapes = "triangle"
+assistance = "none"
+
+[[trial]]
+name = "error reduction"
+shapes = "triangle"
+assistance = "er"
+
+[[trial]]
+name = "constant gain"
+shapes = "triangle"
+assistance = "const:0.5"
+"#;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SessionFile {
+    #[serde(default = "default_seed")]
+    seed: u64,
+    trial: Vec<TrialEntry>,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrialEntry {
+    name: Option<String>,
+    /// As `ar3n simulate --shapes`: `train`, `test`, names, CSV files, comma-separated.
+    shapes: String,
+    #[serde(default = "default_repetitions")]
+    repetitions: u32,
+    /// `none`, `er`, `const:K` or `policy`.
+    assistance: String,
+    time_limit_s: Option<f64>,
+}
+
+fn default_repetitions() -> u32 {
+    1
+}
+
+/// How a trial is assisted.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Assistance {
+    None,
+    ErrorReduction,
+    Constant(f64),
+    Policy,
+}
+
+impl Assistance {
+    pub fn parse(s: &str) -> Result<Assistance, String> {
+        if s == "policy" {
+            return Ok(Assistance::Policy);
+        }
+        match s.parse::<ControllerSpec>() {
+            Ok(ControllerSpec::None) => Ok(Assistance::None),
+            Ok(ControllerSpec::ErrorReduction) => Ok(Assistance::ErrorReduction),
+            Ok(ControllerSpec::Constant(k)) => Ok(Assistance::Constant(k)),
+            Err(e) => Err(format!("{e}, or `policy`")),
+        }
+    }
+
+    pub fn label(&self) -> String {
+        match self {
+            Assistance::None => "none".into(),
+            Assistance::ErrorReduction => "er".into(),
+            Assistance::Constant(k) => format!("const:{k}"),
+            Assistance::Policy => "policy".into(),
+        }
+    }
+}
+
+/// One tracing of one shape: what the task publishes as a trial.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// Position in the session, from 0.
+    pub index: usize,
+    pub trial: String,
+    pub repetition: u32,
+    pub shape: Shape,
+    pub assistance: Assistance,
+    pub seed: u64,
+    pub time_limit_s: f64,
+}
+
+/// A validated session, expanded into runs.
+#[derive(Debug, Clone)]
+pub struct Session {
+    pub origin: String,
+    pub seed: u64,
+    pub runs: Vec<Run>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error("cannot read session file {file}: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("session {origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("session {origin}, trial {index} (`{name}`): {message}")]
+    Trial {
+        origin: String,
+        index: usize,
+        name: String,
+        message: String,
+    },
+}
+
+impl Session {
+    pub fn load(file: &Path, cfg: &Config) -> Result<Session, SessionError> {
+        let shown = file.display().to_string();
+        let text = std::fs::read_to_string(file).map_err(|source| SessionError::Io {
+            file: shown.clone(),
+            source,
+        })?;
+        Session::parse(&text, &shown, file.parent(), cfg)
+    }
+
+    pub fn default_session(cfg: &Config) -> Session {
+        Session::parse(DEFAULT_SESSION, "(built-in default)", None, cfg)
+            .expect("the built-in session is valid")
+    }
+
+    /// Parses and validates a session; relative CSV paths are resolved against `base`.
+    pub fn parse(
+        text: &str,
+        origin: &str,
+        base: Option<&Path>,
+        cfg: &Config,
+    ) -> Result<Session, SessionError> {
+        let f: SessionFile = toml::from_str(text).map_err(|e| SessionError::Parse {
+            origin: origin.to_owned(),
+            message: e.to_string(),
+        })?;
+        if f.trial.is_empty() {
+            return Err(SessionError::Parse {
+                origin: origin.to_owned(),
+                message: "no trials: add at least one [[trial]] table".into(),
+            });
+        }
+        let mut runs = Vec::new();
+        for (i, t) in f.trial.iter().enumerate() {
+            let name = t.name.clone().unwrap_or_else(|| format!("trial {}", i + 1));
+            let bad = |message: String| SessionError::Trial {
+                origin: origin.to_owned(),
+                index: i + 1,
+                name: name.clone(),
+                message,
+            };
+            let assistance =
+                Assistance::parse(&t.assistance).map_err(|e| bad(format!("assistance: {e}")))?;
+            if t.repetitions == 0 {
+                return Err(bad("repetitions must be at least 1".into()));
+            }
+            let time_limit_s = t.time_limit_s.unwrap_or(cfg.env.time_limit_s);
+            if !(time_limit_s.is_finite() && time_limit_s > 0.0) {
+                return Err(bad(format!(
+                    "time_limit_s must be positive, got {time_limit_s}"
+                )));
+            }
+            // Relative shape files are relative to the session file.
+            let spec: String = t
+                .shapes
+                .split(',')
+                .map(str::trim)
+                .map(|p| match base {
+                    Some(b) if p.ends_with(".csv") && Path::new(p).is_relative() => {
+                        b.join(p).display().to_string()
+                    }
+                    _ => p.to_owned(),
+                })
+                .collect::<Vec<_>>()
+                .join(",");
+            let sel: ShapeSelection = spec.parse().map_err(|e| bad(format!("shapes: {e}")))?;
+            let shapes = sel.resolve(cfg).map_err(|e| bad(format!("shapes: {e}")))?;
+            for s in &shapes {
+                if s.path.points().len() > ar3n_msg::MAX_PATH_SAMPLES {
+                    return Err(bad(format!(
+                        "shape `{}` needs {} samples, more than a trial carries ({})",
+                        s.name,
+                        s.path.points().len(),
+                        ar3n_msg::MAX_PATH_SAMPLES
+                    )));
+                }
+            }
+            for repetition in 0..t.repetitions {
+                for shape in &shapes {
+                    let index = runs.len();
+                    runs.push(Run {
+                        index,
+                        trial: name.clone(),
+                        repetition,
+                        shape: shape.clone(),
+                        assistance,
+                        seed: derive_seed(f.seed, index as u64),
+                        time_limit_s,
+                    });
+                }
+            }
+        }
+        Ok(Session {
+            origin: origin.to_owned(),
+            seed: f.seed,
+            runs,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn expands_trials_into_runs_with_plan_seeds() {
+        let cfg = Config::default();
+        let s = Session::parse(
+            "seed = 3\n[[trial]]\nname = \"T1\"\nshapes = \"circle,square\"\nrepetitions = 2\nassistance = \"er\"\n\
+             [[trial]]\nshapes = \"test\"\nassistance = \"const:0.25\"\ntime_limit_s = 20\n",
+            "t",
+            None,
+            &cfg,
+        )
+        .unwrap();
+        assert_eq!(s.runs.len(), 8);
+        assert_eq!(s.runs[1].shape.name, "square");
+        assert_eq!(s.runs[2].repetition, 1);
+        assert_eq!(s.runs[4].trial, "trial 2");
+        assert_eq!(s.runs[4].assistance, Assistance::Constant(0.25));
+        assert_eq!(s.runs[4].time_limit_s, 20.0);
+        // The same seeds as `ar3n simulate --seed 3` gives its episodes.
+        assert_eq!(s.runs[5].seed, derive_seed(3, 5));
+        assert_eq!(Session::default_session(&cfg).runs.len(), 3);
+    }
+
+    #[test]
+    fn errors_say_where() {
+        let cfg = Config::default();
+        let e = |t: &str| {
+            Session::parse(t, "s.toml", None, &cfg)
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(e("seed = 1\n").contains("trial"));
+        assert!(e("trial = []\n").contains("no trials"));
+        let m = e("[[trial]]\nname = \"warm-up\"\nshapes = \"hexagon\"\nassistance = \"er\"\n");
+        assert!(
+            m.contains("trial 1 (`warm-up`)") && m.contains("hexagon"),
+            "{m}"
+        );
+        let m = e("[[trial]]\nshapes = \"circle\"\nassistance = \"pid\"\n");
+        assert!(m.contains("assistance") && m.contains("pid"), "{m}");
+        let m = e("[[trial]]\nshapes = \"circle\"\nassistance = \"er\"\nrepetitions = 0\n");
+        assert!(m.contains("repetitions"), "{m}");
+        let m = e("[[trial]]\nshapes = \"circle\"\nassistance = \"er\"\nspeed = 2\n");
+        assert!(m.contains("speed"), "{m}");
+        let m = e("[[trial]]\nshapes = \"nan.csv\"\nassistance = \"er\"\n");
+        assert!(m.contains("nan.csv"), "{m}");
+    }
+}
