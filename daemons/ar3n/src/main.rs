@@ -1,6 +1,8 @@
 //! `ar3n`: the AR3n-rt command line.
 
 mod simulate;
+mod status;
+mod up;
 
 use anyhow::Context;
 use ar3n_core::Config;
@@ -21,9 +23,13 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Start the whole system (simulated device, servo, task) and run a session.
+    Up(up::Args),
+    /// Show what a running instance is doing.
+    Status(status::Args),
     /// Run controllers on the virtual patient offline and compare them.
     Simulate(simulate::Args),
-    /// Print the effective model configuration (defaults, or a file merged over them) as TOML.
+    /// Print the effective configuration (defaults, or a file merged over them) as TOML.
     Config {
         /// Model configuration file (TOML).
         #[arg(long)]
@@ -32,26 +38,23 @@ enum Command {
 }
 
 /// Loads the model configuration, or the defaults when no file is given.
+/// The model's part of the system configuration file, so one file serves every command.
 pub fn load_config(file: Option<&std::path::Path>) -> anyhow::Result<Config> {
-    match file {
-        Some(f) => Config::load(f).context("the model configuration is not usable"),
-        None => Ok(Config::default()),
-    }
+    ar3n_config::SystemConfig::load_or_default(file)
+        .map(|c| c.model())
+        .context("the configuration is not usable")
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    ar3n_rt::init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Up(args) => up::run(args),
+        Command::Status(args) => status::run(args),
         Command::Simulate(args) => simulate::run(args),
-        Command::Config { config } => {
-            load_config(config.as_deref()).map(|c| print!("{}", c.to_toml()))
-        }
+        Command::Config { config } => ar3n_config::SystemConfig::load_or_default(config.as_deref())
+            .context("the configuration is not usable")
+            .map(|c| print!("{}", c.to_toml())),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -128,7 +128,8 @@ impl DeviceCore {
     }
 
     /// The force to apply now: the newest command if fresh, finite and in force mode,
-    /// clamped to the device limit; otherwise zero. Returns (force, status bits).
+    /// clamped to the device limit; otherwise zero. Returns (force, status bits); the
+    /// command applied is `last_command` when the force is not zero.
     pub fn force_now(&self, now_ns: u64) -> (Vec2, u32) {
         let Some(c) = self.last_command else {
             return (Vec2::zeros(), device_status::COMMAND_EXPIRED);
@@ -148,6 +149,9 @@ impl DeviceCore {
     /// One tick: apply the force, move, and return the state to publish.
     pub fn tick(&mut self, now_ns: u64) -> DeviceState {
         let (force, mut status) = self.force_now(now_ns);
+        let applied = self
+            .last_command
+            .filter(|_| status & device_status::COMMAND_EXPIRED == 0);
         if self.active {
             let x = self.plant.body().position;
             let proj = self.tracker.update(&self.path, x);
@@ -166,6 +170,8 @@ impl DeviceCore {
             force: [force.x, force.y],
             trial_id: if self.active { self.trial_id } else { 0 },
             trial_start_seq: self.trial_start_seq,
+            command_seq: applied.map_or(0, |c| c.seq),
+            command_t_ns: applied.map_or(0, |c| c.t_ns),
             status: status | device_status::ENABLED | device_status::CALIBRATED,
             _reserved: 0,
         }

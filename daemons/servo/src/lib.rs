@@ -63,6 +63,7 @@ pub struct ServoCore {
     kappa: f64,
     last_gain: Option<PolicyGain>,
     gain_fault: bool,
+    last_task_ns: u64,
     last_state_seq: Option<u64>,
     last_position: Option<Vec2>,
     last_over_budget: bool,
@@ -102,6 +103,7 @@ impl ServoCore {
             kappa: 0.0,
             last_gain: None,
             gain_fault: false,
+            last_task_ns: 0,
             last_state_seq: None,
             last_position: None,
             last_over_budget: false,
@@ -123,8 +125,14 @@ impl ServoCore {
         (self.params.fault_clear_ms * 1e6 / self.period_ns as f64).ceil() as u32
     }
 
+    /// The task showed it is alive (an error history, or a trial message).
+    pub fn on_task_alive(&mut self, now_ns: u64) {
+        self.last_task_ns = now_ns;
+    }
+
     /// A new or changed trial: rebuilds the path in place and selects the law.
-    pub fn on_trial(&mut self, t: &Trial) {
+    pub fn on_trial(&mut self, t: &Trial, now_ns: u64) {
+        self.last_task_ns = now_ns;
         let same = t.trial_id == self.trial.id;
         self.trial.running = t.phase == phase::RUNNING;
         if same {
@@ -217,7 +225,10 @@ impl ServoCore {
         let v = Vec2::new(s.velocity[0], s.velocity[1]);
         let state_ok =
             x.iter().chain(v.iter()).all(|c| c.is_finite()) && x.norm() < MAX_POSITION_CM;
-        let running = self.trial.running && self.trial.id != 0 && s.trial_id == self.trial.id;
+        let task_alive =
+            now_ns.saturating_sub(self.last_task_ns) as f64 <= self.params.task_stale_ms * 1e6;
+        let running =
+            self.trial.running && self.trial.id != 0 && s.trial_id == self.trial.id && task_alive;
         let mut now_fault = fault::NONE;
         if !state_ok {
             now_fault = fault::NON_FINITE_STATE;
@@ -288,6 +299,9 @@ impl ServoCore {
         }
         if !running {
             flags |= servo_flags::NO_TRIAL;
+        }
+        if self.trial.running && !task_alive {
+            flags |= servo_flags::STALE_TASK;
         }
         let moved = match self.last_position {
             Some(p) if state_ok => (x - p).norm(),
@@ -396,6 +410,7 @@ pub struct Servo {
     listener: Listener<Svc>,
     state_sub: Sub<DeviceState>,
     trial_sub: Sub<Trial>,
+    hist_sub: Sub<ar3n_msg::ErrorHistory>,
     gain_sub: Sub<PolicyGain>,
     cmd_pub: Pub<DeviceCommand>,
     tel_pub: Pub<ServoTelemetry>,
@@ -430,6 +445,8 @@ impl Servo {
             ar3n_msg::listener(&ar3n_msg::device_state_event(&node)?, names::DEVICE_STATE)?;
         let state_sub = ar3n_msg::subscriber(&ar3n_msg::device_state(&node)?, names::DEVICE_STATE)?;
         let trial_sub = ar3n_msg::subscriber(&ar3n_msg::trial(&node)?, names::TRIAL)?;
+        let hist_sub =
+            ar3n_msg::subscriber(&ar3n_msg::error_history(&node)?, names::ERROR_HISTORY)?;
         let gain_sub = ar3n_msg::subscriber(&ar3n_msg::gain(&node)?, names::GAIN)?;
         let cmd_pub =
             ar3n_msg::publisher(&ar3n_msg::device_command(&node)?, names::DEVICE_COMMAND)?;
@@ -441,6 +458,7 @@ impl Servo {
             listener,
             state_sub,
             trial_sub,
+            hist_sub,
             gain_sub,
             cmd_pub,
             tel_pub,
@@ -467,7 +485,10 @@ impl Servo {
         let _ = self.listener.timed_wait(|_| {}, self.timeout);
         let now = monotonic_ns();
         while let Ok(Some(t)) = self.trial_sub.receive() {
-            self.core.on_trial(t.payload());
+            self.core.on_trial(t.payload(), now);
+        }
+        if newest(&self.hist_sub).is_some() {
+            self.core.on_task_alive(now);
         }
         if let Some(g) = newest(&self.gain_sub) {
             self.core.on_gain(g);
@@ -561,6 +582,8 @@ mod tests {
             force: [0.0; 2],
             trial_id,
             trial_start_seq: 1,
+            command_seq: 0,
+            command_t_ns: 0,
             status: device_status::ENABLED,
             _reserved: 0,
         }
@@ -581,13 +604,32 @@ mod tests {
     }
 
     fn servo() -> ServoCore {
-        ServoCore::new(&SystemConfig::default())
+        // A task that never goes stale, unless a test says otherwise.
+        let mut cfg = SystemConfig::default();
+        cfg.servo.task_stale_ms = 1e9;
+        ServoCore::new(&cfg)
+    }
+
+    #[test]
+    fn a_silent_task_ends_the_assistance() {
+        let mut s = ServoCore::new(&SystemConfig::default());
+        s.on_trial(&trial(assist_mode::CONSTANT, 1.0), 0);
+        let (cmd, _) = s.step(&state(1, [5.4, 0.0], 7), 100_000_000);
+        assert_ne!(cmd.force, [0.0, 0.0]);
+        s.on_task_alive(150_000_000);
+        let (cmd, _) = s.step(&state(2, [5.4, 0.0], 7), 340_000_000);
+        assert_ne!(cmd.force, [0.0, 0.0]);
+        // 200 ms without a history: the task is gone.
+        let (cmd, tel) = s.step(&state(3, [5.4, 0.0], 7), 350_000_001);
+        assert_eq!(cmd.force, [0.0, 0.0]);
+        assert!(tel.flags & servo_flags::STALE_TASK != 0 && tel.flags & servo_flags::NO_TRIAL != 0);
+        assert_eq!(tel.fault, fault::NONE);
     }
 
     #[test]
     fn constant_gain_pulls_toward_the_path() {
         let mut s = servo();
-        s.on_trial(&trial(assist_mode::CONSTANT, 0.5));
+        s.on_trial(&trial(assist_mode::CONSTANT, 0.5), 0);
         // Circle of radius 5 starting at (5, 0): 0.4 cm outside.
         let (cmd, tel) = s.step(&state(1, [5.4, 0.0], 7), 1_000_000);
         assert_eq!(cmd.mode, command_mode::FORCE);
@@ -599,7 +641,7 @@ mod tests {
     #[test]
     fn nan_state_faults_to_zero_force_and_clears_after_valid_inputs() {
         let mut s = servo();
-        s.on_trial(&trial(assist_mode::CONSTANT, 1.0));
+        s.on_trial(&trial(assist_mode::CONSTANT, 1.0), 0);
         let (cmd, tel) = s.step(&state(1, [f64::NAN, 0.0], 7), 1_000_000);
         assert_eq!(cmd.force, [0.0, 0.0]);
         assert_eq!(cmd.mode, command_mode::ZERO);
@@ -623,7 +665,7 @@ mod tests {
     #[test]
     fn bad_gain_and_bad_path_fault() {
         let mut s = servo();
-        s.on_trial(&trial(assist_mode::POLICY, 0.0));
+        s.on_trial(&trial(assist_mode::POLICY, 0.0), 0);
         s.on_gain(PolicyGain {
             seq: 1,
             t_ns: 1_000_000,
@@ -638,7 +680,7 @@ mod tests {
         let mut s = servo();
         let mut t = trial(assist_mode::CONSTANT, 0.5);
         t.samples[3] = [f64::NAN, 0.0];
-        s.on_trial(&t);
+        s.on_trial(&t, 0);
         let (cmd, tel) = s.step(&state(1, [5.4, 0.0], 7), 1_000_000);
         assert_eq!(tel.fault, fault::BAD_PATH);
         assert_eq!(cmd.force, [0.0, 0.0]);
@@ -647,7 +689,7 @@ mod tests {
     #[test]
     fn stale_gain_ramps_kappa_to_zero() {
         let mut s = servo();
-        s.on_trial(&trial(assist_mode::POLICY, 0.0));
+        s.on_trial(&trial(assist_mode::POLICY, 0.0), 0);
         s.on_gain(PolicyGain {
             seq: 1,
             t_ns: 0,
@@ -673,7 +715,7 @@ mod tests {
     #[test]
     fn consecutive_overruns_fault_and_stale_device_zeroes() {
         let mut s = servo();
-        s.on_trial(&trial(assist_mode::CONSTANT, 0.5));
+        s.on_trial(&trial(assist_mode::CONSTANT, 0.5), 0);
         let mut seq = 1;
         s.step(&state(seq, [5.4, 0.0], 7), 0);
         // Five cycles in a row each skip a state.
@@ -692,7 +734,7 @@ mod tests {
     #[test]
     fn no_trial_or_other_trial_means_no_force() {
         let mut s = servo();
-        s.on_trial(&trial(assist_mode::CONSTANT, 1.0));
+        s.on_trial(&trial(assist_mode::CONSTANT, 1.0), 0);
         let (cmd, tel) = s.step(&state(1, [5.4, 0.0], 8), 0);
         assert_eq!(cmd.force, [0.0, 0.0]);
         assert!(tel.flags & servo_flags::NO_TRIAL != 0);

@@ -10,8 +10,8 @@
 use ar3n_config::SystemConfig;
 use ar3n_core::{Config, Shape};
 use ar3n_msg::{
-    DeviceState, Instance, Trial, assist_mode, command_mode, device_status, monotonic_ns, names,
-    phase,
+    DeviceState, ErrorHistory, Instance, Trial, assist_mode, command_mode, device_status,
+    monotonic_ns, names, phase,
 };
 use ar3n_servo::{Cycle, Servo};
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -68,6 +68,11 @@ fn steady_state_cycle_allocates_only_iceoryx2s_per_sample_state() {
     )
     .unwrap();
     let trial_pub = ar3n_msg::publisher(&ar3n_msg::trial(&node).unwrap(), names::TRIAL).unwrap();
+    let hist_pub = ar3n_msg::publisher(
+        &ar3n_msg::error_history(&node).unwrap(),
+        names::ERROR_HISTORY,
+    )
+    .unwrap();
     let cmd_sub = ar3n_msg::subscriber(
         &ar3n_msg::device_command(&node).unwrap(),
         names::DEVICE_COMMAND,
@@ -98,11 +103,26 @@ fn steady_state_cycle_allocates_only_iceoryx2s_per_sample_state() {
                 force: [0.0; 2],
                 trial_id: 1,
                 trial_start_seq: 1,
+                command_seq: 0,
+                command_t_ns: 0,
                 status: device_status::ENABLED,
                 _reserved: 0,
             })
             .unwrap();
         notifier.notify().unwrap();
+        if seq % 20 == 0 {
+            // The task's sign of life, as at 50 Hz.
+            hist_pub
+                .send_copy(ErrorHistory {
+                    seq,
+                    t_ns: monotonic_ns(),
+                    trial_id: 1,
+                    block: seq / 20,
+                    errors: [0.0; 25],
+                    _reserved: 0,
+                })
+                .unwrap();
+        }
         COUNTING.with(|c| c.set(count));
         let outcome = servo.cycle();
         COUNTING.with(|c| c.set(false));
@@ -146,4 +166,7 @@ fn steady_state_cycle_allocates_only_iceoryx2s_per_sample_state() {
         "allocations in {cycles} steady-state cycles"
     );
     assert_eq!(servo.core().fault(), ar3n_msg::fault::NONE);
+    drop(servo);
+    drop((state_pub, notifier, trial_pub, hist_pub, cmd_sub, node));
+    inst.remove_resources();
 }

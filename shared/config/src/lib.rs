@@ -50,6 +50,9 @@ pub struct ServoParams {
     pub state_timeout_ms: f64,
     /// No policy gain for this long (policy mode): the gain is stale and κ ramps to zero, ms.
     pub gain_stale_ms: f64,
+    /// No error history from the task for this long during a trial: the task is gone and
+    /// the servo treats the trial as ended (zero force), ms.
+    pub task_stale_ms: f64,
     /// Rate at which κ ramps to zero when the gain is stale, per second.
     pub kappa_ramp_per_s: f64,
     /// Consecutive overruns (cycles over budget or missed device states) that make a fault.
@@ -71,6 +74,7 @@ impl Default for ServoParams {
             command_expiry_ms: 5.0,
             state_timeout_ms: 5.0,
             gain_stale_ms: 60.0,
+            task_stale_ms: 200.0,
             kappa_ramp_per_s: 2.0,
             max_consecutive_overruns: 5,
             compute_budget_us: 500.0,
@@ -175,6 +179,7 @@ impl SystemConfig {
             ("servo.command_expiry_ms", s.command_expiry_ms),
             ("servo.state_timeout_ms", s.state_timeout_ms),
             ("servo.gain_stale_ms", s.gain_stale_ms),
+            ("servo.task_stale_ms", s.task_stale_ms),
             ("servo.kappa_ramp_per_s", s.kappa_ramp_per_s),
             ("servo.compute_budget_us", s.compute_budget_us),
             ("servo.fault_clear_ms", s.fault_clear_ms),

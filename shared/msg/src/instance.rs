@@ -108,6 +108,20 @@ impl Instance {
         })
     }
 
+    /// Removes everything the instance left: its shared-memory files and its run
+    /// directory. Only when no process of the instance runs (tests, after shutdown).
+    pub fn remove_resources(&self) {
+        let prefix = format!("ar3n_{}_", self.name);
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        let _ = std::fs::remove_dir_all(&self.run_dir);
+    }
+
     pub fn iceoryx_config(&self) -> &Config {
         &self.config
     }

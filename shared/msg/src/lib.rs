@@ -76,6 +76,9 @@ pub struct DeviceState {
     pub trial_id: u64,
     /// Device tick at which that trial started: ticks since are `seq - trial_start_seq`.
     pub trial_start_seq: u64,
+    /// The command applied during this tick (0: none), and when the servo sent it.
+    pub command_seq: u64,
+    pub command_t_ns: u64,
     pub status: u32,
     pub _reserved: u32,
 }
@@ -219,6 +222,8 @@ pub mod servo_flags {
     pub const FAULT: u32 = 8;
     /// No running trial: force zero.
     pub const NO_TRIAL: u32 = 16;
+    /// The task stopped publishing error histories during a trial: force zero.
+    pub const STALE_TASK: u32 = 32;
 }
 
 /// Why the servo is in fault.
@@ -650,6 +655,8 @@ mod tests {
                 force: [0.0; 2],
                 trial_id: 0,
                 trial_start_seq: 0,
+                command_seq: 0,
+                command_t_ns: 0,
                 status: device_status::ENABLED,
                 _reserved: 0,
             })
@@ -658,11 +665,16 @@ mod tests {
         let got = newest(&s).unwrap();
         assert_eq!(got.seq, 3);
         assert_eq!(got.position, [1.0, 2.0]);
+        drop((p, s, pubf, subf, a, b));
         // Another instance sees nothing of this one.
         let other = Instance::isolated("msg-test").unwrap();
         let c = node(&other, "c").unwrap();
         let s2 = subscriber(&device_state(&c).unwrap(), names::DEVICE_STATE).unwrap();
         assert!(newest(&s2).is_none());
+        drop((s2, c));
+        inst.remove_resources();
+        other.remove_resources();
+        assert!(!inst.run_dir().exists());
     }
 
     #[test]
