@@ -68,3 +68,133 @@ impl Drop for Scratch {
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
+
+/// Daemons of one isolated instance, started as real processes; killed and cleaned up on drop.
+pub struct System {
+    pub instance: ar3n_msg::Instance,
+    pub dir: Scratch,
+    children: Vec<(String, std::process::Child)>,
+}
+
+impl System {
+    pub fn new(tag: &str) -> System {
+        System {
+            instance: ar3n_msg::Instance::isolated(tag).expect("an isolated instance"),
+            dir: Scratch::new(tag),
+            children: Vec::new(),
+        }
+    }
+
+    /// Starts `binary` on this instance with `args`; its stderr goes to `<dir>/<name>.log`.
+    pub fn start(&mut self, name: &str, binary: &str, args: &[&str]) -> u32 {
+        let log = std::fs::File::create(self.dir.path().join(format!("{name}.log"))).unwrap();
+        let child = Command::new(bin(binary))
+            .args(["--instance", self.instance.name()])
+            .args(args)
+            .env(
+                "IOX2_LOG_LEVEL",
+                std::env::var("IOX2_LOG_LEVEL").unwrap_or_else(|_| "warn".into()),
+            )
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {binary}: {e}"));
+        let pid = child.id();
+        self.children.push((name.to_owned(), child));
+        pid
+    }
+
+    pub fn log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.path().join(format!("{name}.log"))).unwrap_or_default()
+    }
+
+    /// Sends `signal` to the daemon `name` (the most recent one of that name).
+    pub fn signal(&mut self, name: &str, signal: i32) {
+        let (_, c) = self
+            .children
+            .iter_mut()
+            .rev()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("no daemon {name}"));
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(c.id() as i32, signal) };
+        if signal == libc::SIGKILL {
+            let _ = c.wait();
+        }
+    }
+
+    /// True while the daemon `name` (most recent) runs.
+    pub fn alive(&mut self, name: &str) -> bool {
+        self.children
+            .iter_mut()
+            .rev()
+            .find(|(n, _)| n == name)
+            .is_some_and(|(_, c)| matches!(c.try_wait(), Ok(None)))
+    }
+
+    /// Stops every daemon with SIGTERM and returns their exit statuses by name.
+    pub fn stop_all(&mut self) -> Vec<(String, std::process::ExitStatus)> {
+        let mut out = Vec::new();
+        for (name, c) in self.children.iter_mut().rev() {
+            if let Ok(Some(s)) = c.try_wait() {
+                out.push((name.clone(), s));
+                continue;
+            }
+            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+            let start = std::time::Instant::now();
+            loop {
+                if let Ok(Some(s)) = c.try_wait() {
+                    out.push((name.clone(), s));
+                    break;
+                }
+                if start.elapsed() > std::time::Duration::from_secs(5) {
+                    let _ = c.kill();
+                    out.push((name.clone(), c.wait().unwrap()));
+                    break;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+        }
+        self.children.clear();
+        out
+    }
+}
+
+impl Drop for System {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            // Show what the daemons said: the reason a test failed is usually there.
+            let mut names: Vec<String> = self.children.iter().map(|(n, _)| n.clone()).collect();
+            names.dedup();
+            for name in names {
+                let log = self.log(&name);
+                let tail: Vec<&str> = log.lines().rev().take(60).collect();
+                eprintln!("---- {name} log (last {} lines) ----", tail.len());
+                for l in tail.iter().rev() {
+                    eprintln!("{l}");
+                }
+            }
+        }
+        for (_, c) in self.children.iter_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.instance.remove_resources();
+    }
+}
+
+/// Polls `f` every millisecond until it returns `Some`, or panics after `secs` with `what`.
+pub fn wait_for<T>(secs: f64, what: &str, mut f: impl FnMut() -> Option<T>) -> T {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(
+            start.elapsed().as_secs_f64() < secs,
+            "timed out after {secs} s waiting for {what}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+}

@@ -190,13 +190,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let signals = Signals::install().context("cannot install signal handlers")?;
 
     let node = ar3n_msg::node(&instance, "device")?;
-    let state_pub = ar3n_msg::publisher(&ar3n_msg::device_state(&node)?, names::DEVICE_STATE)?;
-    let state_event =
-        ar3n_msg::notifier(&ar3n_msg::device_state_event(&node)?, names::DEVICE_STATE)?;
-    let cmd_sub = ar3n_msg::subscriber(&ar3n_msg::device_command(&node)?, names::DEVICE_COMMAND)?;
-    let trial_sub = ar3n_msg::subscriber(&ar3n_msg::trial(&node)?, names::TRIAL)?;
-    let status_pub =
-        ar3n_msg::publisher(&ar3n_msg::status(&node, "device")?, "ar3n/device/status")?;
+    let (state_pub, state_event, cmd_sub, trial_sub, status_pub) =
+        ar3n_msg::retry(ar3n_msg::OPEN_TIMEOUT, || {
+            Ok((
+                ar3n_msg::publisher(&ar3n_msg::device_state(&node)?, names::DEVICE_STATE)?,
+                ar3n_msg::notifier(&ar3n_msg::device_state_event(&node)?, names::DEVICE_STATE)?,
+                ar3n_msg::subscriber(&ar3n_msg::device_command(&node)?, names::DEVICE_COMMAND)?,
+                ar3n_msg::subscriber(&ar3n_msg::trial(&node)?, names::TRIAL)?,
+                ar3n_msg::publisher(&ar3n_msg::status(&node, "device")?, "ar3n/device/status")?,
+            ))
+        })?;
 
     let mut core = DeviceCore::new(&cfg);
     let granted = ar3n_rt::make_realtime("device", &cfg.device.rt);

@@ -236,8 +236,8 @@ impl ServoCore {
             now_fault = fault::DEVICE_FAULT;
         } else if std::mem::take(&mut self.gain_fault) {
             now_fault = fault::NON_FINITE_GAIN;
-        } else if running && !self.trial.valid {
-            now_fault = fault::BAD_PATH;
+        } else if self.trial.running && self.trial.id != 0 && !self.trial.valid {
+            now_fault = fault::BAD_TRIAL;
         } else if self.consecutive_overruns >= self.params.max_consecutive_overruns {
             now_fault = fault::OVERRUNS;
         }
@@ -441,18 +441,22 @@ impl Servo {
         granted: ar3n_rt::RtGranted,
     ) -> anyhow::Result<Servo> {
         let node = ar3n_msg::node(instance, "servo")?;
-        let listener =
-            ar3n_msg::listener(&ar3n_msg::device_state_event(&node)?, names::DEVICE_STATE)?;
-        let state_sub = ar3n_msg::subscriber(&ar3n_msg::device_state(&node)?, names::DEVICE_STATE)?;
-        let trial_sub = ar3n_msg::subscriber(&ar3n_msg::trial(&node)?, names::TRIAL)?;
-        let hist_sub =
-            ar3n_msg::subscriber(&ar3n_msg::error_history(&node)?, names::ERROR_HISTORY)?;
-        let gain_sub = ar3n_msg::subscriber(&ar3n_msg::gain(&node)?, names::GAIN)?;
-        let cmd_pub =
-            ar3n_msg::publisher(&ar3n_msg::device_command(&node)?, names::DEVICE_COMMAND)?;
-        let tel_pub = ar3n_msg::publisher(&ar3n_msg::telemetry(&node)?, names::TELEMETRY)?;
-        let status_pub: Pub<LoopStatus> =
-            ar3n_msg::publisher(&ar3n_msg::status(&node, "servo")?, "ar3n/servo/status")?;
+        let (listener, state_sub, trial_sub, hist_sub, gain_sub, cmd_pub, tel_pub, status_pub) =
+            ar3n_msg::retry(ar3n_msg::OPEN_TIMEOUT, || {
+                Ok((
+                    ar3n_msg::listener(&ar3n_msg::device_state_event(&node)?, names::DEVICE_STATE)?,
+                    ar3n_msg::subscriber(&ar3n_msg::device_state(&node)?, names::DEVICE_STATE)?,
+                    ar3n_msg::subscriber(&ar3n_msg::trial(&node)?, names::TRIAL)?,
+                    ar3n_msg::subscriber(&ar3n_msg::error_history(&node)?, names::ERROR_HISTORY)?,
+                    ar3n_msg::subscriber(&ar3n_msg::gain(&node)?, names::GAIN)?,
+                    ar3n_msg::publisher(&ar3n_msg::device_command(&node)?, names::DEVICE_COMMAND)?,
+                    ar3n_msg::publisher(&ar3n_msg::telemetry(&node)?, names::TELEMETRY)?,
+                    ar3n_msg::publisher::<LoopStatus>(
+                        &ar3n_msg::status(&node, "servo")?,
+                        "ar3n/servo/status",
+                    )?,
+                ))
+            })?;
         Ok(Servo {
             core: ServoCore::new(cfg),
             listener,
@@ -473,6 +477,11 @@ impl Servo {
 
     pub fn core(&self) -> &ServoCore {
         &self.core
+    }
+
+    /// Records what the realtime set-up granted, for the status reports.
+    pub fn set_granted(&mut self, granted: ar3n_rt::RtGranted) {
+        self.status.set_granted(granted);
     }
 
     /// Status reports published so far.
@@ -535,8 +544,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let instance = Instance::new(&args.instance)?;
     instance.create_dirs()?;
     let signals = Signals::install().context("cannot install signal handlers")?;
+    let mut servo = Servo::new(&instance, &cfg, ar3n_rt::RtGranted::default())?;
+    // After the ports exist: their shared memory is mapped, and locked with the rest.
     let granted = ar3n_rt::make_realtime("servo", &cfg.servo.rt);
-    let mut servo = Servo::new(&instance, &cfg, granted)?;
+    servo.set_granted(granted);
     let heartbeat = Heartbeat::default();
     let _watchdog = ar3n_rt::spawn_watchdog(heartbeat.clone(), signals.clone());
     ar3n_rt::notify_ready("servo running");
@@ -682,7 +693,7 @@ mod tests {
         t.samples[3] = [f64::NAN, 0.0];
         s.on_trial(&t, 0);
         let (cmd, tel) = s.step(&state(1, [5.4, 0.0], 7), 1_000_000);
-        assert_eq!(tel.fault, fault::BAD_PATH);
+        assert_eq!(tel.fault, fault::BAD_TRIAL);
         assert_eq!(cmd.force, [0.0, 0.0]);
     }
 

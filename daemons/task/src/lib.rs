@@ -13,8 +13,8 @@ use ar3n_config::SystemConfig;
 use ar3n_core::metrics::MetricsAccumulator;
 use ar3n_core::{Config, DecisionWindow, EpisodeMetrics};
 use ar3n_msg::{
-    ErrorHistory, HISTORY_LEN, Instance, Pub, ServoTelemetry, Trial, assist_mode, monotonic_ns,
-    names, phase, servo_flags,
+    ErrorHistory, HISTORY_LEN, Instance, ServoTelemetry, Trial, assist_mode, monotonic_ns, names,
+    phase, servo_flags,
 };
 use ar3n_rt::{Heartbeat, LoopStats, Periodic, Signals, StatusReporter};
 use serde::{Deserialize, Serialize};
@@ -206,12 +206,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let signals = Signals::install().context("cannot install signal handlers")?;
 
     let node = ar3n_msg::node(&instance, "task")?;
-    let trial_pub: Pub<Trial> = ar3n_msg::publisher(&ar3n_msg::trial(&node)?, names::TRIAL)?;
-    let hist_pub = ar3n_msg::publisher(&ar3n_msg::error_history(&node)?, names::ERROR_HISTORY)?;
-    let hist_event =
-        ar3n_msg::notifier(&ar3n_msg::error_history_event(&node)?, names::ERROR_HISTORY)?;
-    let tel_sub = ar3n_msg::subscriber(&ar3n_msg::telemetry(&node)?, names::TELEMETRY)?;
-    let status_pub = ar3n_msg::publisher(&ar3n_msg::status(&node, "task")?, "ar3n/task/status")?;
+    let (trial_pub, hist_pub, hist_event, tel_sub, status_pub) =
+        ar3n_msg::retry(ar3n_msg::OPEN_TIMEOUT, || {
+            Ok((
+                ar3n_msg::publisher::<Trial>(&ar3n_msg::trial(&node)?, names::TRIAL)?,
+                ar3n_msg::publisher(&ar3n_msg::error_history(&node)?, names::ERROR_HISTORY)?,
+                ar3n_msg::notifier(&ar3n_msg::error_history_event(&node)?, names::ERROR_HISTORY)?,
+                ar3n_msg::subscriber(&ar3n_msg::telemetry(&node)?, names::TELEMETRY)?,
+                ar3n_msg::publisher(&ar3n_msg::status(&node, "task")?, "ar3n/task/status")?,
+            ))
+        })?;
     let mut status = StatusReporter::new(status_pub, ar3n_rt::RtGranted::default());
     let mut stats = LoopStats::default();
     let heartbeat = Heartbeat::default();
@@ -310,6 +314,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 interrupted = true;
                 break;
             }
+            // Late joiners (a restarted servo or device, `ar3n status`) get the trial.
+            if stats.cycles % 100 == 0 {
+                ar3n_msg::refresh(&trial_pub);
+            }
             stats.compute.record(monotonic_ns() - wake.woke_ns);
             status.maybe_publish(wake.woke_ns, &stats);
         }
@@ -349,6 +357,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         while monotonic_ns() < pause_until && !signals.stop_requested() {
             clock.wait();
             heartbeat.beat();
+            ar3n_msg::refresh(&trial_pub);
             while let Ok(Some(_)) = tel_sub.receive() {}
         }
     }

@@ -28,8 +28,24 @@ pub const DEFAULT_RUN_ROOT: &str = "/tmp/ar3n";
 pub struct Instance {
     name: String,
     run_dir: PathBuf,
+    prefix: String,
     config: Config,
 }
+
+/// FNV-1a: a short, stable tag for a name.
+fn tag(name: &str) -> u32 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in name.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    (h ^ (h >> 32)) as u32
+}
+
+/// iceoryx2 names its event sockets `<root><prefix><32 digits>.event`, and a Unix socket
+/// path holds at most 107 bytes: the root and prefix must stay short.
+const MAX_SOCKET_PATH: usize = 107;
+const EVENT_NAME_LEN: usize = 32 + ".event".len();
 
 impl Instance {
     /// The instance `name`, under `AR3N_RUN_DIR` (default /tmp/ar3n).
@@ -50,21 +66,33 @@ impl Instance {
             return Err(InstanceError::BadName(name.to_owned()));
         }
         let run_dir = root.join(name);
-        let iox_root = run_dir.join("iox2");
+        // The iceoryx2 root and prefix are derived from a hash of the name, not the name,
+        // so that socket paths stay short whatever the name.
+        let t = tag(name);
+        let iox_root = root.join("iox").join(format!("{t:08x}"));
+        let prefix = format!("ar3n_{t:08x}_");
         let bad = |reason: String| InstanceError::BadRunDir {
             dir: run_dir.display().to_string(),
             reason,
         };
-        let mut config = Config::default();
         let root_str = format!("{}/", iox_root.display());
+        if root_str.len() + prefix.len() + EVENT_NAME_LEN > MAX_SOCKET_PATH {
+            return Err(bad(format!(
+                "the run root {} is too long for iceoryx2's socket paths; use a shorter AR3N_RUN_DIR \
+                 (at most {} characters)",
+                root.display(),
+                MAX_SOCKET_PATH - EVENT_NAME_LEN - prefix.len() - "/iox/00000000/".len()
+            )));
+        }
+        let mut config = Config::default();
         let path = IoxPath::new(root_str.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
         config.global.set_root_path(&path);
-        let prefix = format!("ar3n_{name}_");
         config.global.prefix =
             FileName::new(prefix.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
         Ok(Instance {
             name: name.to_owned(),
             run_dir,
+            prefix,
             config,
         })
     }
@@ -99,26 +127,29 @@ impl Instance {
         &self.run_dir
     }
 
-    /// Creates the run directory (and the iceoryx2 root under it).
+    /// Creates the run directory and the iceoryx2 root.
     pub fn create_dirs(&self) -> Result<(), InstanceError> {
-        let dir = self.run_dir.join("iox2");
-        std::fs::create_dir_all(&dir).map_err(|source| InstanceError::Create {
-            dir: dir.display().to_string(),
-            source,
-        })
+        let iox = std::path::PathBuf::from(self.config.global.root_path().to_string());
+        for dir in [&self.run_dir, &iox] {
+            std::fs::create_dir_all(dir).map_err(|source| InstanceError::Create {
+                dir: dir.display().to_string(),
+                source,
+            })?;
+        }
+        Ok(())
     }
 
     /// Removes everything the instance left: its shared-memory files and its run
     /// directory. Only when no process of the instance runs (tests, after shutdown).
     pub fn remove_resources(&self) {
-        let prefix = format!("ar3n_{}_", self.name);
         if let Ok(entries) = std::fs::read_dir("/dev/shm") {
             for e in entries.flatten() {
-                if e.file_name().to_string_lossy().starts_with(&prefix) {
+                if e.file_name().to_string_lossy().starts_with(&self.prefix) {
                     let _ = std::fs::remove_file(e.path());
                 }
             }
         }
+        let _ = std::fs::remove_dir_all(self.config.global.root_path().to_string());
         let _ = std::fs::remove_dir_all(&self.run_dir);
     }
 
@@ -147,5 +178,11 @@ mod tests {
             a.iceoryx_config().global.prefix,
             b.iceoryx_config().global.prefix
         );
+        // The longest name still gives socket paths a Unix socket can hold.
+        let long = Instance::new(&"x".repeat(40)).unwrap();
+        let root = long.iceoryx_config().global.root_path().to_string();
+        assert!(root.len() + long.prefix.len() + EVENT_NAME_LEN <= MAX_SOCKET_PATH);
+        let deep = Instance::with_root("main", Path::new(&format!("/{}", "d".repeat(80))));
+        assert!(matches!(deep, Err(InstanceError::BadRunDir { .. })));
     }
 }

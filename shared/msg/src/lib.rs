@@ -231,7 +231,7 @@ pub mod fault {
     pub const NONE: u32 = 0;
     pub const NON_FINITE_STATE: u32 = 1;
     pub const NON_FINITE_GAIN: u32 = 2;
-    pub const BAD_PATH: u32 = 3;
+    pub const BAD_TRIAL: u32 = 3;
     pub const STALE_DEVICE: u32 = 4;
     pub const OVERRUNS: u32 = 5;
     pub const DEVICE_FAULT: u32 = 6;
@@ -241,7 +241,7 @@ pub mod fault {
             NONE => "none",
             NON_FINITE_STATE => "non-finite or out-of-range device state",
             NON_FINITE_GAIN => "non-finite or out-of-range gain",
-            BAD_PATH => "the trial's path is not usable",
+            BAD_TRIAL => "the trial is not usable (its path or assistance parameters)",
             STALE_DEVICE => "no fresh device state",
             OVERRUNS => "too many consecutive overruns",
             DEVICE_FAULT => "the device reports a fault",
@@ -594,6 +594,32 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
     })?;
     let _ = p.update_connections();
     Ok(p)
+}
+
+/// Runs `open` until it succeeds or `timeout` passes: processes of one system start in
+/// any order, and two of them creating the same service at the same instant can make one
+/// attempt fail transiently.
+pub fn retry<T>(
+    timeout: std::time::Duration,
+    mut open: impl FnMut() -> Result<T, MsgError>,
+) -> Result<T, MsgError> {
+    let start = std::time::Instant::now();
+    loop {
+        match open() {
+            Ok(v) => return Ok(v),
+            Err(e) if start.elapsed() >= timeout => return Err(e),
+            Err(_) => std::thread::sleep(std::time::Duration::from_millis(20)),
+        }
+    }
+}
+
+/// How long daemons retry opening their services at start-up.
+pub const OPEN_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Connects subscribers that joined since the last send and delivers the history to them;
+/// publishers that rarely send (the trial) call it periodically.
+pub fn refresh<T: std::fmt::Debug + ZeroCopySend + 'static>(p: &Pub<T>) {
+    let _ = p.update_connections();
 }
 
 /// Creates a subscriber that asks for the service's history.

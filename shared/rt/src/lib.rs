@@ -354,4 +354,8 @@ pub fn init_logging() {
         .with_writer(std::io::stderr)
         .with_ansi(false)
         .try_init();
+    // iceoryx2 logs on its own; IOX2_LOG_LEVEL (e.g. `debug`) raises it when diagnosing.
+    ar3n_msg::iceoryx2::prelude::set_log_level_from_env_or(
+        ar3n_msg::iceoryx2::prelude::LogLevel::Warn,
+    );
 }

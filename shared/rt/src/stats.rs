@@ -116,6 +116,10 @@ impl StatusReporter {
         }
     }
 
+    pub fn set_granted(&mut self, granted: crate::RtGranted) {
+        self.granted = granted;
+    }
+
     pub fn published(&self) -> u64 {
         self.seq
     }

@@ -1,0 +1,436 @@
+//! The realtime system end to end: real daemon binaries over real iceoryx2, each test on
+//! its own isolated instance so they run in parallel.
+
+use ar3n_core::rng::derive_seed;
+use ar3n_core::{Config, Shape};
+use ar3n_msg::{
+    DeviceState, ErrorHistory, ServoTelemetry, Trial, assist_mode, device_status, fault,
+    monotonic_ns, names, newest, phase, servo_flags,
+};
+use ar3n_system_tests::{System, bin, wait_for};
+use serde_json::Value;
+use std::process::Command;
+
+/// Live and offline runs of the same seed differ only where the live system loses ticks
+/// (a late servo answers a state one tick late, a VM stall skips a state): on the mean
+/// tracking error and mean force we accept 10 %, and the same outcome.
+const TOLERANCE: f64 = 0.10;
+
+fn offline(shape: &str, controller: &str, seed: u64) -> ar3n_core::EpisodeMetrics {
+    let cfg = Config::default();
+    let shape = Shape::builtin(shape, &cfg).unwrap();
+    let spec: ar3n_sim::ControllerSpec = controller.parse().unwrap();
+    let mut c = spec.build();
+    let run = ar3n_sim::run_controller(&cfg, controller, c.as_mut(), &[shape], &[(0, seed)]);
+    run.episodes.into_iter().next().unwrap()
+}
+
+fn close(live: f64, off: f64, what: &str) {
+    let scale = off.abs().max(1e-3);
+    assert!(
+        (live - off).abs() / scale <= TOLERANCE,
+        "{what}: live {live} vs offline {off} (more than {:.0} % apart)",
+        TOLERANCE * 100.0
+    );
+}
+
+#[test]
+fn up_runs_a_session_that_matches_the_offline_simulator() {
+    let sys = System::new("up");
+    let session = sys.dir.path().join("session.toml");
+    std::fs::write(
+        &session,
+        "seed = 4\n\
+         [[trial]]\nname = \"baseline\"\nshapes = \"wave\"\nassistance = \"none\"\n\
+         [[trial]]\nname = \"er\"\nshapes = \"wave\"\nassistance = \"er\"\n\
+         [[trial]]\nname = \"constant\"\nshapes = \"wave\"\nassistance = \"const:0.5\"\n",
+    )
+    .unwrap();
+    let out = Command::new(bin("ar3n"))
+        .args([
+            "up",
+            "--headless",
+            "--instance",
+            sys.instance.name(),
+            "--session",
+        ])
+        .arg(&session)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "ar3n up failed:\n{stderr}\n{stdout}");
+    assert!(
+        stdout.contains("Trial summaries") && stdout.contains("state-to-command"),
+        "{stdout}"
+    );
+
+    let run_dir = sys.instance.run_dir();
+    let lines: Vec<Value> = std::fs::read_to_string(run_dir.join("summaries.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3, "{lines:?}");
+    for (i, (line, controller)) in lines.iter().zip(["none", "er", "const:0.5"]).enumerate() {
+        assert_eq!(line["interrupted"], false);
+        assert_eq!(line["assistance"], controller);
+        let m = &line["metrics"];
+        assert_eq!(m["completed"], true, "{line}");
+        let off = offline("wave", controller, derive_seed(4, i as u64));
+        assert_eq!(line["seed"].as_u64().unwrap(), derive_seed(4, i as u64));
+        close(
+            m["mean_error_cm"].as_f64().unwrap(),
+            off.mean_error_cm,
+            &format!("{controller} mean error"),
+        );
+        if controller != "none" {
+            close(
+                m["mean_force_n"].as_f64().unwrap(),
+                off.mean_force_n,
+                &format!("{controller} mean force"),
+            );
+        } else {
+            assert_eq!(m["mean_force_n"].as_f64().unwrap(), 0.0);
+        }
+        let steps = m["steps"].as_f64().unwrap();
+        assert!(
+            (steps - off.steps as f64).abs() <= 0.03 * off.steps as f64,
+            "{controller}: {steps} steps vs {}",
+            off.steps
+        );
+    }
+    // The servo reported its rate, overruns and latencies.
+    let servo: Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("servo-stats.json")).unwrap())
+            .unwrap();
+    assert!(servo["cycles"].as_u64().unwrap() > 5_000);
+    let rate = servo["rate_hz"].as_f64().unwrap();
+    assert!((900.0..=1100.0).contains(&rate), "servo rate {rate} Hz");
+    assert!(servo["overruns"].is_u64());
+    assert!(servo["latency"]["count"].as_u64().unwrap() > 5_000);
+}
+
+#[test]
+fn a_bad_session_is_refused_before_anything_starts() {
+    let sys = System::new("badsession");
+    let session = sys.dir.path().join("bad.toml");
+    std::fs::write(
+        &session,
+        "[[trial]]\nname = \"warm-up\"\nshapes = \"hexagon\"\nassistance = \"er\"\n",
+    )
+    .unwrap();
+    let out = Command::new(bin("ar3n"))
+        .args([
+            "up",
+            "--headless",
+            "--instance",
+            sys.instance.name(),
+            "--session",
+        ])
+        .arg(&session)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("bad.toml") && stderr.contains("warm-up") && stderr.contains("hexagon"),
+        "{stderr}"
+    );
+    assert!(!sys.instance.run_dir().join("device-stats.json").exists());
+}
+
+/// Watches the instance's topics from the test.
+struct Probe {
+    _node: ar3n_msg::iceoryx2::node::Node<ar3n_msg::Svc>,
+    state: ar3n_msg::Sub<DeviceState>,
+    tel: ar3n_msg::Sub<ServoTelemetry>,
+}
+
+impl Probe {
+    fn new(sys: &System) -> Probe {
+        let node = ar3n_msg::node(&sys.instance, "probe").unwrap();
+        let state =
+            ar3n_msg::subscriber(&ar3n_msg::device_state(&node).unwrap(), names::DEVICE_STATE)
+                .unwrap();
+        let tel =
+            ar3n_msg::subscriber(&ar3n_msg::telemetry(&node).unwrap(), names::TELEMETRY).unwrap();
+        Probe {
+            _node: node,
+            state,
+            tel,
+        }
+    }
+    fn states(&self) -> Vec<DeviceState> {
+        let mut v = Vec::new();
+        while let Ok(Some(s)) = self.state.receive() {
+            v.push(*s.payload());
+        }
+        v
+    }
+    /// Every device state for `ms` milliseconds (the subscriber's buffer is small: drain often).
+    fn collect_states(&self, ms: u64) -> Vec<DeviceState> {
+        let end = monotonic_ns() + ms * 1_000_000;
+        let mut v = Vec::new();
+        while monotonic_ns() < end {
+            v.extend(self.states());
+            std::thread::sleep(std::time::Duration::from_micros(500));
+        }
+        v
+    }
+}
+
+fn force(f: [f64; 2]) -> f64 {
+    (f[0] * f[0] + f[1] * f[1]).sqrt()
+}
+
+/// A running system tracing a long shape with full constant assistance.
+fn assisted_system(tag: &str, device_args: &[&str]) -> (System, Probe) {
+    let mut sys = System::new(tag);
+    let session = sys.dir.path().join("session.toml");
+    std::fs::write(
+        &session,
+        "[[trial]]\nshapes = \"lissajous\"\nassistance = \"const:1\"\n",
+    )
+    .unwrap();
+    let session = session.display().to_string();
+    sys.start("device", "ar3n-device-sim", device_args);
+    sys.start("servo", "ar3n-servo", &[]);
+    sys.start("task", "ar3n-task", &["--session", &session]);
+    let probe = Probe::new(&sys);
+    wait_for(20.0, "assistance to flow", || {
+        probe
+            .states()
+            .iter()
+            .any(|s| force(s.force) > 0.05)
+            .then_some(())
+    });
+    (sys, probe)
+}
+
+#[test]
+fn killing_the_servo_zeroes_the_device_within_the_command_expiry_and_a_new_servo_reconnects() {
+    let (mut sys, probe) = assisted_system("killservo", &[]);
+    let expiry_ns = 5_000_000; // servo.command_expiry_ms, default
+    sys.signal("servo", libc::SIGKILL);
+    let killed = monotonic_ns();
+    let after: Vec<DeviceState> = probe
+        .collect_states(300)
+        .into_iter()
+        .filter(|s| s.t_ns >= killed)
+        .collect();
+    assert!(
+        after.len() > 100,
+        "the device kept running: {} states",
+        after.len()
+    );
+    // The device never applied a command older than its expiry...
+    for s in &after {
+        if force(s.force) > 0.0 {
+            assert!(
+                s.t_ns - s.command_t_ns <= expiry_ns,
+                "force from a command {} ns old",
+                s.t_ns - s.command_t_ns
+            );
+        }
+    }
+    // ...and within the expiry of the servo's last command, the force is zero for good.
+    let last_cmd = after.iter().map(|s| s.command_t_ns).max().unwrap();
+    let zeroed: Vec<_> = after
+        .iter()
+        .filter(|s| s.t_ns > last_cmd + expiry_ns)
+        .collect();
+    assert!(!zeroed.is_empty());
+    assert!(
+        zeroed
+            .iter()
+            .all(|s| s.force == [0.0, 0.0] && s.status & device_status::COMMAND_EXPIRED != 0)
+    );
+    let first_zero = after.iter().find(|s| s.force == [0.0, 0.0]).unwrap();
+    assert!(
+        first_zero.t_ns <= last_cmd + expiry_ns + 2_000_000,
+        "zeroed {} ns after the last command",
+        first_zero.t_ns - last_cmd
+    );
+
+    // A restarted servo takes its ports back and the device applies its commands again.
+    sys.start("servo", "ar3n-servo", &[]);
+    wait_for(10.0, "commands from the restarted servo", || {
+        probe
+            .states()
+            .iter()
+            .any(|s| force(s.force) > 0.05 && s.status & device_status::COMMAND_EXPIRED == 0)
+            .then_some(())
+    });
+    assert!(sys.alive("device") && sys.alive("task"));
+}
+
+#[test]
+fn killing_the_task_leaves_the_servo_in_a_safe_state_and_a_new_task_takes_over() {
+    let (mut sys, probe) = assisted_system("killtask", &[]);
+    sys.signal("task", libc::SIGKILL);
+    // Within the task timeout (200 ms) and a margin, the servo stops assisting.
+    let t = wait_for(2.0, "the servo to notice the task is gone", || {
+        newest(&probe.tel).filter(|t| t.flags & servo_flags::STALE_TASK != 0)
+    });
+    assert_eq!(t.force, [0.0, 0.0]);
+    assert_eq!(t.fault, fault::NONE);
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let t = newest(&probe.tel).unwrap();
+    assert_eq!(
+        t.force,
+        [0.0, 0.0],
+        "the servo must hold zero force without a task"
+    );
+    assert!(sys.alive("servo") && sys.alive("device"));
+    // A new task starts its session again; assistance resumes.
+    let session = sys.dir.path().join("session.toml").display().to_string();
+    sys.start("task", "ar3n-task", &["--session", &session]);
+    wait_for(20.0, "assistance under the new task", || {
+        newest(&probe.tel)
+            .filter(|t| t.flags & servo_flags::STALE_TASK == 0 && force(t.force) > 0.05)
+    });
+}
+
+#[test]
+fn a_non_finite_device_state_faults_the_servo_to_zero_force_and_it_recovers() {
+    let (mut sys, probe) = assisted_system("nanstate", &["--fault", "nan-state@3"]);
+    let t = wait_for(10.0, "the servo's fault", || {
+        newest(&probe.tel).filter(|t| t.fault == fault::NON_FINITE_STATE)
+    });
+    assert_eq!(t.force, [0.0, 0.0]);
+    assert!(t.flags & servo_flags::FAULT != 0);
+    wait_for(5.0, "the fault to clear and assistance to resume", || {
+        newest(&probe.tel).filter(|t| t.fault == fault::NONE && force(t.force) > 0.05)
+    });
+    assert!(sys.alive("servo") && sys.alive("device") && sys.alive("task"));
+    assert!(
+        sys.log("servo").contains("non-finite"),
+        "{}",
+        sys.log("servo")
+    );
+    let st = sys.stop_all();
+    assert!(st.iter().all(|(_, s)| s.success()), "{st:?}");
+}
+
+#[test]
+fn a_trial_whose_path_has_nan_is_refused_by_servo_and_device() {
+    let mut sys = System::new("nanpath");
+    sys.start("device", "ar3n-device-sim", &[]);
+    sys.start("servo", "ar3n-servo", &[]);
+    let probe = Probe::new(&sys);
+    let node = ar3n_msg::node(&sys.instance, "injector").unwrap();
+    let trial_pub = ar3n_msg::publisher(&ar3n_msg::trial(&node).unwrap(), names::TRIAL).unwrap();
+    let hist_pub = ar3n_msg::publisher(
+        &ar3n_msg::error_history(&node).unwrap(),
+        names::ERROR_HISTORY,
+    )
+    .unwrap();
+    wait_for(10.0, "the servo to answer", || {
+        newest(&probe.tel).filter(|t| t.flags & servo_flags::STALE_DEVICE == 0)
+    });
+
+    let shape = Shape::builtin("circle", &Config::default()).unwrap();
+    let mut t = Trial::idle(1);
+    t.set_shape(&shape).unwrap();
+    t.trial_id = 1;
+    t.phase = phase::RUNNING;
+    t.mode = assist_mode::CONSTANT;
+    t.kappa = 1.0;
+    t.samples[10] = [f64::NAN, 0.0];
+    trial_pub.send_copy(t).unwrap();
+    // Acting as the task: histories keep the trial alive for the servo.
+    let keep_alive = |n: u64| {
+        for i in 0..n {
+            hist_pub
+                .send_copy(ErrorHistory {
+                    seq: i,
+                    t_ns: monotonic_ns(),
+                    trial_id: 1,
+                    block: i,
+                    errors: [0.0; 25],
+                    _reserved: 0,
+                })
+                .unwrap();
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    };
+    keep_alive(25);
+    // The device refuses the path: no patient, no trial in its state; the servo faults
+    // and applies no force.
+    let states = probe.collect_states(50);
+    assert!(
+        states
+            .iter()
+            .all(|s| s.trial_id == 0 && s.force == [0.0, 0.0])
+    );
+    assert!(
+        sys.log("device").contains("not usable"),
+        "{}",
+        sys.log("device")
+    );
+    let tel = newest(&probe.tel).unwrap();
+    assert_eq!(tel.fault, fault::BAD_TRIAL);
+    assert_eq!(tel.force, [0.0, 0.0]);
+    assert!(
+        sys.log("servo").contains("not usable"),
+        "{}",
+        sys.log("servo")
+    );
+
+    // A good trial afterwards runs normally.
+    let mut good = Trial::idle(2);
+    good.set_shape(&shape).unwrap();
+    good.trial_id = 2;
+    good.phase = phase::RUNNING;
+    good.mode = assist_mode::CONSTANT;
+    good.kappa = 1.0;
+    trial_pub.send_copy(good).unwrap();
+    keep_alive(50);
+    let t = newest(&probe.tel).unwrap();
+    assert_eq!(t.trial_id, 2);
+    assert!(force(t.force) > 0.0, "{t:?}");
+    assert!(sys.alive("servo") && sys.alive("device"));
+}
+
+#[test]
+fn the_servo_faults_on_a_trial_with_an_out_of_range_gain() {
+    // An out-of-range constant gain makes the trial unusable for the servo alone.
+    let mut sys = System::new("badgain");
+    sys.start("device", "ar3n-device-sim", &[]);
+    sys.start("servo", "ar3n-servo", &[]);
+    let probe = Probe::new(&sys);
+    let node = ar3n_msg::node(&sys.instance, "injector").unwrap();
+    let trial_pub = ar3n_msg::publisher(&ar3n_msg::trial(&node).unwrap(), names::TRIAL).unwrap();
+    let hist_pub = ar3n_msg::publisher(
+        &ar3n_msg::error_history(&node).unwrap(),
+        names::ERROR_HISTORY,
+    )
+    .unwrap();
+    wait_for(10.0, "the servo to answer", || {
+        newest(&probe.tel).filter(|t| t.flags & servo_flags::STALE_DEVICE == 0)
+    });
+    let shape = Shape::builtin("circle", &Config::default()).unwrap();
+    let mut t = Trial::idle(1);
+    t.set_shape(&shape).unwrap();
+    t.trial_id = 1;
+    t.phase = phase::RUNNING;
+    t.mode = assist_mode::CONSTANT;
+    t.kappa = 7.0;
+    trial_pub.send_copy(t).unwrap();
+    let tel = wait_for(5.0, "the servo's fault", || {
+        hist_pub
+            .send_copy(ErrorHistory {
+                seq: 1,
+                t_ns: monotonic_ns(),
+                trial_id: 1,
+                block: 1,
+                errors: [0.0; 25],
+                _reserved: 0,
+            })
+            .unwrap();
+        newest(&probe.tel).filter(|t| t.fault == fault::BAD_TRIAL)
+    });
+    assert_eq!(tel.force, [0.0, 0.0]);
+    assert!(sys.alive("servo") && sys.alive("device"));
+}
