@@ -47,7 +47,13 @@ pub struct RtGranted {
 /// permitted. Call from the loop thread, before the loop, after allocating its buffers.
 pub fn make_realtime(what: &str, p: &RtParams) -> RtGranted {
     let mut g = RtGranted::default();
-    if p.lock_memory {
+    if p.lock_memory && !memlock_unbounded() {
+        tracing::warn!(
+            "{what}: memory not locked: the locked-memory limit (RLIMIT_MEMLOCK) is finite, and \
+             locking future mappings under it would make iceoryx2's later shared-memory mappings \
+             fail. Grant LimitMEMLOCK=infinity (systemd) or `ulimit -l unlimited`, or run as root"
+        );
+    } else if p.lock_memory {
         // SAFETY: mlockall has no memory-safety preconditions.
         let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
         if rc == 0 {
@@ -99,6 +105,18 @@ pub fn make_realtime(what: &str, p: &RtParams) -> RtGranted {
         g.memory_locked
     );
     g
+}
+
+/// True when locking all future mappings cannot run into a limit: root (CAP_IPC_LOCK) or an
+/// unlimited RLIMIT_MEMLOCK.
+fn memlock_unbounded() -> bool {
+    let mut r = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit writes into r; geteuid has no preconditions.
+    let ok = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut r) } == 0;
+    unsafe { libc::geteuid() == 0 } || (ok && r.rlim_cur == libc::RLIM_INFINITY)
 }
 
 /// Touches stack pages the loop will use, so the first deep call does not fault.
