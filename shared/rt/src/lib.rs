@@ -116,7 +116,8 @@ fn memlock_unbounded() -> bool {
     };
     // SAFETY: getrlimit writes into r; geteuid has no preconditions.
     let ok = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut r) } == 0;
-    unsafe { libc::geteuid() == 0 } || (ok && r.rlim_cur == libc::RLIM_INFINITY)
+    let root = unsafe { libc::geteuid() } == 0;
+    root || (ok && r.rlim_cur == libc::RLIM_INFINITY)
 }
 
 /// Touches stack pages the loop will use, so the first deep call does not fault.
