@@ -1,5 +1,6 @@
 //! `ar3n`: the AR3n-rt command line.
 
+mod policy;
 mod simulate;
 mod status;
 mod up;
@@ -27,6 +28,9 @@ enum Command {
     Up(up::Args),
     /// Show what a running instance is doing.
     Status(status::Args),
+    /// Activate or list policy files; write an example policy.
+    #[command(subcommand)]
+    Policy(policy::Command),
     /// Run controllers on the virtual patient offline and compare them.
     Simulate(simulate::Args),
     /// Print the effective configuration (defaults, or a file merged over them) as TOML.
@@ -51,6 +55,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Up(args) => up::run(args),
         Command::Status(args) => status::run(args),
+        Command::Policy(cmd) => policy::run(cmd),
         Command::Simulate(args) => simulate::run(args),
         Command::Config { config } => ar3n_config::SystemConfig::load_or_default(config.as_deref())
             .context("the configuration is not usable")

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// A controller to run: `none`, `er` or `const:K` (0 ≤ K ≤ 1). Repeat to compare.
+    /// A controller to run: `none`, `er`, `const:K` (0 ≤ K ≤ 1) or `policy:FILE`. Repeat to compare.
     #[arg(long = "controller", default_values = ["none", "er"])]
     controllers: Vec<String>,
     /// `train`, `test`, a built-in shape name, or a CSV file of `x,y` per line (cm);
@@ -58,13 +58,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let shapes = args.shapes.resolve(&cfg)?;
     let plan = episode_plan(shapes.len(), args.episodes, args.seed);
     let started = Instant::now();
-    let runs: Vec<_> = specs
+    let runs: Vec<ar3n_sim::ControllerRun> = specs
         .iter()
-        .map(|(name, spec)| {
-            let mut c = spec.build();
-            run_controller(&cfg, name, c.as_mut(), &shapes, &plan)
+        .map(|(name, spec)| -> anyhow::Result<_> {
+            let mut c: Box<dyn ar3n_sim::Controller> = match (spec.build(), spec) {
+                (Some(c), _) => c,
+                (None, ControllerSpec::Policy(file)) => {
+                    Box::new(crate::policy::PolicyController::load(file)?)
+                }
+                (None, _) => unreachable!("only policies are built here"),
+            };
+            Ok(run_controller(&cfg, name, c.as_mut(), &shapes, &plan))
         })
-        .collect();
+        .collect::<anyhow::Result<_>>()?;
     let ticks: f64 = runs
         .iter()
         .flat_map(|r| {

@@ -36,6 +36,10 @@ pub struct Args {
     /// The instance name: its iceoryx2 services and run directory are its own.
     #[arg(long, default_value = "main")]
     instance: String,
+    /// A policy file for the policy daemon to start with; without `--session`, a trial with
+    /// `assistance = "policy"` is added to the default session.
+    #[arg(long)]
+    policy: Option<PathBuf>,
     /// Where the daemon binaries are; default: beside this `ar3n`.
     #[arg(long)]
     bin_dir: Option<PathBuf>,
@@ -201,10 +205,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = SystemConfig::load_or_default(args.config.as_deref())?;
     let model = cfg.model();
     // Validate the session before anything starts, so a bad file costs nothing.
-    let session = match &args.session {
-        Some(f) => Session::load(f, &model)?,
-        None => Session::default_session(&model),
+    let session = match (&args.session, &args.policy) {
+        (Some(f), _) => Session::load(f, &model)?,
+        (None, None) => Session::default_session(&model),
+        (None, Some(_)) => Session::parse(
+            &ar3n_task::session::default_session_with_policy(),
+            "(built-in default with a policy trial)",
+            None,
+            &model,
+        )?,
     };
+    if let Some(p) = &args.policy {
+        // Refuse a bad policy before anything starts, with the daemon's own checks.
+        ar3n_policy::Policy::load_file(
+            p,
+            &ar3n_policy::Limits {
+                max_file_bytes: cfg.policy.max_file_bytes,
+                max_inference_us: cfg.policy.max_inference_us,
+            },
+        )?;
+    }
     let instance = Instance::new(&args.instance)?;
     instance.create_dirs()?;
     let _lock = lock_instance(&instance)?;
@@ -232,6 +252,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         task_args.extend(["--session".into(), abs(s).display().to_string()]);
     }
     task_args.extend(["--summaries".into(), summaries.display().to_string()]);
+    let mut policy_args = common.clone();
+    if let Some(p) = &args.policy {
+        policy_args.extend(["--policy".into(), abs(p).display().to_string()]);
+    }
+    if args.session.is_none() && args.policy.is_some() {
+        // The task must run the same session as validated here.
+        let file = run_dir.join("session.toml");
+        std::fs::write(&file, ar3n_task::session::default_session_with_policy())?;
+        task_args.extend(["--session".into(), file.display().to_string()]);
+    }
 
     let stop = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
@@ -245,9 +275,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         session.runs.len()
     );
     let mut daemons: Vec<Daemon> = Vec::new();
-    let plan: [(&'static str, &str, &Vec<String>); 3] = [
+    let plan: [(&'static str, &str, &Vec<String>); 4] = [
         ("device", "ar3n-device-sim", &common),
         ("servo", "ar3n-servo", &common),
+        ("policy", "ar3n-policy", &policy_args),
         ("task", "ar3n-task", &task_args),
     ];
     let mut failure: Option<String> = None;
@@ -415,6 +446,16 @@ fn print_report(summaries: &Path, run_dir: &Path) {
             },
             s.memory_locked == 1
         );
+        if d == "policy" {
+            // Event-driven, not periodic: no period jitter; its latency is history to gain.
+            println!(
+                "          wake latency {}; inference {}",
+                p(&s.wake_latency),
+                p(&s.compute)
+            );
+            println!("          history-to-gain {}", p(&s.latency));
+            continue;
+        }
         println!(
             "          wake latency {}; period jitter {}; compute {}",
             p(&s.wake_latency),

@@ -28,6 +28,13 @@ shapes = "triangle"
 assistance = "const:0.5"
 "#;
 
+/// The default session plus a trial assisted by the policy daemon's active policy.
+pub fn default_session_with_policy() -> String {
+    format!(
+        "{DEFAULT_SESSION}\n[[trial]]\nname = \"policy\"\nshapes = \"triangle\"\nassistance = \"policy\"\n"
+    )
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct SessionFile {
@@ -76,6 +83,11 @@ impl Assistance {
             Ok(ControllerSpec::None) => Ok(Assistance::None),
             Ok(ControllerSpec::ErrorReduction) => Ok(Assistance::ErrorReduction),
             Ok(ControllerSpec::Constant(k)) => Ok(Assistance::Constant(k)),
+            Ok(ControllerSpec::Policy(_)) => Err(
+                "`policy:FILE` is for `ar3n simulate`; in a session write `policy` (the policy \
+                 daemon's active policy, chosen with `ar3n up --policy` or `ar3n policy activate`)"
+                    .into(),
+            ),
             Err(e) => Err(format!("{e}, or `policy`")),
         }
     }

@@ -102,6 +102,28 @@ impl Default for TaskParams {
     }
 }
 
+/// The policy daemon.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyParams {
+    /// Directory watched for policy files (`*.onnx`); empty: `<run dir>/policies`.
+    pub dir: String,
+    /// Largest policy file accepted, bytes.
+    pub max_file_bytes: u64,
+    /// Largest p99 inference time over the probe histories, µs.
+    pub max_inference_us: f64,
+}
+
+impl Default for PolicyParams {
+    fn default() -> Self {
+        PolicyParams {
+            dir: String::new(),
+            max_file_bytes: 16 << 20,
+            max_inference_us: 2000.0,
+        }
+    }
+}
+
 /// The whole file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -116,6 +138,7 @@ pub struct SystemConfig {
     pub device: DeviceParams,
     pub servo: ServoParams,
     pub task: TaskParams,
+    pub policy: PolicyParams,
 }
 
 impl SystemConfig {
@@ -184,6 +207,7 @@ impl SystemConfig {
             ("servo.compute_budget_us", s.compute_budget_us),
             ("servo.fault_clear_ms", s.fault_clear_ms),
             ("task.startup_timeout_s", self.task.startup_timeout_s),
+            ("policy.max_inference_us", self.policy.max_inference_us),
         ] {
             if !pos(v) {
                 return bad(key, v, "must be a positive finite number");

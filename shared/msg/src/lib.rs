@@ -318,6 +318,79 @@ pub struct PolicyGain {
     pub policy_id: u64,
 }
 
+/// Longest path or message text carried by the policy control messages, bytes.
+pub const TEXT_LEN: usize = 512;
+
+/// Fixed-capacity UTF-8 text for messages.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("ar3n::Text")]
+pub struct Text {
+    pub len: u32,
+    pub bytes: [u8; TEXT_LEN],
+}
+
+impl Text {
+    /// `s`, cut at a character boundary to fit.
+    pub fn new(s: &str) -> Text {
+        let mut n = s.len().min(TEXT_LEN);
+        while !s.is_char_boundary(n) {
+            n -= 1;
+        }
+        let mut bytes = [0u8; TEXT_LEN];
+        bytes[..n].copy_from_slice(&s.as_bytes()[..n]);
+        Text {
+            len: n as u32,
+            bytes,
+        }
+    }
+
+    pub fn as_str(&self) -> &str {
+        let n = (self.len as usize).min(TEXT_LEN);
+        std::str::from_utf8(&self.bytes[..n]).unwrap_or("?")
+    }
+}
+
+/// A request to the policy daemon: activate the policy file at `path`.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("ar3n::PolicyRequest")]
+pub struct PolicyRequest {
+    pub seq: u64,
+    pub t_ns: u64,
+    pub path: Text,
+}
+
+/// The policy daemon's answer: activated, or why not (in words for the user).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("ar3n::PolicyResponse")]
+pub struct PolicyResponse {
+    pub seq: u64,
+    pub t_ns: u64,
+    /// 1: activated; 0: refused, the running policy stays.
+    pub ok: u32,
+    pub _reserved: u32,
+    pub policy_id: u64,
+    pub message: Text,
+}
+
+/// The policy daemon's state, published on every change (kept as history).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("ar3n::PolicyState")]
+pub struct PolicyState {
+    pub seq: u64,
+    pub t_ns: u64,
+    /// 0: no policy loaded.
+    pub active_id: u64,
+    pub swaps: u64,
+    pub rejected: u64,
+    pub active_path: Text,
+    /// The last refusal, in words (empty if none).
+    pub last_error: Text,
+}
+
 /// Percentiles of a timing distribution, ns.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[repr(C)]
@@ -386,6 +459,8 @@ pub mod names {
     pub const TELEMETRY: &str = "ar3n/servo/telemetry";
     pub const ERROR_HISTORY: &str = "ar3n/task/error_history";
     pub const GAIN: &str = "ar3n/policy/gain";
+    pub const POLICY_CONTROL: &str = "ar3n/policy/control";
+    pub const POLICY_STATE: &str = "ar3n/policy/state";
     /// `ar3n/<daemon>/status`.
     pub fn status(daemon: &str) -> String {
         format!("ar3n/{daemon}/status")
@@ -552,6 +627,40 @@ pub fn gain(node: &Node<Svc>) -> Result<PubSubFactory<Svc, PolicyGain, ()>, MsgE
             buffer: 4,
         },
     )
+}
+
+/// The policy daemon's state, with history for late joiners (`ar3n policy list`).
+pub fn policy_state(node: &Node<Svc>) -> Result<PubSubFactory<Svc, PolicyState, ()>, MsgError> {
+    open_pubsub(
+        node,
+        names::POLICY_STATE,
+        Qos {
+            publishers: 2,
+            subscribers: 8,
+            history: 1,
+            buffer: 4,
+        },
+    )
+}
+
+pub type ControlFactory = iceoryx2::service::port_factory::request_response::PortFactory<
+    Svc,
+    PolicyRequest,
+    (),
+    PolicyResponse,
+    (),
+>;
+
+/// Requests to the policy daemon (`ar3n policy activate`).
+pub fn policy_control(node: &Node<Svc>) -> Result<ControlFactory, MsgError> {
+    node.service_builder(&service_name(names::POLICY_CONTROL)?)
+        .request_response::<PolicyRequest, PolicyResponse>()
+        .max_nodes(16)
+        .open_or_create()
+        .map_err(|e| MsgError::Service {
+            service: names::POLICY_CONTROL,
+            reason: format!("{e:?}"),
+        })
 }
 
 /// A daemon's status (`daemon` is one of [`DAEMONS`]).

@@ -56,6 +56,18 @@ impl Default for Limits {
     }
 }
 
+/// Parses an ONNX file into its protobuf model (for tools and tests that edit files).
+pub fn decode(bytes: &[u8]) -> Result<tract_onnx::pb::ModelProto, String> {
+    tract_onnx::onnx()
+        .proto_model_for_read(&mut &bytes[..])
+        .map_err(|e| format!("{e:#}"))
+}
+
+/// Encodes a protobuf model as an ONNX file.
+pub fn encode(model: &tract_onnx::pb::ModelProto) -> Vec<u8> {
+    prost::Message::encode_to_vec(model)
+}
+
 /// A policy's identity: the first 8 bytes of the SHA-256 of its file.
 pub fn policy_id(bytes: &[u8]) -> u64 {
     let h = Sha256::digest(bytes);

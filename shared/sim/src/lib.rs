@@ -60,11 +60,15 @@ pub enum ControllerSpec {
     None,
     ErrorReduction,
     Constant(f64),
+    /// A policy file; built by the caller (this crate does not link an inference runtime).
+    Policy(PathBuf),
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SpecError {
-    #[error("unknown controller `{0}`: use `none`, `er` or `const:K` with 0 ≤ K ≤ 1")]
+    #[error(
+        "unknown controller `{0}`: use `none`, `er`, `const:K` with 0 ≤ K ≤ 1, or `policy:FILE`"
+    )]
     UnknownController(String),
     #[error("controller `{spec}`: the gain must be a number between 0 and 1, got `{value}`")]
     BadGain { spec: String, value: String },
@@ -76,6 +80,9 @@ impl FromStr for ControllerSpec {
         match s {
             "none" => Ok(ControllerSpec::None),
             "er" => Ok(ControllerSpec::ErrorReduction),
+            _ if s.starts_with("policy:") && s.len() > "policy:".len() => {
+                Ok(ControllerSpec::Policy(PathBuf::from(&s["policy:".len()..])))
+            }
             _ => match s.strip_prefix("const:") {
                 Some(v) => match v.parse::<f64>() {
                     Ok(k) if (0.0..=1.0).contains(&k) => Ok(ControllerSpec::Constant(k)),
@@ -91,11 +98,13 @@ impl FromStr for ControllerSpec {
 }
 
 impl ControllerSpec {
-    pub fn build(&self) -> Box<dyn Controller> {
-        match *self {
-            ControllerSpec::None => Box::new(NoAssistance),
-            ControllerSpec::ErrorReduction => Box::new(ErrorReduction),
-            ControllerSpec::Constant(k) => Box::new(ConstantGain(k)),
+    /// The controller, or `None` for a policy (which the caller builds).
+    pub fn build(&self) -> Option<Box<dyn Controller>> {
+        match self {
+            ControllerSpec::None => Some(Box::new(NoAssistance)),
+            ControllerSpec::ErrorReduction => Some(Box::new(ErrorReduction)),
+            ControllerSpec::Constant(k) => Some(Box::new(ConstantGain(*k))),
+            ControllerSpec::Policy(_) => None,
         }
     }
 }
@@ -289,6 +298,10 @@ mod tests {
             "const:abc".parse::<ControllerSpec>(),
             Err(SpecError::BadGain { .. })
         ));
+        assert_eq!(
+            "policy:p.onnx".parse(),
+            Ok(ControllerSpec::Policy("p.onnx".into()))
+        );
         assert!(matches!(
             "pid".parse::<ControllerSpec>(),
             Err(SpecError::UnknownController(_))

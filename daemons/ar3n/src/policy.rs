@@ -1,0 +1,178 @@
+//! `ar3n policy`: activate and list policy files of a running instance; and the policy
+//! controller of `ar3n simulate --controller policy:FILE`, through the same crate the
+//! policy daemon uses.
+
+use anyhow::{Context, bail};
+use ar3n_core::{AssistLaw, AssistParams};
+use ar3n_msg::{Instance, PolicyRequest, Text, monotonic_ns, names};
+use ar3n_policy::{INPUT_LEN, Limits, Policy};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+#[derive(clap::Subcommand)]
+pub enum Command {
+    /// Ask the running policy daemon to validate and activate FILE.
+    Activate {
+        file: PathBuf,
+        #[arg(long, default_value = "main")]
+        instance: String,
+    },
+    /// List the policy files in the daemon's directory, whether each validates, and which is active.
+    List {
+        #[arg(long, default_value = "main")]
+        instance: String,
+        /// The directory (default: the instance's `<run dir>/policies`).
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
+    /// Write a policy with seeded random weights (the paper's 25-32-32-32-1 network), for trying
+    /// hot-swap and the tooling.
+    Example {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+pub fn run(cmd: Command) -> anyhow::Result<()> {
+    match cmd {
+        Command::Activate { file, instance } => activate(&file, &Instance::new(&instance)?),
+        Command::List { instance, dir } => {
+            let instance = Instance::new(&instance)?;
+            list(
+                &dir.unwrap_or_else(|| instance.run_dir().join("policies")),
+                &instance,
+            )
+        }
+        Command::Example { out, seed } => {
+            let mlp = ar3n_policy::writer::seeded_mlp(
+                &[25, 32, 32, 32, 1],
+                seed,
+                ar3n_policy::writer::Head::Kappa,
+            );
+            let bytes = mlp.to_onnx()?;
+            std::fs::write(&out, &bytes)
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            println!(
+                "wrote {} ({:016x})",
+                out.display(),
+                ar3n_policy::policy_id(&bytes)
+            );
+            Ok(())
+        }
+    }
+}
+
+fn activate(file: &Path, instance: &Instance) -> anyhow::Result<()> {
+    let path = std::fs::canonicalize(file).unwrap_or_else(|_| file.to_path_buf());
+    let node = ar3n_msg::node(instance, &format!("cli-{}", std::process::id()))?;
+    let client = ar3n_msg::policy_control(&node)?
+        .client_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot reach the policy daemon's control service: {e:?}"))?;
+    let pending = client
+        .send_copy(PolicyRequest {
+            seq: 1,
+            t_ns: monotonic_ns(),
+            path: Text::new(&path.display().to_string()),
+        })
+        .map_err(|e| anyhow::anyhow!("cannot send the request: {e:?}"))?;
+    let start = Instant::now();
+    loop {
+        if let Ok(Some(r)) = pending.receive() {
+            let r = r.payload();
+            if r.ok == 1 {
+                println!("{}", r.message.as_str());
+                return Ok(());
+            }
+            bail!("{}", r.message.as_str());
+        }
+        if start.elapsed() > Duration::from_secs(10) {
+            bail!(
+                "no answer from the policy daemon of instance `{}` within 10 s: is it running (`ar3n status`)?",
+                instance.name()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn list(dir: &Path, instance: &Instance) -> anyhow::Result<()> {
+    let node = ar3n_msg::node(instance, &format!("cli-{}", std::process::id()))?;
+    let sub = ar3n_msg::subscriber(&ar3n_msg::policy_state(&node)?, names::POLICY_STATE)?;
+    std::thread::sleep(Duration::from_millis(300));
+    let state = ar3n_msg::newest(&sub);
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read the policy directory {}", dir.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "onnx"))
+        .collect();
+    entries.sort();
+    println!("policies in {}:", dir.display());
+    for p in &entries {
+        match ar3n_policy_daemon_load(p) {
+            Ok(pol) => {
+                let active = state.is_some_and(|s| s.active_id == pol.id());
+                println!(
+                    "  {} {:016x} {}  {}",
+                    if active { "*" } else { " " },
+                    pol.id(),
+                    pol.convention().as_str(),
+                    p.display()
+                );
+            }
+            Err(e) => println!("  ! refused: {e}"),
+        }
+    }
+    match state {
+        Some(s) if s.active_id != 0 => {
+            println!("active: {:016x} {}", s.active_id, s.active_path.as_str())
+        }
+        Some(_) => println!("active: none"),
+        None => println!(
+            "active: unknown (no policy daemon running on instance `{}`)",
+            instance.name()
+        ),
+    }
+    if let Some(s) = state.filter(|s| s.rejected > 0) {
+        println!("last refusal: {}", s.last_error.as_str());
+    }
+    Ok(())
+}
+
+fn ar3n_policy_daemon_load(p: &Path) -> Result<Policy, ar3n_policy::PolicyError> {
+    Policy::load_file(p, &Limits::default())
+}
+
+/// A policy as an offline controller: the proportional law with the policy's κ.
+pub struct PolicyController {
+    policy: Policy,
+    last: f64,
+}
+
+impl PolicyController {
+    pub fn load(file: &Path) -> anyhow::Result<PolicyController> {
+        let policy = Policy::load_file(file, &Limits::default())?;
+        Ok(PolicyController { policy, last: 0.0 })
+    }
+}
+
+impl ar3n_sim::Controller for PolicyController {
+    fn law(&self, assist: &AssistParams) -> AssistLaw {
+        AssistLaw::proportional(assist)
+    }
+
+    fn gain(&mut self, observation: &[f64]) -> f64 {
+        let mut h = [0.0f32; INPUT_LEN];
+        for (d, e) in h.iter_mut().zip(observation) {
+            *d = *e as f32;
+        }
+        // A validated policy does not fail; if it did, keep the previous gain, as live.
+        if let Ok(k) = self.policy.gain(&h) {
+            self.last = k as f64;
+        }
+        self.last
+    }
+}
