@@ -194,6 +194,41 @@ fn swapping_policies_mid_trial_changes_the_id_without_a_fault() {
     sys.signal("policy", libc::SIGHUP);
     let (_, gains, fault) = probe.collect(300);
     assert!(!gains.is_empty() && gains.iter().all(|g| g.policy_id == id3) && !fault);
+    // `ar3n policy activate`: a bad file is refused in words, a good one is activated.
+    let bad = sys.dir.path().join("bad.onnx");
+    write(&bad, &seeded_mlp(&[24, 8, 1], 1, Head::Kappa));
+    let out = std::process::Command::new(ar3n_system_tests::bin("ar3n"))
+        .args(["policy", "activate", "--instance", sys.instance.name()])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("[1, 24]")
+            && err.contains("the running policy stays"),
+        "{err}"
+    );
+    let good = sys.dir.path().join("fourth.onnx");
+    let id4 = write(&good, &seeded_mlp(&[25, 32, 32, 32, 1], 4, Head::Kappa));
+    let out = std::process::Command::new(ar3n_system_tests::bin("ar3n"))
+        .args(["policy", "activate", "--instance", sys.instance.name()])
+        .arg(&good)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && said.contains(&format!("{id4:016x}")),
+        "{said} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    wait_for(5.0, "gains from the activated policy", || {
+        probe
+            .gains()
+            .iter()
+            .any(|g| g.policy_id == id4)
+            .then_some(())
+    });
     assert!(sys.alive("policy"));
 }
 

@@ -25,6 +25,8 @@ pub enum Command {
         #[arg(long)]
         dir: Option<PathBuf>,
     },
+    /// Validate FILE as the daemon would, and print κ for each probe history.
+    Check { file: PathBuf },
     /// Write a policy with seeded random weights (the paper's 25-32-32-32-1 network), for trying
     /// hot-swap and the tooling.
     Example {
@@ -44,6 +46,23 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
                 &dir.unwrap_or_else(|| instance.run_dir().join("policies")),
                 &instance,
             )
+        }
+        Command::Check { file } => {
+            let mut p = Policy::load_file(&file, &Limits::default())?;
+            println!(
+                "{}: valid; id {:016x}, output {}, inference p99 {:.1} µs during validation",
+                file.display(),
+                p.id(),
+                p.convention().as_str(),
+                p.validation_p99_us()
+            );
+            for (k, v) in p.metadata() {
+                println!("  metadata {k} = {v}");
+            }
+            for (name, h) in ar3n_policy::probes() {
+                println!("  probe {name:<12} κ = {:.7}", p.gain(&h)?);
+            }
+            Ok(())
         }
         Command::Example { out, seed } => {
             let mlp = ar3n_policy::writer::seeded_mlp(

@@ -109,11 +109,12 @@ pub enum PolicyError {
         probe: &'static str,
         value: f32,
     },
-    #[error("{file}: on the `{probe}` probe history the gain is {value}, outside [0, 1]")]
+    #[error("{file}: on the `{probe}` probe history the gain is {value}, outside [0, 1]{hint}")]
     OutOfRange {
         file: String,
         probe: &'static str,
         value: f32,
+        hint: &'static str,
     },
     #[error("{file}: inference takes {p99_us:.0} µs at p99, over the budget of {budget_us:.0} µs")]
     TooSlow {
@@ -378,10 +379,18 @@ impl Policy {
                 });
             }
             if !(0.0..=1.0).contains(&k) {
+                let undeclared = !self.metadata.iter().any(|(key, _)| key == META_OUTPUT);
+                let hint = if undeclared && (-1.0..0.0).contains(&k) {
+                    "; if the file outputs a squashed action in [-1, 1] (a Stable-Baselines3 \
+                     export), declare it with the metadata `ar3n.output = squashed-action`"
+                } else {
+                    ""
+                };
                 return Err(PolicyError::OutOfRange {
                     file: self.name.clone(),
                     probe,
                     value: k,
+                    hint,
                 });
             }
         }
@@ -450,6 +459,7 @@ impl Policy {
                 file: self.name.clone(),
                 probe: "live",
                 value: k,
+                hint: "",
             });
         }
         Ok(k)
@@ -582,6 +592,14 @@ mod tests {
         let e = Policy::load_bytes(&prost::Message::encode_to_vec(&two), name, &l).unwrap_err();
         assert!(
             matches!(e, PolicyError::WrongOutput { .. }) && e.to_string().contains("[1, 2]"),
+            "{e}"
+        );
+        // The same network with no declaration at all: the refusal says how to declare it.
+        let mut bare = proto.clone();
+        bare.metadata_props.clear();
+        let e = Policy::load_bytes(&prost::Message::encode_to_vec(&bare), name, &l).unwrap_err();
+        assert!(
+            e.to_string().contains("ar3n.output = squashed-action"),
             "{e}"
         );
         proto.metadata_props[0].value = "logits".into();

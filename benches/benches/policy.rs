@@ -1,0 +1,63 @@
+//! Policy inference: one gain for one history with a reused state, for the paper's
+//! 25-32-32-32-1 network, as the policy daemon runs it.
+//!
+//! `cargo bench -p ar3n-benches --bench policy`
+
+use ar3n_policy::writer::{Head, seeded_mlp};
+use ar3n_policy::{Limits, Policy, probes};
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+
+fn inference(c: &mut Criterion) {
+    let bytes = seeded_mlp(&[25, 32, 32, 32, 1], 1, Head::Kappa)
+        .to_onnx()
+        .unwrap();
+    let mut p = Policy::load_bytes(&bytes, "bench.onnx", &Limits::default()).unwrap();
+    let histories: Vec<_> = probes().into_iter().map(|(_, h)| h).collect();
+    let mut i = 0;
+    c.bench_function("policy/gain_25_32_32_32_1", |b| {
+        b.iter(|| {
+            i = (i + 1) % histories.len();
+            black_box(p.gain(black_box(&histories[i])).unwrap())
+        })
+    });
+    c.bench_function("policy/load_and_validate", |b| {
+        b.iter(|| {
+            black_box(
+                Policy::load_bytes(black_box(&bytes), "bench.onnx", &Limits::default())
+                    .unwrap()
+                    .id(),
+            )
+        })
+    });
+}
+
+/// Criterion gives means; the policy's budget is a tail: print p50 / p99 / p99.9 of 100 000
+/// single inferences with the reused state.
+fn percentiles(_: &mut Criterion) {
+    let bytes = seeded_mlp(&[25, 32, 32, 32, 1], 1, Head::Kappa)
+        .to_onnx()
+        .unwrap();
+    let mut p = Policy::load_bytes(&bytes, "bench.onnx", &Limits::default()).unwrap();
+    let histories: Vec<_> = probes().into_iter().map(|(_, h)| h).collect();
+    let mut ns: Vec<u64> = (0..100_000)
+        .map(|i| {
+            let t = std::time::Instant::now();
+            black_box(p.gain(&histories[i % histories.len()]).unwrap());
+            t.elapsed().as_nanos() as u64
+        })
+        .collect();
+    ns.sort_unstable();
+    let q = |f: f64| ns[((ns.len() as f64 * f) as usize).min(ns.len() - 1)] as f64 / 1e3;
+    println!(
+        "policy/gain percentiles over {} runs: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+        ns.len(),
+        q(0.5),
+        q(0.99),
+        q(0.999),
+        q(1.0)
+    );
+}
+
+criterion_group!(benches, inference, percentiles);
+criterion_main!(benches);
