@@ -156,20 +156,13 @@ impl SystemConfig {
     }
 
     pub fn from_toml_str(text: &str, origin: &str) -> Result<SystemConfig, ConfigError> {
-        let c: SystemConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            origin: origin.to_owned(),
-            message: e.to_string(),
-        })?;
+        let c: SystemConfig = ar3n_core::config::parse_toml(text, origin)?;
         c.validate(origin)?;
         Ok(c)
     }
 
     pub fn load(file: &std::path::Path) -> Result<SystemConfig, ConfigError> {
-        let shown = file.display().to_string();
-        let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Io {
-            file: shown.clone(),
-            source,
-        })?;
+        let (text, shown) = ar3n_core::config::read_file(file)?;
         SystemConfig::from_toml_str(&text, &shown)
     }
 

@@ -42,24 +42,35 @@ pub enum ConfigError {
     },
 }
 
+/// Parses a TOML document into a configuration type; `origin` names it in errors.
+pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, origin: &str) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e| ConfigError::Parse {
+        origin: origin.to_owned(),
+        message: e.to_string(),
+    })
+}
+
+/// Reads a configuration file: its text, and its name for errors.
+pub fn read_file(file: &std::path::Path) -> Result<(String, String), ConfigError> {
+    let shown = file.display().to_string();
+    let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Io {
+        file: shown.clone(),
+        source,
+    })?;
+    Ok((text, shown))
+}
+
 impl Config {
     /// Parses and validates a TOML document; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            origin: origin.to_owned(),
-            message: e.to_string(),
-        })?;
+        let cfg: Config = parse_toml(text, origin)?;
         cfg.validate(origin)?;
         Ok(cfg)
     }
 
     /// Reads, parses and validates a TOML file.
     pub fn load(file: &std::path::Path) -> Result<Config, ConfigError> {
-        let shown = file.display().to_string();
-        let text = std::fs::read_to_string(file).map_err(|source| ConfigError::Io {
-            file: shown.clone(),
-            source,
-        })?;
+        let (text, shown) = read_file(file)?;
         Config::from_toml_str(&text, &shown)
     }
 
