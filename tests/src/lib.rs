@@ -24,8 +24,10 @@ pub fn bin(name: &str) -> PathBuf {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let mut cmd = Command::new(cargo);
+        // `--all-targets`, as the tests themselves are built: the same features resolve, so
+        // this reuses what is built instead of compiling the dependencies a second time.
         cmd.current_dir(&workspace)
-            .args(["build", "--quiet", "--workspace", "--bins"]);
+            .args(["build", "--quiet", "--workspace", "--all-targets"]);
         if dir.file_name().is_some_and(|p| p == "release") {
             cmd.arg("--release");
         }

@@ -43,7 +43,10 @@ pub enum ConfigError {
 }
 
 /// Parses a TOML document into a configuration type; `origin` names it in errors.
-pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, origin: &str) -> Result<T, ConfigError> {
+pub fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    origin: &str,
+) -> Result<T, ConfigError> {
     toml::from_str(text).map_err(|e| ConfigError::Parse {
         origin: origin.to_owned(),
         message: e.to_string(),
