@@ -313,49 +313,91 @@ fn a_non_finite_device_state_faults_the_servo_to_zero_force_and_it_recovers() {
     assert!(st.iter().all(|(_, s)| s.success()), "{st:?}");
 }
 
+/// Plays the task towards a device and servo started without one: publishes trials and the
+/// error histories that keep a trial alive for the servo.
+struct Injector {
+    _node: ar3n_msg::iceoryx2::node::Node<ar3n_msg::Svc>,
+    trial: ar3n_msg::Pub<Trial>,
+    hist: ar3n_msg::Pub<ErrorHistory>,
+    hist_seq: std::cell::Cell<u64>,
+}
+
+impl Injector {
+    /// Starts device and servo on `sys` and waits until the servo answers device states.
+    fn start(sys: &mut System) -> (Injector, Probe) {
+        sys.start("device", "ar3n-device-sim", &[]);
+        sys.start("servo", "ar3n-servo", &[]);
+        let probe = Probe::new(sys);
+        let node = ar3n_msg::node(&sys.instance, "injector").unwrap();
+        let trial = ar3n_msg::publisher(&ar3n_msg::trial(&node).unwrap(), names::TRIAL).unwrap();
+        let hist = ar3n_msg::publisher(
+            &ar3n_msg::error_history(&node).unwrap(),
+            names::ERROR_HISTORY,
+        )
+        .unwrap();
+        wait_for(10.0, "the servo to answer", || {
+            newest(&probe.tel).filter(|t| t.flags & servo_flags::STALE_DEVICE == 0)
+        });
+        (
+            Injector {
+                _node: node,
+                trial,
+                hist,
+                hist_seq: std::cell::Cell::new(0),
+            },
+            probe,
+        )
+    }
+
+    /// A running trial on the circle with a constant gain.
+    fn constant_trial(id: u64, kappa: f64) -> Trial {
+        let shape = Shape::builtin("circle", &Config::default()).unwrap();
+        let mut t = Trial::idle(id);
+        t.set_shape(&shape).unwrap();
+        t.trial_id = id;
+        t.phase = phase::RUNNING;
+        t.mode = assist_mode::CONSTANT;
+        t.kappa = kappa;
+        t
+    }
+
+    fn publish(&self, t: Trial) {
+        self.trial.send_copy(t).unwrap();
+    }
+
+    /// One error history, as the task sends every 20 ms.
+    fn history(&self) {
+        let seq = self.hist_seq.get() + 1;
+        self.hist_seq.set(seq);
+        self.hist
+            .send_copy(ErrorHistory {
+                seq,
+                t_ns: monotonic_ns(),
+                trial_id: 1,
+                block: seq,
+                errors: [0.0; 25],
+                _reserved: 0,
+            })
+            .unwrap();
+    }
+
+    /// `n` histories at 50 Hz.
+    fn keep_alive(&self, n: u64) {
+        for _ in 0..n {
+            self.history();
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
+}
+
 #[test]
 fn a_trial_whose_path_has_nan_is_refused_by_servo_and_device() {
     let mut sys = System::new("nanpath");
-    sys.start("device", "ar3n-device-sim", &[]);
-    sys.start("servo", "ar3n-servo", &[]);
-    let probe = Probe::new(&sys);
-    let node = ar3n_msg::node(&sys.instance, "injector").unwrap();
-    let trial_pub = ar3n_msg::publisher(&ar3n_msg::trial(&node).unwrap(), names::TRIAL).unwrap();
-    let hist_pub = ar3n_msg::publisher(
-        &ar3n_msg::error_history(&node).unwrap(),
-        names::ERROR_HISTORY,
-    )
-    .unwrap();
-    wait_for(10.0, "the servo to answer", || {
-        newest(&probe.tel).filter(|t| t.flags & servo_flags::STALE_DEVICE == 0)
-    });
-
-    let shape = Shape::builtin("circle", &Config::default()).unwrap();
-    let mut t = Trial::idle(1);
-    t.set_shape(&shape).unwrap();
-    t.trial_id = 1;
-    t.phase = phase::RUNNING;
-    t.mode = assist_mode::CONSTANT;
-    t.kappa = 1.0;
+    let (inj, probe) = Injector::start(&mut sys);
+    let mut t = Injector::constant_trial(1, 1.0);
     t.samples[10] = [f64::NAN, 0.0];
-    trial_pub.send_copy(t).unwrap();
-    // Acting as the task: histories keep the trial alive for the servo.
-    let keep_alive = |n: u64| {
-        for i in 0..n {
-            hist_pub
-                .send_copy(ErrorHistory {
-                    seq: i,
-                    t_ns: monotonic_ns(),
-                    trial_id: 1,
-                    block: i,
-                    errors: [0.0; 25],
-                    _reserved: 0,
-                })
-                .unwrap();
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
-    };
-    keep_alive(25);
+    inj.publish(t);
+    inj.keep_alive(25);
     // The device refuses the path: no patient, no trial in its state; the servo faults
     // and applies no force.
     let states = probe.collect_states(50);
@@ -379,14 +421,8 @@ fn a_trial_whose_path_has_nan_is_refused_by_servo_and_device() {
     );
 
     // A good trial afterwards runs normally.
-    let mut good = Trial::idle(2);
-    good.set_shape(&shape).unwrap();
-    good.trial_id = 2;
-    good.phase = phase::RUNNING;
-    good.mode = assist_mode::CONSTANT;
-    good.kappa = 1.0;
-    trial_pub.send_copy(good).unwrap();
-    keep_alive(50);
+    inj.publish(Injector::constant_trial(2, 1.0));
+    inj.keep_alive(50);
     let t = newest(&probe.tel).unwrap();
     assert_eq!(t.trial_id, 2);
     assert!(force(t.force) > 0.0, "{t:?}");
@@ -397,38 +433,10 @@ fn a_trial_whose_path_has_nan_is_refused_by_servo_and_device() {
 fn the_servo_faults_on_a_trial_with_an_out_of_range_gain() {
     // An out-of-range constant gain makes the trial unusable for the servo alone.
     let mut sys = System::new("badgain");
-    sys.start("device", "ar3n-device-sim", &[]);
-    sys.start("servo", "ar3n-servo", &[]);
-    let probe = Probe::new(&sys);
-    let node = ar3n_msg::node(&sys.instance, "injector").unwrap();
-    let trial_pub = ar3n_msg::publisher(&ar3n_msg::trial(&node).unwrap(), names::TRIAL).unwrap();
-    let hist_pub = ar3n_msg::publisher(
-        &ar3n_msg::error_history(&node).unwrap(),
-        names::ERROR_HISTORY,
-    )
-    .unwrap();
-    wait_for(10.0, "the servo to answer", || {
-        newest(&probe.tel).filter(|t| t.flags & servo_flags::STALE_DEVICE == 0)
-    });
-    let shape = Shape::builtin("circle", &Config::default()).unwrap();
-    let mut t = Trial::idle(1);
-    t.set_shape(&shape).unwrap();
-    t.trial_id = 1;
-    t.phase = phase::RUNNING;
-    t.mode = assist_mode::CONSTANT;
-    t.kappa = 7.0;
-    trial_pub.send_copy(t).unwrap();
+    let (inj, probe) = Injector::start(&mut sys);
+    inj.publish(Injector::constant_trial(1, 7.0));
     let tel = wait_for(5.0, "the servo's fault", || {
-        hist_pub
-            .send_copy(ErrorHistory {
-                seq: 1,
-                t_ns: monotonic_ns(),
-                trial_id: 1,
-                block: 1,
-                errors: [0.0; 25],
-                _reserved: 0,
-            })
-            .unwrap();
+        inj.history();
         newest(&probe.tel).filter(|t| t.fault == fault::BAD_TRIAL)
     });
     assert_eq!(tel.force, [0.0, 0.0]);
