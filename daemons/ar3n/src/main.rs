@@ -1,8 +1,10 @@
 //! `ar3n`: the AR3n-rt command line.
 
+mod eval;
 mod policy;
 mod simulate;
 mod status;
+mod train;
 mod up;
 
 use anyhow::Context;
@@ -10,6 +12,15 @@ use ar3n_core::Config;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+// Training allocates and frees thousands of small tensors per update; mimalloc makes
+// that measurably cheaper than glibc's allocator (docs/training.md).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// The policy shipped with the system, relative to the working directory (the
+/// repository, or the installed data directory).
+pub const DEFAULT_POLICY: &str = "policies/ar3n-default.onnx";
 
 #[derive(Parser)]
 #[command(
@@ -33,6 +44,10 @@ enum Command {
     Policy(policy::Command),
     /// Run controllers on the virtual patient offline and compare them.
     Simulate(simulate::Args),
+    /// Train a policy with SAC on the virtual patient and export it as ONNX.
+    Train(train::Args),
+    /// Compare a policy with no assistance, constant gains and ER (the paper's simulation).
+    Eval(eval::Args),
     /// Print the effective configuration (defaults, or a file merged over them) as TOML.
     Config {
         /// Model configuration file (TOML).
@@ -57,6 +72,8 @@ fn main() -> ExitCode {
         Command::Status(args) => status::run(args),
         Command::Policy(cmd) => policy::run(cmd),
         Command::Simulate(args) => simulate::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Config { config } => ar3n_config::SystemConfig::load_or_default(config.as_deref())
             .context("the configuration is not usable")
             .map(|c| print!("{}", c.to_toml())),

@@ -102,43 +102,55 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         tracing::info!("wrote {}", file.display());
     }
     if let Some(dir) = &args.plot {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create the plot directory {}", dir.display()))?;
-        let limit = cfg.assist.force_limit_n;
-        for (si, shape) in shapes.iter().enumerate() {
-            let recorded: Vec<Run> = runs
-                .iter()
-                .filter_map(|r| {
-                    r.traces[si].as_deref().map(|t| Run {
-                        name: &r.name,
-                        trace: t,
-                    })
-                })
-                .collect();
-            if recorded.is_empty() {
-                continue; // fewer episodes than shapes: this one never ran
-            }
-            let stem = file_stem(&shape.name);
-            ar3n_plot::trajectories(
-                &dir.join(format!("trajectory-{si}-{stem}.png")),
-                shape,
-                &recorded,
-                limit,
-            )?;
-            ar3n_plot::force_profile(
-                &dir.join(format!("force-{si}-{stem}.png")),
-                shape,
-                &recorded,
-                limit,
-            )?;
-        }
-        let groups: Vec<(&str, Vec<f64>)> = runs
-            .iter()
-            .map(|r| (r.name.as_str(), r.assist_on_errors()))
-            .collect();
-        ar3n_plot::assist_on_violins(&dir.join("assist-on-errors.png"), &groups)?;
-        tracing::info!("wrote plots to {}", dir.display());
+        write_plots(dir, &cfg, &shapes, &runs)?;
     }
+    Ok(())
+}
+
+/// Fig. 4 (trajectories, force along the path) per shape and Fig. 5 (assistance-on
+/// errors) for every controller run.
+pub fn write_plots(
+    dir: &std::path::Path,
+    cfg: &ar3n_core::Config,
+    shapes: &[ar3n_core::Shape],
+    runs: &[ar3n_sim::ControllerRun],
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create the plot directory {}", dir.display()))?;
+    let limit = cfg.assist.force_limit_n;
+    for (si, shape) in shapes.iter().enumerate() {
+        let recorded: Vec<Run> = runs
+            .iter()
+            .filter_map(|r| {
+                r.traces[si].as_deref().map(|t| Run {
+                    name: &r.name,
+                    trace: t,
+                })
+            })
+            .collect();
+        if recorded.is_empty() {
+            continue; // fewer episodes than shapes: this one never ran
+        }
+        let stem = file_stem(&shape.name);
+        ar3n_plot::trajectories(
+            &dir.join(format!("trajectory-{si}-{stem}.png")),
+            shape,
+            &recorded,
+            limit,
+        )?;
+        ar3n_plot::force_profile(
+            &dir.join(format!("force-{si}-{stem}.png")),
+            shape,
+            &recorded,
+            limit,
+        )?;
+    }
+    let groups: Vec<(&str, Vec<f64>)> = runs
+        .iter()
+        .map(|r| (r.name.as_str(), r.assist_on_errors()))
+        .collect();
+    ar3n_plot::assist_on_violins(&dir.join("assist-on-errors.png"), &groups)?;
+    tracing::info!("wrote plots to {}", dir.display());
     Ok(())
 }
 
@@ -155,7 +167,7 @@ fn file_stem(name: &str) -> String {
         .collect()
 }
 
-fn print_table(runs: &[ar3n_sim::ControllerRun]) {
+pub fn print_table(runs: &[ar3n_sim::ControllerRun]) {
     const COLS: [(&str, &str, f64); 10] = [
         ("mean_reward", "reward/step", 1.0),
         ("mean_error_cm", "mean e cm", 1.0),

@@ -330,3 +330,66 @@ mod tests {
         assert!((area - 1.0).abs() < 1e-3, "{area}");
     }
 }
+
+/// Fig. 7: mean reward per decision of each training episode against environment steps,
+/// and its running mean. `points` are (step, episode mean reward, running mean).
+pub fn learning_curve(
+    file: &Path,
+    title: &str,
+    points: &[(f64, f64, f64)],
+) -> Result<(), PlotError> {
+    fonts();
+    let e = err(file);
+    let root = BitMapBackend::new(file, (900, 550)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let xmax = points.iter().map(|p| p.0).fold(1.0f64, f64::max);
+    let (lo, hi) = points
+        .iter()
+        .flat_map(|p| [p.1, p.2])
+        .filter(|v| v.is_finite())
+        .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let yr = if lo <= hi {
+        padded(lo, hi, 0.05)
+    } else {
+        -1.0..0.0
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("learning curve — {title}"), ("sans-serif", 24))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..xmax, yr)
+        .map_err(&e)?;
+    chart
+        .configure_mesh()
+        .x_desc("environment steps")
+        .y_desc("mean reward per decision")
+        .draw()
+        .map_err(&e)?;
+    chart
+        .draw_series(
+            points
+                .iter()
+                .map(|p| Circle::new((p.0, p.1), 2, colour(0).mix(0.35).filled())),
+        )
+        .map_err(&e)?
+        .label("episode")
+        .legend(|(x, y)| Circle::new((x + 10, y), 3, colour(0).filled()));
+    chart
+        .draw_series(LineSeries::new(
+            points.iter().map(|p| (p.0, p.2)),
+            colour(1).stroke_width(3),
+        ))
+        .map_err(&e)?
+        .label("running mean")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour(1).stroke_width(3)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(&e)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}

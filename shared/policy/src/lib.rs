@@ -74,6 +74,14 @@ pub fn policy_id(bytes: &[u8]) -> u64 {
     u64::from_be_bytes(h[..8].try_into().expect("a SHA-256 has 32 bytes"))
 }
 
+/// The SHA-256 of a file, in hex (model cards, logs).
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
 /// Why a policy file was refused. Every message names the file and the check.
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyError {

@@ -1,6 +1,8 @@
 //! Offline simulation: every controller runs on the same episode plan (shape and seed
 //! per episode), so differences come from the controllers alone.
 
+pub mod stats;
+
 use ar3n_core::rng::derive_seed;
 use ar3n_core::shapes::{BUILTINS, ShapeError, Split};
 use ar3n_core::{AssistLaw, AssistParams, Config, Env, EpisodeMetrics, Shape, TracePoint};
