@@ -18,7 +18,7 @@ pub struct Args {
     /// Where to write the policy (`NAME.onnx`); the model card (`NAME.card.json`) and the
     /// learning curve (`NAME.curve.csv`) go beside it. With several seeds each file gets
     /// `-seedS` before `.onnx`.
-    #[arg(long)]
+    #[arg(long, required_unless_present = "print_params", default_value = "")]
     out: PathBuf,
     /// Environment steps (50 Hz decisions); overrides `steps` in the parameter file.
     #[arg(long)]

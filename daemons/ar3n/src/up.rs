@@ -37,9 +37,13 @@ pub struct Args {
     #[arg(long, default_value = "main")]
     instance: String,
     /// A policy file for the policy daemon to start with; without `--session`, a trial with
-    /// `assistance = "policy"` is added to the default session.
+    /// `assistance = "policy"` is added to the default session. Default: the shipped
+    /// `policies/ar3n-default.onnx` when it exists under the working directory.
     #[arg(long)]
     policy: Option<PathBuf>,
+    /// Start the policy daemon without a policy (κ stays at zero in policy trials).
+    #[arg(long, conflicts_with = "policy")]
+    no_policy: bool,
     /// Where the daemon binaries are; default: beside this `ar3n`.
     #[arg(long)]
     bin_dir: Option<PathBuf>,
@@ -201,8 +205,20 @@ impl Daemon {
     }
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(mut args: Args) -> anyhow::Result<()> {
     let cfg = SystemConfig::load_or_default(args.config.as_deref())?;
+    if args.policy.is_none() && !args.no_policy {
+        let shipped = Path::new(crate::DEFAULT_POLICY);
+        if shipped.is_file() {
+            tracing::info!("using the shipped policy {}", shipped.display());
+            args.policy = Some(shipped.to_path_buf());
+        } else {
+            tracing::info!(
+                "no --policy and no {} here: running without a policy",
+                crate::DEFAULT_POLICY
+            );
+        }
+    }
     let model = cfg.model();
     // Validate the session before anything starts, so a bad file costs nothing.
     let session = match (&args.session, &args.policy) {

@@ -280,11 +280,11 @@ mod tests {
     #[test]
     fn partial_file_keeps_other_defaults() {
         let c = Config::from_toml_str(
-            "[reward]\nerror_term = \"squared-mean\"\n[patient]\nlambda_n = 0.5\n",
+            "[reward]\nerror_term = \"as-typeset\"\n[patient]\nlambda_n = 0.5\n",
             "t",
         )
         .unwrap();
-        assert_eq!(c.reward.error_term, ErrorTerm::SquaredMean);
+        assert_eq!(c.reward.error_term, ErrorTerm::AsTypeset);
         assert_eq!(c.patient.lambda_n, 0.5);
         assert_eq!(c.patient.lambda_t, 1.0);
     }

@@ -6,9 +6,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ErrorTerm {
-    /// ê = (1/n)(Σ e)², exactly as typeset: n times the squared mean error.
+    /// ê = (1/n)(Σ e)², exactly as typeset: n times the squared mean error. Under it
+    /// full assistance (κ = 1) beats every assist-as-needed schedule (docs/training.md).
     AsTypeset,
-    /// ê = ((1/n) Σ e)², the squared mean error, as the paper's words describe it.
+    /// ê = ((1/n) Σ e)², the squared mean error, as the paper's words describe it. The
+    /// default: it is the reading under which assistance "as needed" is optimal.
     SquaredMean,
 }
 
@@ -41,7 +43,7 @@ impl Default for RewardParams {
             alpha: 1.0,
             beta: 0.45,
             delta: 0.5,
-            error_term: ErrorTerm::AsTypeset,
+            error_term: ErrorTerm::SquaredMean,
             kappa_rate: KappaRate::PerStep,
         }
     }
@@ -103,7 +105,10 @@ mod tests {
     fn reference_values() {
         let e = [0.4; 25];
         let u = [1.2; 25];
-        let p = RewardParams::default();
+        let p = RewardParams {
+            error_term: ErrorTerm::AsTypeset,
+            ..RewardParams::default()
+        };
         let r = p.reward(&e, &u, 0.1, 0.02);
         // ê = (25 · 0.4)² / 25 = 4; û = 1.2; κ̇² = 0.01.
         assert!((r.error + 4.0).abs() < 1e-12);
@@ -128,7 +133,11 @@ mod tests {
         // errors 0, 0.1, ..., 2.4 (sum 30), forces 0..24 N (mean 12).
         let e: Vec<f64> = (0..25).map(|i| i as f64 * 0.1).collect();
         let u: Vec<f64> = (0..25).map(|i| i as f64).collect();
-        let r = RewardParams::default().reward(&e, &u, -0.2, 0.02);
+        let as_typeset = RewardParams {
+            error_term: ErrorTerm::AsTypeset,
+            ..RewardParams::default()
+        };
+        let r = as_typeset.reward(&e, &u, -0.2, 0.02);
         assert!((r.error + 900.0 / 25.0).abs() < 1e-9);
         assert!((r.force + 0.45 * 12.0).abs() < 1e-12);
         assert!((r.smoothness + 0.5 * 0.04).abs() < 1e-12);

@@ -34,8 +34,13 @@ pub struct SacParams {
     pub batch_size: usize,
     /// Discount. Paper: 0.5.
     pub gamma: f64,
-    /// Fixed entropy temperature α. Paper: 0.5.
+    /// Entropy temperature α: fixed, or the starting value when `target_entropy` is set.
+    /// Paper: 0.5, fixed.
     pub entropy_temperature: f64,
+    /// Tune α toward this policy entropy (SAC v2; Stable-Baselines3's `ent_coef="auto"`
+    /// uses −1 for one action). Unset: α stays fixed, as in the paper.
+    pub target_entropy: Option<f64>,
+
     /// Target network averaging. SB3: 0.005.
     pub tau: f64,
     /// Replay capacity. SB3: 10⁶.
@@ -62,6 +67,7 @@ impl Default for SacParams {
             batch_size: 128,
             gamma: 0.5,
             entropy_temperature: 0.5,
+            target_entropy: None,
             tau: 0.005,
             buffer_size: 1_000_000,
             learning_starts: 100,
@@ -107,6 +113,15 @@ impl SacParams {
         }
         if self.batch_size == 0 {
             return bad("batch_size", "must be at least 1");
+        }
+        if self.target_entropy.is_some_and(|t| !t.is_finite()) {
+            return bad("target_entropy", "must be finite");
+        }
+        if self.target_entropy.is_some() && self.entropy_temperature <= 0.0 {
+            return bad(
+                "entropy_temperature",
+                "must be > 0 when it is tuned (target_entropy)",
+            );
         }
         if !(0.0..1.0).contains(&self.gamma) {
             return bad("gamma", "must be in [0, 1)");
@@ -224,6 +239,11 @@ struct Updater {
     batch: Batch,
     eps: Vec<f32>,
     dev: Device,
+    /// log α and its Adam moments (used when α is tuned).
+    log_alpha: f64,
+    alpha_m: f64,
+    alpha_v: f64,
+    alpha_t: i32,
 }
 
 /// Standard normal draws (Box–Muller) from the trainer's generator.
@@ -259,7 +279,7 @@ impl Updater {
         let action = matrix(&self.batch.action, b, 1, dev)?;
         let reward = matrix(&self.batch.reward, b, 1, dev)?;
         let not_done = matrix(&self.batch.done, b, 1, dev)?.affine(-1.0, 1.0)?;
-        let alpha = p.entropy_temperature;
+        let alpha = self.log_alpha.exp();
 
         normals(rng, &mut self.eps, b);
         let eps_next = matrix(&self.eps, b, 1, dev)?;
@@ -285,7 +305,18 @@ impl Updater {
             .q(&obs, &pi.kappa, true)?
             .min_keepdim(0)?
             .squeeze(0)?;
-        let actor_loss = ((pi.log_prob * alpha)? - q_pi)?.mean_all()?;
+        let actor_loss = ((&pi.log_prob * alpha)? - q_pi)?.mean_all()?;
+        if let Some(target) = p.target_entropy {
+            // SB3: loss = −log α · mean(log π + target); one Adam step on log α.
+            let mean_logp = scalar(&pi.log_prob.mean_all()?)? as f64;
+            let g = -(mean_logp + target);
+            self.alpha_t += 1;
+            self.alpha_m = 0.9 * self.alpha_m + 0.1 * g;
+            self.alpha_v = 0.999 * self.alpha_v + 0.001 * g * g;
+            let m = self.alpha_m / (1.0 - 0.9f64.powi(self.alpha_t));
+            let v = self.alpha_v / (1.0 - 0.999f64.powi(self.alpha_t));
+            self.log_alpha -= p.learning_rate * m / (v.sqrt() + 1e-8);
+        }
         self.actor_opt
             .backward_step(self.actor.params_mut(), &actor_loss)?;
 
@@ -341,6 +372,10 @@ pub fn train(
         batch: Batch::default(),
         eps: Vec::with_capacity(params.batch_size),
         dev: dev.clone(),
+        log_alpha: params.entropy_temperature.ln(),
+        alpha_m: 0.0,
+        alpha_v: 0.0,
+        alpha_t: 0,
     };
     let mut buf = ReplayBuffer::new(OBS_DIM, params.buffer_size.min(params.steps as usize));
 

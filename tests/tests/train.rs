@@ -1,0 +1,256 @@
+//! `ar3n train` and `ar3n eval` end to end, and the shipped policy.
+
+use ar3n_system_tests::{Scratch, bin};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn ar3n(args: &[&str]) -> Output {
+    Command::new(bin("ar3n"))
+        .args(args)
+        .output()
+        .expect("ar3n runs")
+}
+
+fn ok(out: &Output, what: &str) {
+    assert!(
+        out.status.success(),
+        "{what} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+#[test]
+fn train_writes_a_checked_policy_card_and_curve_reproducibly() {
+    let dir = Scratch::new("train");
+    let out = dir.path().join("p.onnx");
+    let args = [
+        "train",
+        "--steps",
+        "1500",
+        "--seed",
+        "3",
+        "--eval-episodes",
+        "4",
+        "--plot",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    ok(&ar3n(&args), "ar3n train");
+    let first = std::fs::read(&out).unwrap();
+    let card: Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("p.card.json")).unwrap()).unwrap();
+    assert_eq!(card["seed"], 3);
+    assert_eq!(card["steps"], 1500);
+    assert_eq!(card["sac"]["gamma"], 0.5);
+    assert!(card["export_check"]["max_abs_diff_tract"].as_f64().unwrap() <= 1e-5);
+    assert_eq!(card["final_evaluation"].as_array().unwrap().len(), 2);
+    let curve = std::fs::read_to_string(dir.path().join("p.curve.csv")).unwrap();
+    assert!(curve.starts_with("step,episode,shape,mean_reward"));
+    assert!(curve.lines().count() >= 2, "{curve}");
+    assert!(
+        std::fs::metadata(dir.path().join("p.curve.png"))
+            .unwrap()
+            .len()
+            > 1000
+    );
+    ok(
+        &ar3n(&["policy", "check", out.to_str().unwrap()]),
+        "policy check",
+    );
+
+    // Same seed, same file.
+    ok(&ar3n(&args), "ar3n train again");
+    assert_eq!(
+        first,
+        std::fs::read(&out).unwrap(),
+        "seed 3 gave a different file"
+    );
+}
+
+#[test]
+fn several_seeds_train_in_parallel_into_their_own_files() {
+    let dir = Scratch::new("train-seeds");
+    let out = dir.path().join("sweep.onnx");
+    let r = ar3n(&[
+        "train",
+        "--steps",
+        "600",
+        "--seeds",
+        "1,2",
+        "--eval-episodes",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    ok(&r, "ar3n train --seeds");
+    let a = std::fs::read(dir.path().join("sweep-seed1.onnx")).unwrap();
+    let b = std::fs::read(dir.path().join("sweep-seed2.onnx")).unwrap();
+    assert_ne!(a, b);
+}
+
+#[test]
+fn train_refuses_bad_parameters_before_training() {
+    let dir = Scratch::new("train-bad");
+    let params = dir.path().join("sac.toml");
+    std::fs::write(&params, "gamma = 1.5\n").unwrap();
+    let r = ar3n(&[
+        "train",
+        "--params",
+        params.to_str().unwrap(),
+        "--out",
+        dir.path().join("x.onnx").to_str().unwrap(),
+    ]);
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("gamma"), "{err}");
+    std::fs::write(&params, "gama = 0.9\n").unwrap();
+    let r = ar3n(&[
+        "train",
+        "--params",
+        params.to_str().unwrap(),
+        "--out",
+        "x.onnx",
+    ]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && err.contains("gama"), "{err}");
+    let r = ar3n(&["train", "--out", dir.path().join("x.txt").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && err.contains(".onnx"), "{err}");
+}
+
+/// The shipped policy loads, validates, and beats ER on a small fixed evaluation of the
+/// held-out shapes: higher mean reward and smoother gains, every controller on the same
+/// patients.
+#[test]
+fn shipped_policy_beats_er_on_held_out_shapes() {
+    let policy = repo().join("policies/ar3n-default.onnx");
+    ok(
+        &ar3n(&["policy", "check", policy.to_str().unwrap()]),
+        "policy check of the shipped policy",
+    );
+    let dir = Scratch::new("eval");
+    let json = dir.path().join("eval.json");
+    let r = ar3n(&[
+        "eval",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--shapes",
+        "test",
+        "--episodes",
+        "12",
+        "--seed",
+        "11",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    ok(&r, "ar3n eval");
+    let report: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let set = &report["sets"][0];
+    let t = &set["targets"];
+    assert_eq!(
+        t["reward_above_er"],
+        true,
+        "{}",
+        String::from_utf8_lossy(&r.stdout)
+    );
+    assert_eq!(
+        t["smoother_than_er"],
+        true,
+        "{}",
+        String::from_utf8_lossy(&r.stdout)
+    );
+    assert_eq!(t["error_no_worse_than_none"], true);
+    assert!(
+        set["welch_assist_on_error"]["t"]
+            .as_f64()
+            .unwrap()
+            .is_finite()
+    );
+}
+
+#[test]
+fn eval_names_a_missing_policy() {
+    let r = ar3n(&["eval", "--policy", "/nonexistent/p.onnx", "--episodes", "2"]);
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("/nonexistent/p.onnx"), "{err}");
+}
+
+/// The shipped policy through the live daemons (`ar3n up`) scores what `ar3n simulate`
+/// gives offline for the same shapes and patients: within 5 % on the mean reward, error
+/// and force of every trial.
+#[test]
+fn shipped_policy_live_matches_offline() {
+    let policy = repo().join("policies/ar3n-default.onnx");
+    let sys = ar3n_system_tests::System::new("shipped-live");
+    let session = sys.dir.path().join("session.toml");
+    let shapes = ["triangle", "spiral", "lissajous", "loops"];
+    let mut text = String::from("seed = 9\n");
+    for s in shapes {
+        text.push_str(&format!(
+            "[[trial]]\nname = \"{s}\"\nshapes = \"{s}\"\nassistance = \"policy\"\n"
+        ));
+    }
+    std::fs::write(&session, text).unwrap();
+    let out = Command::new(bin("ar3n"))
+        .args([
+            "up",
+            "--headless",
+            "--instance",
+            sys.instance.name(),
+            "--session",
+        ])
+        .arg(&session)
+        .arg("--policy")
+        .arg(&policy)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "ar3n up failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let live: Vec<Value> = std::fs::read_to_string(sys.instance.run_dir().join("summaries.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(live.len(), shapes.len());
+
+    let json = sys.dir.path().join("offline.json");
+    let r = ar3n(&[
+        "simulate",
+        "--controller",
+        &format!("policy:{}", policy.display()),
+        "--shapes",
+        &shapes.join(","),
+        "--episodes",
+        "4",
+        "--seed",
+        "9",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    ok(&r, "ar3n simulate");
+    let off: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let episodes = off["controllers"][0]["episodes"].as_array().unwrap();
+    for (l, o) in live.iter().zip(episodes) {
+        assert_eq!(l["seed"], o["seed"]);
+        for key in ["mean_reward", "mean_error_cm", "mean_force_n"] {
+            let (a, b) = (
+                l["metrics"][key].as_f64().unwrap(),
+                o[key].as_f64().unwrap(),
+            );
+            assert!(
+                (a - b).abs() <= 0.05 * b.abs(),
+                "{} {key}: live {a} vs offline {b}",
+                l["shapes"]
+            );
+        }
+    }
+}
