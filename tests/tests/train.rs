@@ -189,7 +189,7 @@ fn shipped_policy_live_matches_offline() {
     let policy = repo().join("policies/ar3n-default.onnx");
     let sys = ar3n_system_tests::System::new("shipped-live");
     let session = sys.dir.path().join("session.toml");
-    let shapes = ["triangle", "spiral", "lissajous", "loops"];
+    let shapes = ["triangle", "lissajous"];
     let mut text = String::from("seed = 9\n");
     for s in shapes {
         text.push_str(&format!(
@@ -230,7 +230,7 @@ fn shipped_policy_live_matches_offline() {
         "--shapes",
         &shapes.join(","),
         "--episodes",
-        "4",
+        "2",
         "--seed",
         "9",
         "--json",

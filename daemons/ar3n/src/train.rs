@@ -91,6 +91,9 @@ struct ModelCard<'a> {
     model: &'a Config,
     export_check: ExportCheck,
     final_mean_reward_last_10_episodes: Option<f64>,
+    /// The step whose policy was exported (the best validation with `keep_best`).
+    exported_step: u64,
+    validation: &'a [ar3n_trainer::ValidationPoint],
     final_evaluation: Vec<crate::eval::SetReport>,
 }
 
@@ -233,10 +236,16 @@ fn train_one(job: &Job, seed: u64, bar: &ProgressBar) -> anyhow::Result<PathBuf>
             .iter()
             .map(|c| (c.step as f64, c.mean_reward, c.recent_mean_reward))
             .collect();
+        let validation: Vec<(f64, f64)> = trained
+            .validation
+            .iter()
+            .map(|v| (v.step as f64, v.mean_reward))
+            .collect();
         ar3n_plot::learning_curve(
             &beside(&out, "curve.png"),
             &format!("SAC, seed {seed}"),
             &series,
+            &validation,
         )?;
     }
 
@@ -282,6 +291,8 @@ fn train_one(job: &Job, seed: u64, bar: &ProgressBar) -> anyhow::Result<PathBuf>
         model: job.cfg,
         export_check: check,
         final_mean_reward_last_10_episodes: trained.curve.last().map(|c| c.recent_mean_reward),
+        exported_step: trained.exported_step,
+        validation: &trained.validation,
         final_evaluation: evaluation,
     };
     write_atomic(

@@ -120,8 +120,8 @@ mod tests {
         assert!((w.forces()[0] - 1.1).abs() < 1e-12);
         assert!((d.kappa_applied - 0.5).abs() < 1e-12);
         assert!((d.kappa_rate - 0.5).abs() < 1e-12);
-        // ê as typeset: (0.5)² / 25; û = 1.1 / 25; δ κ̇² = 0.5 · 0.25.
-        let want = -(0.25 / 25.0) - 0.45 * 1.1 / 25.0 - 0.125;
+        // ê as the squared mean: (0.5 / 25)²; û = 1.1 / 25; δ κ̇² = 0.5 · 0.25.
+        let want = -(0.5f64 / 25.0).powi(2) - 0.45 * 1.1 / 25.0 - 0.125;
         assert!((d.terms.total - want).abs() < 1e-12);
         w.reset();
         assert!(w.observation().iter().all(|&e| e == 0.0));

@@ -332,11 +332,13 @@ mod tests {
 }
 
 /// Fig. 7: mean reward per decision of each training episode against environment steps,
-/// and its running mean. `points` are (step, episode mean reward, running mean).
+/// and its running mean; `points` are (step, episode mean reward, running mean). With
+/// `validation` (step, mean reward of the deterministic policy) that too.
 pub fn learning_curve(
     file: &Path,
     title: &str,
     points: &[(f64, f64, f64)],
+    validation: &[(f64, f64)],
 ) -> Result<(), PlotError> {
     fonts();
     let e = err(file);
@@ -346,6 +348,7 @@ pub fn learning_curve(
     let (lo, hi) = points
         .iter()
         .flat_map(|p| [p.1, p.2])
+        .chain(validation.iter().map(|v| v.1))
         .filter(|v| v.is_finite())
         .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
     let yr = if lo <= hi {
@@ -383,6 +386,18 @@ pub fn learning_curve(
         .map_err(&e)?
         .label("running mean")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour(1).stroke_width(3)));
+    if !validation.is_empty() {
+        chart
+            .draw_series(LineSeries::new(
+                validation.iter().copied(),
+                colour(2).stroke_width(2),
+            ))
+            .map_err(&e)?
+            .label("deterministic policy, validation patients")
+            .legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour(2).stroke_width(2))
+            });
+    }
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))

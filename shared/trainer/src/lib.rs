@@ -56,6 +56,14 @@ pub struct SacParams {
     pub log_std_max: f32,
     /// Episodes in the "recent mean reward" of the progress line and curve.
     pub reward_window: usize,
+    /// Every this many steps the deterministic policy is scored on validation patients
+    /// (seeds of their own, the training shapes in turn); 0: never.
+    pub validate_every: u64,
+    /// Episodes per validation.
+    pub validation_episodes: usize,
+    /// Export the best-validating policy instead of the last one (SB3's EvalCallback
+    /// with `best_model_save_path`). Needs `validate_every` > 0.
+    pub keep_best: bool,
 }
 
 impl Default for SacParams {
@@ -76,6 +84,9 @@ impl Default for SacParams {
             log_std_min: -5.0,
             log_std_max: 2.0,
             reward_window: 10,
+            validate_every: 0,
+            validation_episodes: 8,
+            keep_best: false,
         }
     }
 }
@@ -143,6 +154,12 @@ impl SacParams {
         }
         if !(self.log_std_min < self.log_std_max) {
             return bad("log_std_min", "must be below log_std_max");
+        }
+        if self.validate_every > 0 && self.validation_episodes == 0 {
+            return bad("validation_episodes", "must be at least 1 when validating");
+        }
+        if self.keep_best && self.validate_every == 0 {
+            return bad("keep_best", "needs validate_every > 0");
         }
         if self.reward_window == 0 {
             return bad("reward_window", "must be at least 1");
@@ -218,8 +235,64 @@ pub struct Trained {
     pub steps: u64,
     pub updates: u64,
     pub wall_s: f64,
-    /// The actor itself, to check the export against.
+    /// The actor itself (the exported one), to check the export against.
     pub actor: Actor,
+    /// The deterministic policy's validation scores over training.
+    pub validation: Vec<ValidationPoint>,
+    /// The step whose policy was exported.
+    pub exported_step: u64,
+}
+
+/// One validation of the deterministic policy.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ValidationPoint {
+    pub step: u64,
+    pub mean_reward: f64,
+    pub mean_error_cm: f64,
+    pub mean_force_n: f64,
+    pub mean_kappa: f64,
+}
+
+/// Seeds of validation episodes: neither training's nor an evaluation's, and the same
+/// for every training seed, so runs of different seeds are validated on the same patients.
+pub fn validation_episode_seed(episode: u64) -> u64 {
+    derive_seed(0x7661_6c69_6461_7465, episode)
+}
+
+/// Runs the actor's deterministic gain on `episodes` episodes, the shapes in turn.
+fn validate(
+    cfg: &Config,
+    actor: &Actor,
+    shapes: &[Shape],
+    episodes: usize,
+    step: u64,
+) -> ValidationPoint {
+    let law = AssistLaw::proportional(&cfg.assist);
+    let mut scratch = (Vec::new(), Vec::new());
+    let mut sums = [0.0; 4];
+    for i in 0..episodes {
+        let shape = &shapes[i % shapes.len()];
+        let mut env = Env::new(cfg, law, shape, validation_episode_seed(i as u64));
+        loop {
+            let (kappa, _) = actor.act(env.observation(), 0.0, &mut scratch);
+            if env.step(kappa).done() {
+                break;
+            }
+        }
+        let m = env.metrics();
+        sums[0] += m.mean_reward;
+        sums[1] += m.mean_error_cm;
+        sums[2] += m.mean_force_n;
+        sums[3] += m.mean_kappa;
+    }
+    let n = episodes as f64;
+    ValidationPoint {
+        step,
+        mean_reward: sums[0] / n,
+        mean_error_cm: sums[1] / n,
+        mean_force_n: sums[2] / n,
+        mean_kappa: sums[3] / n,
+    }
 }
 
 pub const LOSS_BLOCK: u64 = 500;
@@ -394,6 +467,8 @@ pub fn train(
     let mut updates = 0u64;
     let mut last_report = (Instant::now(), 0u64);
     let mut rate = 0.0;
+    let mut validation = Vec::new();
+    let mut best: Option<(f64, u64, Vec<Vec<f32>>)> = None;
 
     for step in 0..params.steps {
         let kappa = if step < params.learning_starts {
@@ -467,6 +542,22 @@ pub fn train(
         }
 
         let done_steps = step + 1;
+        if params.validate_every > 0
+            && done_steps > params.learning_starts
+            && (done_steps % params.validate_every == 0 || done_steps == params.steps)
+        {
+            let v = validate(
+                cfg,
+                &up.actor,
+                shapes,
+                params.validation_episodes,
+                done_steps,
+            );
+            if best.as_ref().is_none_or(|(r, _, _)| v.mean_reward > *r) {
+                best = Some((v.mean_reward, done_steps, up.actor.snapshot()));
+            }
+            validation.push(v);
+        }
         if done_steps % PROGRESS_EVERY == 0 || done_steps == params.steps {
             let dt = last_report.0.elapsed().as_secs_f64();
             if dt > 0.0 {
@@ -483,11 +574,18 @@ pub fn train(
             });
         }
     }
+    let mut exported_step = params.steps;
+    if params.keep_best {
+        if let Some((_, step, weights)) = best {
+            up.actor.restore(weights)?;
+            exported_step = step;
+        }
+    }
     let mut policy = up.actor.export()?;
     policy.metadata = vec![
         ("ar3n.trainer".into(), "ar3n-trainer SAC".into()),
         ("ar3n.seed".into(), seed.to_string()),
-        ("ar3n.steps".into(), params.steps.to_string()),
+        ("ar3n.steps".into(), exported_step.to_string()),
     ];
     Ok(Trained {
         policy,
@@ -497,6 +595,8 @@ pub fn train(
         updates,
         wall_s: started.elapsed().as_secs_f64(),
         actor: up.actor,
+        validation,
+        exported_step,
     })
 }
 

@@ -191,6 +191,21 @@ impl Actor {
         &mut self.params
     }
 
+    /// A copy of the weights, for [`Actor::restore`].
+    pub fn snapshot(&self) -> Vec<Vec<f32>> {
+        self.params.host.clone()
+    }
+
+    pub fn restore(&mut self, weights: Vec<Vec<f32>>) -> Result<()> {
+        assert_eq!(
+            weights.len(),
+            self.params.host.len(),
+            "a snapshot of this actor"
+        );
+        self.params.host = weights;
+        self.params.upload()
+    }
+
     /// Mean and log σ, each `[B, 1]`.
     fn heads(&self, obs: &Tensor) -> Result<(Tensor, Tensor)> {
         let v = self.params.views(false);

@@ -111,3 +111,42 @@ fn bad_settings_are_refused_by_name() {
         .unwrap();
     assert!(matches!(e, ar3n_trainer::TrainError::NoShapes));
 }
+
+#[test]
+fn keep_best_exports_the_best_validated_policy() {
+    let cfg = Config::default();
+    let shapes = Shape::split(Split::Train, &cfg).unwrap();
+    let params = SacParams {
+        steps: 1200,
+        validate_every: 400,
+        keep_best: true,
+        ..SacParams::default()
+    };
+    let t = train(&cfg, &params, &shapes, 2, |_| {}).unwrap();
+    let steps: Vec<u64> = t.validation.iter().map(|v| v.step).collect();
+    assert_eq!(steps, vec![400, 800, 1200]);
+    let best = t
+        .validation
+        .iter()
+        .max_by(|a, b| a.mean_reward.total_cmp(&b.mean_reward))
+        .unwrap();
+    assert_eq!(t.exported_step, best.step);
+    assert!(
+        t.policy
+            .metadata
+            .contains(&("ar3n.steps".into(), best.step.to_string()))
+    );
+    // The exported network is the restored one.
+    let x = [0.3f32; 25];
+    let k = actor_kappa(&t.actor, &x).unwrap()[0];
+    assert!((t.policy.forward(&x) - k).abs() <= 1e-5);
+    let no_validation = SacParams {
+        keep_best: true,
+        ..SacParams::default()
+    };
+    let e = train(&cfg, &no_validation, &shapes, 1, |_| {})
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("keep_best"), "{e}");
+}
