@@ -118,6 +118,13 @@ fn train_refuses_bad_parameters_before_training() {
     ]);
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(!r.status.success() && err.contains("gama"), "{err}");
+    let r = ar3n(&["train", "--print-params"]);
+    ok(&r, "ar3n train --print-params");
+    let text = String::from_utf8_lossy(&r.stdout);
+    assert!(
+        text.contains("gamma = 0.5") && text.contains("learning_rate = 0.00001"),
+        "{text}"
+    );
     let r = ar3n(&["train", "--out", dir.path().join("x.txt").to_str().unwrap()]);
     let err = String::from_utf8_lossy(&r.stderr);
     assert!(!r.status.success() && err.contains(".onnx"), "{err}");

@@ -18,8 +18,8 @@ pub struct Args {
     /// Where to write the policy (`NAME.onnx`); the model card (`NAME.card.json`) and the
     /// learning curve (`NAME.curve.csv`) go beside it. With several seeds each file gets
     /// `-seedS` before `.onnx`.
-    #[arg(long, required_unless_present = "print_params", default_value = "")]
-    out: PathBuf,
+    #[arg(long, required_unless_present = "print_params")]
+    out: Option<PathBuf>,
     /// Environment steps (50 Hz decisions); overrides `steps` in the parameter file.
     #[arg(long)]
     steps: Option<u64>,
@@ -177,6 +177,7 @@ fn write_curve(file: &Path, curve: &[CurvePoint]) -> anyhow::Result<()> {
 }
 
 struct Job<'a> {
+    out: &'a Path,
     cfg: &'a Config,
     params: &'a SacParams,
     shapes: &'a [ar3n_core::Shape],
@@ -185,7 +186,7 @@ struct Job<'a> {
 
 fn train_one(job: &Job, seed: u64, bar: &ProgressBar) -> anyhow::Result<PathBuf> {
     let several = job.args.seeds.len() > 1;
-    let out = output_for(&job.args.out, seed, several);
+    let out = output_for(job.out, seed, several);
     let mut next_log = 0.1;
     let trained = ar3n_trainer::train(job.cfg, job.params, job.shapes, seed, |p| {
         bar.set_position(p.step);
@@ -334,13 +335,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             bail!("seed {s} is given twice");
         }
     }
-    if args.out.extension().and_then(|e| e.to_str()) != Some("onnx") {
+    let out = args.out.as_deref().context("--out is required")?;
+    if out.extension().and_then(|e| e.to_str()) != Some("onnx") {
         bail!(
             "--out {}: the policy file must end in .onnx (the policy daemon ignores other names)",
-            args.out.display()
+            out.display()
         );
     }
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
     }
@@ -366,6 +368,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })
         .collect();
     let job = Job {
+        out,
         cfg: &cfg,
         params: &params,
         shapes: &shapes,
