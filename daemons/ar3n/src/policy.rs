@@ -71,7 +71,7 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
                 ar3n_policy::writer::Head::Kappa,
             );
             let bytes = mlp.to_onnx()?;
-            std::fs::write(&out, &bytes)
+            ar3n_policy::write_file(&out, &bytes)
                 .with_context(|| format!("cannot write {}", out.display()))?;
             println!(
                 "wrote {} ({:016x})",

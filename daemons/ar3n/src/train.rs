@@ -120,17 +120,9 @@ fn beside(onnx: &Path, suffix: &str) -> PathBuf {
     onnx.with_file_name(format!("{stem}.{suffix}"))
 }
 
-/// Writes through a temporary file and a rename, so a watching policy daemon never sees
-/// a partial file.
+/// Through a temporary file and a rename, mode 0644 (see `ar3n_policy::write_file`).
 fn write_atomic(file: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let name = file
-        .file_name()
-        .and_then(|s| s.to_str())
-        .context("the output needs a file name")?;
-    let tmp = file.with_file_name(format!(".{name}.tmp"));
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, file)
-        .with_context(|| format!("cannot move {} to {}", tmp.display(), file.display()))
+    ar3n_policy::write_file(file, bytes).with_context(|| format!("cannot write {}", file.display()))
 }
 
 /// Checks the exported network against the trainer's own forward pass, in the writer's

@@ -74,6 +74,33 @@ pub fn policy_id(bytes: &[u8]) -> u64 {
     u64::from_be_bytes(h[..8].try_into().expect("a SHA-256 has 32 bytes"))
 }
 
+/// Writes a policy (or anything beside it) so that the loader accepts it and a watching
+/// daemon never sees half a file: a temporary file with mode 0644 whatever the umask, then
+/// a rename over `path`.
+pub fn write_file(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+    let name = path.file_name().ok_or_else(|| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "the path has no file name",
+        )
+    })?;
+    let tmp = path.with_file_name(format!(".{}.tmp", name.to_string_lossy()));
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o644)
+        .open(&tmp)?;
+    // `mode` is filtered by the umask; set it exactly.
+    f.set_permissions(std::fs::Permissions::from_mode(0o644))?;
+    f.write_all(bytes)?;
+    f.sync_all()?;
+    drop(f);
+    std::fs::rename(&tmp, path)
+}
+
 /// The SHA-256 of a file, in hex (model cards, logs).
 pub fn sha256_hex(bytes: &[u8]) -> String {
     Sha256::digest(bytes)
@@ -89,6 +116,18 @@ pub enum PolicyError {
     Io { file: String, reason: String },
     #[error("{file}: not a regular file ({what})")]
     NotAFile { file: String, what: String },
+    #[error(
+        "{file}: refused: it is writable by {who} (mode {mode:04o}), so someone else could have replaced the policy; run `chmod go-w {file}`"
+    )]
+    Writable {
+        file: String,
+        who: &'static str,
+        mode: u32,
+    },
+    #[error(
+        "{file}: refused: it is owned by uid {owner}, neither this user (uid {me}) nor root; copy it to a file you own"
+    )]
+    Owner { file: String, owner: u32, me: u32 },
     #[error("{file}: the file is empty")]
     Empty { file: String },
     #[error("{file}: {bytes} bytes, larger than the limit of {limit} bytes")]
@@ -231,12 +270,20 @@ fn shape_fits(vi: &tract_onnx::pb::ValueInfoProto, want: &[i64]) -> bool {
 
 impl Policy {
     /// Reads, checks and validates a policy file.
+    ///
+    /// Like ssh with its keys, a file that another user could have written is refused:
+    /// writable by group or others, or owned by someone other than this user or root.
+    /// The checks are made on the opened file, so the file read is the file checked.
     pub fn load_file(path: &Path, limits: &Limits) -> Result<Policy, PolicyError> {
+        use std::io::Read;
+        use std::os::unix::fs::MetadataExt;
         let file = path.display().to_string();
-        let meta = std::fs::metadata(path).map_err(|e| PolicyError::Io {
+        let io = |e: std::io::Error| PolicyError::Io {
             file: file.clone(),
             reason: e.to_string(),
-        })?;
+        };
+        let mut handle = std::fs::File::open(path).map_err(io)?;
+        let meta = handle.metadata().map_err(io)?;
         if !meta.is_file() {
             return Err(PolicyError::NotAFile {
                 file,
@@ -247,6 +294,24 @@ impl Policy {
                 },
             });
         }
+        let mode = meta.mode() & 0o7777;
+        if mode & 0o022 != 0 {
+            let who = match (mode & 0o020 != 0, mode & 0o002 != 0) {
+                (true, true) => "its group and all users",
+                (true, false) => "its group",
+                _ => "all users",
+            };
+            return Err(PolicyError::Writable { file, who, mode });
+        }
+        // SAFETY: geteuid has no preconditions and cannot fail.
+        let me = unsafe { libc::geteuid() };
+        if meta.uid() != me && meta.uid() != 0 {
+            return Err(PolicyError::Owner {
+                file,
+                owner: meta.uid(),
+                me,
+            });
+        }
         if meta.len() > limits.max_file_bytes {
             return Err(PolicyError::TooLarge {
                 file,
@@ -254,10 +319,20 @@ impl Policy {
                 limit: limits.max_file_bytes,
             });
         }
-        let bytes = std::fs::read(path).map_err(|e| PolicyError::Io {
-            file: file.clone(),
-            reason: e.to_string(),
-        })?;
+        let mut bytes = Vec::with_capacity(meta.len() as usize);
+        // The limit applies to what is read, too: the file may grow after the stat.
+        handle
+            .by_ref()
+            .take(limits.max_file_bytes + 1)
+            .read_to_end(&mut bytes)
+            .map_err(io)?;
+        if bytes.len() as u64 > limits.max_file_bytes {
+            return Err(PolicyError::TooLarge {
+                file,
+                bytes: bytes.len() as u64,
+                limit: limits.max_file_bytes,
+            });
+        }
         Policy::load_bytes(&bytes, &file, limits)
     }
 
@@ -523,6 +598,40 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn files_others_could_write_are_refused() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("ar3n-perm-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("p.onnx");
+        let bytes = seeded_mlp(&[25, 8, 1], 1, Head::Kappa).to_onnx().unwrap();
+        write_file(&f, &bytes).unwrap();
+        let l = Limits::default();
+        assert_eq!(
+            std::fs::metadata(&f).unwrap().permissions().mode() & 0o777,
+            0o644
+        );
+        Policy::load_file(&f, &l).unwrap();
+        for (mode, who) in [
+            (0o664, "its group"),
+            (0o646, "all users"),
+            (0o666, "its group and all users"),
+        ] {
+            std::fs::set_permissions(&f, std::fs::Permissions::from_mode(mode)).unwrap();
+            let e = Policy::load_file(&f, &l).err().unwrap().to_string();
+            assert!(e.contains(who) && e.contains("chmod go-w"), "{mode:o}: {e}");
+        }
+        std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o644)).unwrap();
+        // Owned by another user (only root can arrange that).
+        if unsafe { libc::geteuid() } == 0 {
+            let c = std::ffi::CString::new(f.to_str().unwrap()).unwrap();
+            assert_eq!(unsafe { libc::chown(c.as_ptr(), 4242, 4242) }, 0);
+            let e = Policy::load_file(&f, &l).err().unwrap().to_string();
+            assert!(e.contains("owned by uid 4242"), "{e}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
