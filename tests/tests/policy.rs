@@ -266,13 +266,29 @@ fn bad_policy_files_are_each_refused_with_their_own_reason_while_the_policy_keep
     for (name, bytes, _) in &cases {
         std::fs::write(dir.join(name), bytes).unwrap();
     }
+    {
+        // A valid policy that its group could have rewritten: the mode is set before the
+        // content lands, so the daemon never sees it writable-by-owner-only.
+        use std::io::Write;
+        use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .mode(0o664)
+            .open(dir.join("shared.onnx"))
+            .unwrap();
+        f.set_permissions(std::fs::Permissions::from_mode(0o664))
+            .unwrap();
+        f.write_all(&seeded_mlp(&[25, 8, 1], 4, Head::Kappa).to_onnx().unwrap())
+            .unwrap();
+    }
     std::fs::create_dir(dir.join("folder.onnx")).unwrap();
     std::os::unix::fs::symlink(
         dir.join("missing-target.onnx.bak"),
         dir.join("dangling.onnx"),
     )
     .unwrap();
-    let expected_refusals = cases.len() + 2;
+    let expected_refusals = cases.len() + 3;
     let st = wait_for(10.0, "every bad file to be refused", || {
         newest(&probe.state).filter(|s| s.rejected as usize >= expected_refusals)
     });
@@ -289,6 +305,12 @@ fn bad_policy_files_are_each_refused_with_their_own_reason_while_the_policy_keep
     assert!(
         log.lines()
             .any(|l| l.contains("folder.onnx") && l.contains("a directory")),
+        "{log}"
+    );
+    assert!(
+        log.lines().any(|l| l.contains("shared.onnx")
+            && l.contains("writable by its group")
+            && l.contains("chmod go-w")),
         "{log}"
     );
     assert!(
