@@ -86,14 +86,9 @@ pub struct SetReport {
     pub targets: Targets,
 }
 
+/// `compare` runs at least two episodes, so every interval exists.
 fn ci(xs: &[f64]) -> MeanCi {
-    mean_ci(xs, 0.95).unwrap_or(MeanCi {
-        mean: xs.first().copied().unwrap_or(f64::NAN),
-        sd: 0.0,
-        n: xs.len(),
-        half_width: f64::NAN,
-        level: 0.95,
-    })
+    mean_ci(xs, 0.95).expect("at least two episodes")
 }
 
 fn summary(run: &ControllerRun) -> ControllerSummary {

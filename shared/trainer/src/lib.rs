@@ -253,10 +253,24 @@ pub struct ValidationPoint {
     pub mean_kappa: f64,
 }
 
-/// Seeds of validation episodes: neither training's nor an evaluation's, and the same
-/// for every training seed, so runs of different seeds are validated on the same patients.
-pub fn validation_episode_seed(episode: u64) -> u64 {
-    derive_seed(0x7661_6c69_6461_7465, episode)
+/// The seed of the validation episode plan (`ar3n_sim::episode_plan`): neither training's
+/// nor an evaluation's, and the same for every training seed, so runs of different seeds
+/// are validated on the same patients.
+pub const VALIDATION_SEED: u64 = 0x7661_6c69_6461_7465;
+
+/// The actor's deterministic gain as an `ar3n_sim` controller.
+struct Deterministic<'a> {
+    actor: &'a Actor,
+    scratch: (Vec<f64>, Vec<f64>),
+}
+
+impl ar3n_sim::Controller for Deterministic<'_> {
+    fn law(&self, assist: &ar3n_core::AssistParams) -> AssistLaw {
+        AssistLaw::proportional(assist)
+    }
+    fn gain(&mut self, observation: &[f64]) -> f64 {
+        self.actor.act(observation, 0.0, &mut self.scratch).0
+    }
 }
 
 /// Runs the actor's deterministic gain on `episodes` episodes, the shapes in turn.
@@ -267,31 +281,21 @@ fn validate(
     episodes: usize,
     step: u64,
 ) -> ValidationPoint {
-    let law = AssistLaw::proportional(&cfg.assist);
-    let mut scratch = (Vec::new(), Vec::new());
-    let mut sums = [0.0; 4];
-    for i in 0..episodes {
-        let shape = &shapes[i % shapes.len()];
-        let mut env = Env::new(cfg, law, shape, validation_episode_seed(i as u64));
-        loop {
-            let (kappa, _) = actor.act(env.observation(), 0.0, &mut scratch);
-            if env.step(kappa).done() {
-                break;
-            }
-        }
-        let m = env.metrics();
-        sums[0] += m.mean_reward;
-        sums[1] += m.mean_error_cm;
-        sums[2] += m.mean_force_n;
-        sums[3] += m.mean_kappa;
-    }
-    let n = episodes as f64;
+    let plan = ar3n_sim::episode_plan(shapes.len(), episodes, VALIDATION_SEED);
+    let mut c = Deterministic {
+        actor,
+        scratch: Default::default(),
+    };
+    let run = ar3n_sim::run_controller(cfg, "validation", &mut c, shapes, &plan);
+    let mean = |f: fn(&ar3n_core::EpisodeMetrics) -> f64| {
+        run.episodes.iter().map(f).sum::<f64>() / run.episodes.len() as f64
+    };
     ValidationPoint {
         step,
-        mean_reward: sums[0] / n,
-        mean_error_cm: sums[1] / n,
-        mean_force_n: sums[2] / n,
-        mean_kappa: sums[3] / n,
+        mean_reward: mean(|m| m.mean_reward),
+        mean_error_cm: mean(|m| m.mean_error_cm),
+        mean_force_n: mean(|m| m.mean_force_n),
+        mean_kappa: mean(|m| m.mean_kappa),
     }
 }
 
