@@ -190,7 +190,8 @@ fn assisted_system(tag: &str, device_args: &[&str]) -> (System, Probe) {
     let session = sys.dir.path().join("session.toml");
     std::fs::write(
         &session,
-        "[[trial]]\nshapes = \"lissajous\"\nassistance = \"const:1\"\n",
+        // Several repetitions: a fault interrupts one trial and the next starts when healthy.
+        "[[trial]]\nshapes = \"lissajous\"\nrepetitions = 3\nassistance = \"const:1\"\n",
     )
     .unwrap();
     let session = session.display().to_string();
@@ -263,6 +264,12 @@ fn killing_the_servo_zeroes_the_device_within_the_command_expiry_and_a_new_servo
             .then_some(())
     });
     assert!(sys.alive("device") && sys.alive("task"));
+    // The trial the servo died in is marked interrupted, not merged with the next.
+    let log = sys.log("task");
+    assert!(
+        log.contains("trial 1 interrupted") && log.contains("no telemetry from the servo"),
+        "{log}"
+    );
 }
 
 #[test]

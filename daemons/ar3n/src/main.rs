@@ -1,9 +1,12 @@
 //! `ar3n`: the AR3n-rt command line.
 
 mod eval;
+mod machine;
 mod policy;
 mod simulate;
+mod soak;
 mod status;
+mod supervise;
 mod train;
 mod up;
 
@@ -37,6 +40,16 @@ struct Cli {
 enum Command {
     /// Start the whole system (simulated device, servo, task) and run a session.
     Up(up::Args),
+    /// Run the whole system for a long time under a schedule of faults; report and check it.
+    Soak(soak::Args),
+    /// Keep THREADS cores busy for SECONDS (the soak's CPU load).
+    #[command(hide = true)]
+    Burn {
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
     /// Show what a running instance is doing.
     Status(status::Args),
     /// Activate or list policy files; write an example policy.
@@ -70,6 +83,11 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Up(args) => up::run(args),
         Command::Status(args) => status::run(args),
+        Command::Soak(args) => soak::run(args),
+        Command::Burn { threads, seconds } => {
+            soak::burn(threads, seconds);
+            Ok(())
+        }
         Command::Policy(cmd) => policy::run(cmd),
         Command::Simulate(args) => simulate::run(args),
         Command::Train(args) => train::run(args),

@@ -84,6 +84,18 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
 }
 
 fn activate(file: &Path, instance: &Instance) -> anyhow::Result<()> {
+    let (_, message) = request_activation(file, instance, Duration::from_secs(10))?;
+    println!("{message}");
+    Ok(())
+}
+
+/// Asks the instance's policy daemon to validate and activate `file`; returns the new
+/// policy's id and the daemon's answer, or its refusal as the error.
+pub fn request_activation(
+    file: &Path,
+    instance: &Instance,
+    timeout: Duration,
+) -> anyhow::Result<(u64, String)> {
     let path = std::fs::canonicalize(file).unwrap_or_else(|_| file.to_path_buf());
     let node = ar3n_msg::node(instance, &format!("cli-{}", std::process::id()))?;
     let client = ar3n_msg::policy_control(&node)?
@@ -102,18 +114,17 @@ fn activate(file: &Path, instance: &Instance) -> anyhow::Result<()> {
         if let Ok(Some(r)) = pending.receive() {
             let r = r.payload();
             if r.ok == 1 {
-                println!("{}", r.message.as_str());
-                return Ok(());
+                return Ok((r.policy_id, r.message.as_str().to_owned()));
             }
             bail!("{}", r.message.as_str());
         }
-        if start.elapsed() > Duration::from_secs(10) {
+        if start.elapsed() > timeout {
             bail!(
-                "no answer from the policy daemon of instance `{}` within 10 s: is it running (`ar3n status`)?",
+                "no answer from the policy daemon of instance `{}` within {timeout:?}: is it running (`ar3n status`)?",
                 instance.name()
             );
         }
-        std::thread::sleep(Duration::from_millis(5));
+        std::thread::sleep(Duration::from_millis(2));
     }
 }
 

@@ -97,12 +97,6 @@ struct ModelCard<'a> {
     final_evaluation: Vec<crate::eval::SetReport>,
 }
 
-fn kernel() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/osrelease")
-        .map(|s| s.trim().to_owned())
-        .unwrap_or_else(|_| "unknown".into())
-}
-
 /// `dir/NAME.onnx` → `dir/NAME-seedS.onnx` when several seeds run.
 fn output_for(out: &Path, seed: u64, several: bool) -> PathBuf {
     if !several {
@@ -277,7 +271,7 @@ fn train_one(job: &Job, seed: u64, bar: &ProgressBar) -> anyhow::Result<PathBuf>
         steps_per_s: trained.steps as f64 / trained.wall_s,
         machine: Machine {
             cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
-            kernel: kernel(),
+            kernel: crate::machine::kernel(),
         },
         training_shapes: job.shapes.iter().map(|s| s.name.clone()).collect(),
         sac: job.params,

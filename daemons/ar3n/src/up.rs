@@ -1,20 +1,15 @@
-//! `ar3n up`: the whole system as child processes on one isolated instance.
-//!
-//! Each daemon gets its own `$NOTIFY_SOCKET`, so readiness and the watchdog follow the
-//! same sd_notify protocol as under systemd. The supervisor reaps its children; when one
-//! dies or hangs, the system is already safe by its own rules (the device zeroes force
-//! when commands expire, the servo zeroes force when device states stop), and `ar3n up`
-//! reports it, stops the rest and exits non-zero.
+//! `ar3n up`: the whole system as child processes on one isolated instance, supervised
+//! (`crate::supervise`): a daemon that dies or hangs is restarted with back-off, and past
+//! the restart limit the rest are stopped and `ar3n up` exits non-zero.
 
+use crate::supervise::{Poll, Spec, Supervisor, describe_exit};
 use anyhow::{Context, bail};
 use ar3n_config::SystemConfig;
 use ar3n_msg::Instance;
 use ar3n_task::TrialSummary;
 use ar3n_task::session::Session;
-use std::os::unix::net::UnixDatagram;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -49,41 +44,10 @@ pub struct Args {
     bin_dir: Option<PathBuf>,
 }
 
-/// Watchdog interval given to every daemon.
-const WATCHDOG: Duration = Duration::from_secs(2);
-const READY_TIMEOUT: Duration = Duration::from_secs(15);
-
-struct Daemon {
-    name: &'static str,
-    child: Child,
-    socket: UnixDatagram,
-    last_ping: Instant,
-    exited: Option<ExitStatus>,
-}
-
-fn describe_exit(s: ExitStatus) -> String {
-    match (s.code(), s.signal()) {
-        (Some(c), _) => format!("exit code {c}"),
-        (None, Some(sig)) => format!("signal {sig} ({})", signal_name(sig)),
-        _ => "unknown status".into(),
-    }
-}
-
-fn signal_name(sig: i32) -> &'static str {
-    match sig {
-        libc::SIGKILL => "SIGKILL",
-        libc::SIGSEGV => "SIGSEGV",
-        libc::SIGABRT => "SIGABRT",
-        libc::SIGTERM => "SIGTERM",
-        libc::SIGINT => "SIGINT",
-        _ => "signal",
-    }
-}
-
 /// Holds an exclusive lock on the instance's run directory for as long as it lives.
-struct InstanceLock(#[allow(dead_code)] std::fs::File);
+pub struct InstanceLock(#[allow(dead_code)] std::fs::File);
 
-fn lock_instance(instance: &Instance) -> anyhow::Result<InstanceLock> {
+pub fn lock_instance(instance: &Instance) -> anyhow::Result<InstanceLock> {
     use std::os::fd::AsRawFd;
     let path = instance.run_dir().join("up.lock");
     let f = std::fs::OpenOptions::new()
@@ -103,110 +67,125 @@ fn lock_instance(instance: &Instance) -> anyhow::Result<InstanceLock> {
     Ok(InstanceLock(f))
 }
 
-fn spawn(
-    bin_dir: &Path,
-    name: &'static str,
-    binary: &str,
-    args: &[String],
-    run_dir: &Path,
-) -> anyhow::Result<Daemon> {
-    let path = bin_dir.join(binary);
-    if !path.exists() {
-        bail!(
-            "{} not found; build the workspace (`cargo build --release --workspace`) or pass --bin-dir",
-            path.display()
-        );
+/// An instance made ready to start: checked inputs, locked run directory, daemon specs.
+pub struct Prepared {
+    pub cfg: SystemConfig,
+    pub session: Session,
+    pub instance: Instance,
+    pub _lock: InstanceLock,
+    pub summaries: PathBuf,
+    pub specs: Vec<Spec>,
+    pub bin_dir: PathBuf,
+}
+
+/// What to start: the pieces of `ar3n up`'s command line that `ar3n soak` shares.
+pub struct Plan<'a> {
+    pub config: Option<&'a Path>,
+    pub session: Option<&'a Path>,
+    pub policy: Option<&'a Path>,
+    pub instance: &'a str,
+    pub bin_dir: Option<&'a Path>,
+}
+
+/// Validates everything before anything starts, so a bad file costs nothing; locks the
+/// instance and clears what a previous run of it left in its run directory.
+pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
+    let cfg = SystemConfig::load_or_default(plan.config)?;
+    let model = cfg.model();
+    let session = match (plan.session, plan.policy) {
+        (Some(f), _) => Session::load(f, &model)?,
+        (None, None) => Session::default_session(&model),
+        (None, Some(_)) => Session::parse(
+            &ar3n_task::session::default_session_with_policy(),
+            "(built-in default with a policy trial)",
+            None,
+            &model,
+        )?,
+    };
+    if let Some(p) = plan.policy {
+        // Refuse a bad policy before anything starts, with the daemon's own checks.
+        ar3n_policy::Policy::load_file(
+            p,
+            &ar3n_policy::Limits {
+                max_file_bytes: cfg.policy.max_file_bytes,
+                max_inference_us: cfg.policy.max_inference_us,
+            },
+        )?;
     }
-    let sock_path = run_dir.join(format!("{name}.notify"));
-    let _ = std::fs::remove_file(&sock_path);
-    let socket = UnixDatagram::bind(&sock_path)
-        .with_context(|| format!("cannot create the notify socket {}", sock_path.display()))?;
-    socket.set_nonblocking(true)?;
-    let child = Command::new(&path)
-        .args(args)
-        .env("NOTIFY_SOCKET", &sock_path)
-        .env("WATCHDOG_USEC", WATCHDOG.as_micros().to_string())
-        .stdin(Stdio::null())
-        .spawn()
-        .with_context(|| format!("cannot start {}", path.display()))?;
-    Ok(Daemon {
+    let instance = Instance::new(plan.instance)?;
+    instance.create_dirs()?;
+    let lock = lock_instance(&instance)?;
+    let run_dir = instance.run_dir().to_path_buf();
+    let summaries = run_dir.join("summaries.jsonl");
+    std::fs::write(&summaries, "")
+        .with_context(|| format!("cannot write {}", summaries.display()))?;
+    let _ = std::fs::remove_file(ar3n_task::partial_file(&summaries));
+    let _ = std::fs::remove_file(run_dir.join(ar3n_msg::ACTIVE_POLICY_FILE));
+    for d in ar3n_msg::DAEMONS {
+        let _ = std::fs::remove_file(run_dir.join(format!("{d}-stats.json")));
+    }
+    let bin_dir = crate::supervise::bin_dir(plan.bin_dir)?;
+    let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    let mut common = vec!["--instance".to_string(), instance.name().to_string()];
+    if let Some(c) = plan.config {
+        common.extend(["--config".into(), abs(c).display().to_string()]);
+    }
+    let mut task_args = common.clone();
+    if let Some(s) = plan.session {
+        task_args.extend(["--session".into(), abs(s).display().to_string()]);
+    }
+    task_args.extend(["--summaries".into(), summaries.display().to_string()]);
+    let mut policy_args = common.clone();
+    if let Some(p) = plan.policy {
+        policy_args.extend(["--policy".into(), abs(p).display().to_string()]);
+    }
+    if plan.session.is_none() && plan.policy.is_some() {
+        // The task must run the same session as validated here.
+        let file = run_dir.join("session.toml");
+        std::fs::write(&file, ar3n_task::session::default_session_with_policy())?;
+        task_args.extend(["--session".into(), file.display().to_string()]);
+    }
+    let spec = |name, binary, args: &Vec<String>, restart: &[&str]| Spec {
         name,
-        child,
-        socket,
-        last_ping: Instant::now(),
-        exited: None,
+        binary,
+        args: args.clone(),
+        restart_args: restart.iter().map(|s| s.to_string()).collect(),
+    };
+    let specs = vec![
+        spec("device", "ar3n-device-sim", &common, &[]),
+        spec("servo", "ar3n-servo", &common, &[]),
+        spec("policy", "ar3n-policy", &policy_args, &[]),
+        spec("task", "ar3n-task", &task_args, &["--resume"]),
+    ];
+    Ok(Prepared {
+        cfg,
+        session,
+        instance,
+        _lock: lock,
+        summaries,
+        specs,
+        bin_dir,
     })
 }
 
-impl Daemon {
-    /// Reads pending notifications; returns true if READY=1 was among them.
-    fn poll_notify(&mut self) -> bool {
-        let mut buf = [0u8; 4096];
-        let mut ready = false;
-        while let Ok(n) = self.socket.recv(&mut buf) {
-            let text = String::from_utf8_lossy(&buf[..n]);
-            for line in text.lines() {
-                match line {
-                    "READY=1" => ready = true,
-                    "WATCHDOG=1" => self.last_ping = Instant::now(),
-                    _ => {}
-                }
-            }
-        }
-        if ready {
-            self.last_ping = Instant::now();
-        }
-        ready
-    }
-
-    fn wait_ready(&mut self, stop: &AtomicBool) -> anyhow::Result<()> {
-        let start = Instant::now();
-        loop {
-            if self.poll_notify() {
-                return Ok(());
-            }
-            if let Some(s) = self.child.try_wait()? {
-                self.exited = Some(s);
-                bail!(
-                    "{} exited during start-up ({})",
-                    self.name,
-                    describe_exit(s)
-                );
-            }
-            if start.elapsed() > READY_TIMEOUT || stop.load(Ordering::Relaxed) {
-                bail!(
-                    "{} did not become ready within {:?}",
-                    self.name,
-                    READY_TIMEOUT
-                );
-            }
-            std::thread::sleep(Duration::from_millis(10));
+/// Starts the daemons in order, each ready before the next.
+pub fn start_all(p: &Prepared, stop: &AtomicBool) -> (Supervisor, Option<String>) {
+    let mut sup = Supervisor::new(
+        p.cfg.supervisor,
+        p.bin_dir.clone(),
+        p.instance.run_dir().to_path_buf(),
+    );
+    for spec in p.specs.iter().cloned() {
+        let name = spec.name;
+        match sup.start(spec, stop) {
+            Ok(()) => tracing::info!("{name} ready"),
+            Err(e) => return (sup, Some(format!("{e:#}"))),
         }
     }
-
-    /// SIGTERM, then SIGKILL after a grace period; reaps the child.
-    fn stop(&mut self) {
-        if self.exited.is_some() {
-            return;
-        }
-        // SAFETY: sending a signal to our own child.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let start = Instant::now();
-        while start.elapsed() < Duration::from_secs(5) {
-            if let Ok(Some(s)) = self.child.try_wait() {
-                self.exited = Some(s);
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        tracing::warn!("{} did not stop within 5 s; killing it", self.name);
-        let _ = self.child.kill();
-        self.exited = self.child.wait().ok();
-    }
+    (sup, None)
 }
 
 pub fn run(mut args: Args) -> anyhow::Result<()> {
-    let cfg = SystemConfig::load_or_default(args.config.as_deref())?;
     if args.policy.is_none() && !args.no_policy {
         let shipped = Path::new(crate::DEFAULT_POLICY);
         if shipped.is_file() {
@@ -219,65 +198,14 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
             );
         }
     }
-    let model = cfg.model();
-    // Validate the session before anything starts, so a bad file costs nothing.
-    let session = match (&args.session, &args.policy) {
-        (Some(f), _) => Session::load(f, &model)?,
-        (None, None) => Session::default_session(&model),
-        (None, Some(_)) => Session::parse(
-            &ar3n_task::session::default_session_with_policy(),
-            "(built-in default with a policy trial)",
-            None,
-            &model,
-        )?,
-    };
-    if let Some(p) = &args.policy {
-        // Refuse a bad policy before anything starts, with the daemon's own checks.
-        ar3n_policy::Policy::load_file(
-            p,
-            &ar3n_policy::Limits {
-                max_file_bytes: cfg.policy.max_file_bytes,
-                max_inference_us: cfg.policy.max_inference_us,
-            },
-        )?;
-    }
-    let instance = Instance::new(&args.instance)?;
-    instance.create_dirs()?;
-    let _lock = lock_instance(&instance)?;
-    let run_dir = instance.run_dir().to_path_buf();
-    let summaries = run_dir.join("summaries.jsonl");
-    std::fs::write(&summaries, "")
-        .with_context(|| format!("cannot write {}", summaries.display()))?;
-    for d in ar3n_msg::DAEMONS {
-        let _ = std::fs::remove_file(run_dir.join(format!("{d}-stats.json")));
-    }
-    let bin_dir = match &args.bin_dir {
-        Some(d) => d.clone(),
-        None => std::env::current_exe()?
-            .parent()
-            .context("the ar3n executable has no directory")?
-            .to_path_buf(),
-    };
-    let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
-    let mut common = vec!["--instance".to_string(), instance.name().to_string()];
-    if let Some(c) = &args.config {
-        common.extend(["--config".into(), abs(c).display().to_string()]);
-    }
-    let mut task_args = common.clone();
-    if let Some(s) = &args.session {
-        task_args.extend(["--session".into(), abs(s).display().to_string()]);
-    }
-    task_args.extend(["--summaries".into(), summaries.display().to_string()]);
-    let mut policy_args = common.clone();
-    if let Some(p) = &args.policy {
-        policy_args.extend(["--policy".into(), abs(p).display().to_string()]);
-    }
-    if args.session.is_none() && args.policy.is_some() {
-        // The task must run the same session as validated here.
-        let file = run_dir.join("session.toml");
-        std::fs::write(&file, ar3n_task::session::default_session_with_policy())?;
-        task_args.extend(["--session".into(), file.display().to_string()]);
-    }
+    let prepared = prepare(&Plan {
+        config: args.config.as_deref(),
+        session: args.session.as_deref(),
+        policy: args.policy.as_deref(),
+        instance: &args.instance,
+        bin_dir: args.bin_dir.as_deref(),
+    })?;
+    let run_dir = prepared.instance.run_dir().to_path_buf();
 
     let stop = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
@@ -285,39 +213,18 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
 
     tracing::info!(
         "starting instance `{}` ({}), session {} with {} trials",
-        instance.name(),
+        prepared.instance.name(),
         run_dir.display(),
-        session.origin,
-        session.runs.len()
+        prepared.session.origin,
+        prepared.session.runs.len()
     );
-    let mut daemons: Vec<Daemon> = Vec::new();
-    let plan: [(&'static str, &str, &Vec<String>); 4] = [
-        ("device", "ar3n-device-sim", &common),
-        ("servo", "ar3n-servo", &common),
-        ("policy", "ar3n-policy", &policy_args),
-        ("task", "ar3n-task", &task_args),
-    ];
-    let mut failure: Option<String> = None;
-    for (name, binary, a) in plan {
-        match spawn(&bin_dir, name, binary, a, &run_dir).and_then(|mut d| {
-            let r = d.wait_ready(&stop);
-            daemons.push(d);
-            r
-        }) {
-            Ok(()) => tracing::info!("{name} ready"),
-            Err(e) => {
-                failure = Some(format!("{e:#}"));
-                break;
-            }
-        }
-    }
+    let (mut sup, mut failure) = start_all(&prepared, &stop);
 
     let started = Instant::now();
     let mut live = (!args.headless && failure.is_none())
-        .then(|| crate::status::Watcher::new(&instance).ok())
+        .then(|| crate::status::Watcher::new(&prepared.instance).ok())
         .flatten();
     let mut last_line = Instant::now();
-    let mut completed = false;
     while failure.is_none() {
         if stop.load(Ordering::Relaxed) {
             tracing::info!("stopping on request");
@@ -327,31 +234,13 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
             tracing::info!("duration reached; stopping");
             break;
         }
-        for d in daemons.iter_mut() {
-            d.poll_notify();
-            if let Ok(Some(s)) = d.child.try_wait() {
-                d.exited = Some(s);
-                if d.name == "task" && s.success() {
-                    completed = true;
-                } else {
-                    failure = Some(format!(
-                        "{} died ({}); the device zeroes force once commands expire and the servo \
-                         holds zero force without device states",
-                        d.name,
-                        describe_exit(s)
-                    ));
-                }
-            } else if d.last_ping.elapsed() > 2 * WATCHDOG {
-                failure = Some(format!(
-                    "{} hung: no watchdog ping for {:.1} s",
-                    d.name,
-                    d.last_ping.elapsed().as_secs_f64()
-                ));
+        match sup.poll() {
+            Poll::Ok => {}
+            Poll::SessionComplete => {
+                tracing::info!("session complete");
+                break;
             }
-        }
-        if completed {
-            tracing::info!("session complete");
-            break;
+            Poll::Failed(f) => failure = Some(f),
         }
         if let Some(w) = live.as_mut()
             && last_line.elapsed() >= Duration::from_secs(1)
@@ -359,25 +248,30 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
             eprintln!("{}", w.line());
             last_line = Instant::now();
         }
-        std::thread::sleep(Duration::from_millis(50));
+        std::thread::sleep(Duration::from_millis(20));
     }
     if let Some(f) = &failure {
         tracing::error!("{f}");
     }
     drop(live);
-    // Stop in reverse order: the task marks an unfinished trial interrupted, the servo
-    // stops commanding, the device stops last.
-    for d in daemons.iter_mut().rev() {
-        d.stop();
-        if let Some(s) = d.exited
+    for (name, s) in sup.stop_all() {
+        if let Some(s) = s
             && !s.success()
             && failure.is_none()
-            && !(s.signal() == Some(libc::SIGTERM))
+            && s.signal() != Some(libc::SIGTERM)
         {
-            tracing::warn!("{} stopped with {}", d.name, describe_exit(s));
+            tracing::warn!("{name} stopped with {}", describe_exit(s));
         }
     }
-    print_report(&summaries, &run_dir);
+    let restarts: Vec<String> = ar3n_msg::DAEMONS
+        .iter()
+        .filter(|d| sup.restarts(d) > 0)
+        .map(|d| format!("{d} {}", sup.restarts(d)))
+        .collect();
+    print_report(&prepared.summaries, &run_dir);
+    if !restarts.is_empty() {
+        println!("\nRestarts: {}", restarts.join(", "));
+    }
     if let Some(f) = failure {
         bail!("{f}");
     }

@@ -71,6 +71,38 @@ pub fn load(path: &Path, limits: &Limits) -> Result<Policy, PolicyError> {
     Policy::load_file(path, limits)
 }
 
+/// Records the active policy's path in the run directory (temporary file and rename).
+fn remember(instance: &Instance, path: &Path) {
+    let file = instance.run_dir().join(ar3n_msg::ACTIVE_POLICY_FILE);
+    let tmp = file.with_extension("tmp");
+    let abs = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+    if let Err(e) =
+        std::fs::write(&tmp, abs.display().to_string()).and_then(|_| std::fs::rename(&tmp, &file))
+    {
+        tracing::warn!(
+            "cannot record the active policy in {}: {e}; a restart would start with --policy",
+            file.display()
+        );
+    }
+}
+
+/// The policy to start with: the one active before a restart, then `--policy`.
+fn initial_policies(instance: &Instance, arg: Option<&Path>) -> Vec<PathBuf> {
+    let mut v = Vec::new();
+    if let Ok(text) = std::fs::read_to_string(instance.run_dir().join(ar3n_msg::ACTIVE_POLICY_FILE))
+        && !text.trim().is_empty()
+    {
+        tracing::info!(
+            "carrying on with the policy active before the restart: {}",
+            text.trim()
+        );
+        v.push(PathBuf::from(text.trim()));
+    }
+    v.extend(arg.map(Path::to_path_buf));
+    v.dedup();
+    v
+}
+
 fn limits(cfg: &SystemConfig) -> Limits {
     Limits {
         max_file_bytes: cfg.policy.max_file_bytes,
@@ -84,7 +116,7 @@ fn loader(
     dir: PathBuf,
     limits: Limits,
     signals: Signals,
-    initial: Option<PathBuf>,
+    initial: Vec<PathBuf>,
     tx: mpsc::Sender<Swap>,
     trash: mpsc::Receiver<Box<Policy>>,
 ) -> anyhow::Result<()> {
@@ -122,6 +154,7 @@ fn loader(
                     p.validation_p99_us()
                 );
                 *current = Some(path.to_path_buf());
+                remember(&instance, path);
                 let _ = tx.send(Swap::Activate(Box::new(p), path.to_path_buf()));
                 Ok(id)
             }
@@ -133,8 +166,11 @@ fn loader(
             }
         }
     };
-    if let Some(p) = &initial {
-        let _ = attempt(p, &mut current);
+    // The first that loads: the policy active before a restart, then the start-up one.
+    for p in &initial {
+        if attempt(p, &mut current).is_ok() {
+            break;
+        }
     }
     // Created files wait for quiet (a symlink has no close-write); complete ones load at once.
     let mut pending: Vec<(PathBuf, Instant)> = Vec::new();
@@ -232,7 +268,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             instance.clone(),
             dir.clone(),
             signals.clone(),
-            args.policy.clone(),
+            initial_policies(&instance, args.policy.as_deref()),
         );
         std::thread::Builder::new()
             .name("policy-loader".into())

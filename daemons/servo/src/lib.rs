@@ -491,7 +491,15 @@ impl Servo {
 
     /// Waits for the next device state (at most the state timeout) and answers it.
     pub fn cycle(&mut self) -> Cycle {
-        let _ = self.listener.timed_wait(|_| {}, self.timeout);
+        // Wait until the state timeout's deadline, not a full timeout from now, and with a
+        // precise timer: the soak measured 10.7–11.2 ms to zero force for a 5 ms timeout
+        // with `Listener::timed_wait` (jiffy-rounded) from now.
+        let timeout_ns = self.timeout.as_nanos() as u64;
+        let left = (self.last_state_rx_ns + timeout_ns).saturating_sub(monotonic_ns());
+        ar3n_msg::wait_event(
+            &self.listener,
+            Duration::from_nanos(left.clamp(50_000, timeout_ns)),
+        );
         let now = monotonic_ns();
         while let Ok(Some(t)) = self.trial_sub.receive() {
             self.core.on_trial(t.payload(), now);

@@ -41,6 +41,18 @@ pub struct Args {
     /// Where to append trial summaries (JSON lines); default `<run dir>/summaries.jsonl`.
     #[arg(long)]
     pub summaries: Option<std::path::PathBuf>,
+    /// Continue a session after a crash: the trials already in the summaries file are
+    /// skipped, and a trial the previous process left unfinished is recorded as interrupted
+    /// from its checkpoint (`<summaries>.partial`).
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// The checkpoint of the running trial: its summary so far, rewritten every second.
+pub fn partial_file(summaries: &std::path::Path) -> std::path::PathBuf {
+    let mut name = summaries.as_os_str().to_owned();
+    name.push(".partial");
+    name.into()
 }
 
 /// One line of the summaries file.
@@ -54,8 +66,12 @@ pub struct TrialSummary {
     pub assistance: String,
     pub trial_id: u64,
     pub seed: u64,
-    /// Stopped before its end (shutdown, or the servo went away).
+    /// Stopped before its end, or its assistance was degraded on the way (shutdown, a
+    /// servo fault or restart, a stale device, the policy down in a policy trial).
     pub interrupted: bool,
+    /// Why it was interrupted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interruption: Option<String>,
     /// Ticks whose telemetry never reached the task.
     pub lost_ticks: u64,
     /// Ticks the servo answered with zero force because of a fault or a stale input.
@@ -137,7 +153,7 @@ impl TrialTracker {
         session: &Session,
         run: &Run,
         trial_id: u64,
-        interrupted: bool,
+        interruption: Option<String>,
     ) -> TrialSummary {
         TrialSummary {
             session: session.origin.clone(),
@@ -148,7 +164,8 @@ impl TrialTracker {
             assistance: run.assistance.label(),
             trial_id,
             seed: run.seed,
-            interrupted,
+            interrupted: interruption.is_some(),
+            interruption,
             lost_ticks: self.lost,
             unsafe_ticks: self.unsafe_ticks,
             metrics: self.metrics.finish(
@@ -193,6 +210,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .summaries
         .clone()
         .unwrap_or_else(|| instance.run_dir().join("summaries.jsonl"));
+    let partial = partial_file(&summaries_file);
+    let first = if args.resume {
+        recover(&summaries_file, &partial, &session)?
+    } else {
+        let _ = std::fs::remove_file(&partial);
+        0
+    };
     let mut summaries = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -228,43 +252,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     publish_trial(Trial::idle(seq));
     ar3n_rt::notify_ready("task ready");
     tracing::info!(
-        "task: session {} with {} trials on instance `{}`",
+        "task: session {} with {} trials on instance `{}`{}",
         session.origin,
         session.runs.len(),
-        instance.name()
+        instance.name(),
+        if args.resume {
+            format!(", resuming at trial {}", first + 1)
+        } else {
+            String::new()
+        }
     );
 
     let period = Duration::from_millis(1);
     let mut clock = Periodic::new(period);
-    // Wait for a healthy servo answering a live device.
-    let deadline = monotonic_ns() + (cfg.task.startup_timeout_s * 1e9) as u64;
-    let mut healthy_since: Option<u64> = None;
-    while healthy_since.is_none_or(|t| monotonic_ns() - t < 100_000_000) {
-        if signals.stop_requested() {
-            return Ok(());
-        }
-        if monotonic_ns() > deadline {
-            bail!(
-                "no healthy servo telemetry within {} s: are ar3n-device-sim and ar3n-servo running on \
-                 instance `{}`?",
+    let gap_ns = (cfg.task.telemetry_gap_ms * 1e6) as u64;
+    let outage_ticks = (cfg.task.policy_outage_ms * 1e-3 * cfg.env.physics_hz as f64) as u64;
+    let checkpoint_every = 1000u64;
+    for run in session.runs.iter().skip(first) {
+        // Every trial starts on a healthy servo answering a live device: at start-up, and
+        // after an interrupted trial (a daemon may be restarting).
+        let wait = Duration::from_secs_f64(cfg.task.startup_timeout_s);
+        match wait_healthy(&tel_sub, &mut clock, &heartbeat, &signals, wait, || {
+            ar3n_msg::refresh(&trial_pub)
+        }) {
+            Healthy::Yes => {}
+            Healthy::Stop => return Ok(()),
+            Healthy::TimedOut => bail!(
+                "no healthy servo telemetry within {} s: are ar3n-device-sim and ar3n-servo running \
+                 on instance `{}`?",
                 cfg.task.startup_timeout_s,
                 instance.name()
-            );
+            ),
         }
-        clock.wait();
-        heartbeat.beat();
-        while let Ok(Some(t)) = tel_sub.receive() {
-            let bad = t.flags & (servo_flags::FAULT | servo_flags::STALE_DEVICE) != 0;
-            healthy_since = if bad {
-                None
-            } else {
-                healthy_since.or(Some(monotonic_ns()))
-            };
-        }
-    }
-
-    let servo_silence_ns = 2_000_000_000u64;
-    for run in &session.runs {
         let trial_id = run.index as u64 + 1;
         seq += 1;
         publish_trial(trial_message(seq, trial_id, run, &model)?);
@@ -275,25 +294,66 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             run.shape.name,
             run.assistance.label()
         );
+        let policy_trial = matches!(run.assistance, Assistance::Policy);
         let mut tracker = TrialTracker::new(&model, run);
+        let crashed = || Some("the task daemon stopped during the trial".to_string());
+        write_partial(
+            &partial,
+            &tracker.summary(&session, run, trial_id, crashed()),
+        )?;
         let mut last_tel = monotonic_ns();
+        let mut last_own = last_tel;
+        let mut trial_start: Option<u64> = None;
         let mut hist_seq = 0u64;
-        let mut interrupted = false;
-        while !tracker.done() {
+        let mut stale_gain_ticks = 0u64;
+        let mut interruption: Option<String> = None;
+        let mut ticks = 0u64;
+        while !tracker.done() && interruption.is_none() {
             if signals.stop_requested() {
-                interrupted = true;
+                interruption = Some("stopped on request".into());
                 break;
             }
             let wake = clock.wait();
             stats.wake(wake.latency_ns(), wake.woke_ns, period.as_nanos() as u64);
             stats.overruns += wake.skipped;
             heartbeat.beat();
+            let mut received = false;
             while let Ok(Some(s)) = tel_sub.receive() {
                 let t = *s.payload();
-                last_tel = wake.woke_ns;
-                if t.trial_id != trial_id {
+                // Gaps by the servo's own clock: a task that was itself delayed finds the
+                // telemetry waiting in its buffer and is not fooled.
+                let gap = t.t_ns.saturating_sub(last_tel);
+                if gap > gap_ns && interruption.is_none() {
+                    interruption = Some(format!(
+                        "no telemetry from the servo for {:.0} ms",
+                        gap as f64 / 1e6
+                    ));
+                }
+                last_tel = last_tel.max(t.t_ns);
+                received = true;
+                let own = t.trial_id == trial_id;
+                // A stale device or a fault shows in every sample (they carry no trial then).
+                if interruption.is_none() {
+                    interruption =
+                        degraded(&t, own && policy_trial, &mut stale_gain_ticks, outage_ticks);
+                }
+                if !own {
+                    if interruption.is_none() && t.t_ns.saturating_sub(last_own) > gap_ns {
+                        interruption = Some(format!(
+                            "the servo and device have not run this trial for {:.0} ms",
+                            t.t_ns.saturating_sub(last_own) as f64 / 1e6
+                        ));
+                    }
                     continue;
                 }
+                last_own = last_own.max(t.t_ns);
+                // A restarted device starts the trial over: what follows is another tracing.
+                if *trial_start.get_or_insert(t.trial_start_seq) != t.trial_start_seq
+                    && interruption.is_none()
+                {
+                    interruption = Some("the device started the trial over (it restarted)".into());
+                }
+                ticks += 1;
                 if let Some(errors) = tracker.on_telemetry(&t) {
                     hist_seq += 1;
                     let _ = hist_pub.send_copy(ErrorHistory {
@@ -307,16 +367,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     let _ = hist_event.notify();
                 }
             }
-            if wake.woke_ns.saturating_sub(last_tel) > servo_silence_ns {
-                tracing::error!(
-                    "trial {trial_id}: no telemetry from the servo for 2 s; trial interrupted"
-                );
-                interrupted = true;
-                break;
+            let silent = monotonic_ns().saturating_sub(last_tel);
+            if !received && silent > gap_ns && interruption.is_none() {
+                interruption = Some(format!(
+                    "no telemetry from the servo for {:.0} ms",
+                    silent as f64 / 1e6
+                ));
             }
             // Late joiners (a restarted servo or device, `ar3n status`) get the trial.
             if stats.cycles % 100 == 0 {
                 ar3n_msg::refresh(&trial_pub);
+            }
+            if stats.cycles % checkpoint_every == 0 {
+                write_partial(
+                    &partial,
+                    &tracker.summary(&session, run, trial_id, crashed()),
+                )?;
             }
             stats.compute.record(monotonic_ns() - wake.woke_ns);
             status.maybe_publish(wake.woke_ns, &stats);
@@ -325,15 +391,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seq += 1;
         done.phase = phase::DONE;
         publish_trial(done);
-        let summary = tracker.summary(&session, run, trial_id, interrupted);
+        if let Some(why) = &interruption {
+            tracing::warn!("trial {trial_id} interrupted after {ticks} ticks: {why}");
+        }
+        let summary = tracker.summary(&session, run, trial_id, interruption.clone());
         let line = serde_json::to_string(&summary)?;
         writeln!(summaries, "{line}")
             .and_then(|_| summaries.flush())
+            .and_then(|_| summaries.sync_data())
             .with_context(|| format!("cannot write to {}", summaries_file.display()))?;
+        let _ = std::fs::remove_file(&partial);
         let m = &summary.metrics;
         tracing::info!(
             "trial {trial_id} {}: mean error {:.3} cm, mean force {:.3} N, reward/step {:.3}{}",
-            if m.completed { "complete" } else { "stopped" },
+            if summary.interrupted {
+                "interrupted"
+            } else if m.completed {
+                "complete"
+            } else {
+                "stopped"
+            },
             m.mean_error_cm,
             m.mean_force_n,
             m.mean_reward,
@@ -343,14 +420,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 String::new()
             }
         );
-        if interrupted {
+        if signals.stop_requested() {
             seq += 1;
             publish_trial(Trial::idle(seq));
             status.write_final(instance.run_dir(), "task", &stats);
-            if signals.stop_requested() {
-                return Ok(());
-            }
-            bail!("the session stopped: the servo went silent during trial {trial_id}");
+            return Ok(());
         }
         // The pause between trials; keep draining telemetry so the buffer starts fresh.
         let pause_until = monotonic_ns() + (cfg.task.inter_trial_s * 1e9) as u64;
@@ -366,4 +440,156 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     status.write_final(instance.run_dir(), "task", &stats);
     tracing::info!("session complete: {} trials", session.runs.len());
     Ok(())
+}
+
+enum Healthy {
+    Yes,
+    Stop,
+    TimedOut,
+}
+
+/// Waits for 100 ms of telemetry without a fault or a stale device.
+fn wait_healthy(
+    tel_sub: &ar3n_msg::Sub<ServoTelemetry>,
+    clock: &mut Periodic,
+    heartbeat: &Heartbeat,
+    signals: &Signals,
+    timeout: Duration,
+    mut each: impl FnMut(),
+) -> Healthy {
+    let deadline = monotonic_ns() + timeout.as_nanos() as u64;
+    let mut healthy_since: Option<u64> = None;
+    let mut n = 0u64;
+    let mut last_rx = monotonic_ns();
+    while healthy_since.is_none_or(|t| monotonic_ns() - t < 100_000_000) {
+        if signals.stop_requested() {
+            return Healthy::Stop;
+        }
+        if monotonic_ns() > deadline {
+            return Healthy::TimedOut;
+        }
+        clock.wait();
+        heartbeat.beat();
+        n += 1;
+        if n % 100 == 0 {
+            each();
+        }
+        while let Ok(Some(t)) = tel_sub.receive() {
+            last_rx = monotonic_ns();
+            let bad = t.flags & (servo_flags::FAULT | servo_flags::STALE_DEVICE) != 0;
+            healthy_since = if bad {
+                None
+            } else {
+                healthy_since.or(Some(monotonic_ns()))
+            };
+        }
+        // Healthy means answering: 20 ms without telemetry starts the count again.
+        if monotonic_ns() - last_rx > 20_000_000 {
+            healthy_since = None;
+        }
+    }
+    Healthy::Yes
+}
+
+/// Whether this tick degrades the trial so that its result is not what its assistance
+/// would give: a servo fault, a stale device, or (policy trials) the policy down.
+fn degraded(
+    t: &ServoTelemetry,
+    policy_trial: bool,
+    stale_gain_ticks: &mut u64,
+    outage_ticks: u64,
+) -> Option<String> {
+    if t.flags & servo_flags::STALE_DEVICE != 0 {
+        return Some("the servo had no fresh device state (device down)".into());
+    }
+    if t.flags & servo_flags::FAULT != 0 {
+        return Some(format!(
+            "servo fault: {}",
+            ar3n_msg::fault::describe(t.fault)
+        ));
+    }
+    if policy_trial && t.flags & servo_flags::STALE_GAIN != 0 {
+        *stale_gain_ticks += 1;
+        if *stale_gain_ticks >= outage_ticks {
+            return Some(format!(
+                "no fresh gain from the policy daemon for {stale_gain_ticks} ms; κ ramped to zero"
+            ));
+        }
+    } else {
+        *stale_gain_ticks = 0;
+    }
+    None
+}
+
+/// Rewrites the running trial's checkpoint (temporary file and rename: never half a file).
+fn write_partial(file: &std::path::Path, s: &TrialSummary) -> anyhow::Result<()> {
+    let tmp = file.with_extension("partial.tmp");
+    std::fs::write(&tmp, serde_json::to_vec(s)?)
+        .and_then(|_| std::fs::rename(&tmp, file))
+        .with_context(|| format!("cannot write the trial checkpoint {}", file.display()))
+}
+
+/// Restores a session after a crash; returns the index of the first trial to run.
+///
+/// A line cut short by the crash is dropped (its trial's checkpoint has it), a checkpoint
+/// not yet in the file is appended as an interrupted trial, and the trials recorded are
+/// skipped.
+pub fn recover(
+    summaries: &std::path::Path,
+    partial: &std::path::Path,
+    session: &Session,
+) -> anyhow::Result<usize> {
+    let text = match std::fs::read_to_string(summaries) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(e).with_context(|| format!("cannot read {}", summaries.display())),
+    };
+    let complete = match text.rfind('\n') {
+        Some(i) => &text[..=i],
+        None => "",
+    };
+    if complete.len() != text.len() {
+        tracing::warn!(
+            "{}: dropping a summary line cut short by a crash ({} bytes)",
+            summaries.display(),
+            text.len() - complete.len()
+        );
+        std::fs::write(summaries, complete)
+            .with_context(|| format!("cannot repair {}", summaries.display()))?;
+    }
+    let mut done = 0usize;
+    for (n, line) in complete.lines().enumerate() {
+        let s: TrialSummary = serde_json::from_str(line).with_context(|| {
+            format!(
+                "{} line {} is not a trial summary; move the file away to start afresh",
+                summaries.display(),
+                n + 1
+            )
+        })?;
+        done = done.max(s.index + 1);
+    }
+    if let Ok(bytes) = std::fs::read(partial) {
+        match serde_json::from_slice::<TrialSummary>(&bytes) {
+            Ok(s) if s.index >= done => {
+                tracing::warn!(
+                    "trial {} was left unfinished by the previous task process; recorded as interrupted",
+                    s.index + 1
+                );
+                let mut f = std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(summaries)?;
+                writeln!(f, "{}", serde_json::to_string(&s)?)?;
+                f.sync_data()?;
+                done = s.index + 1;
+            }
+            Ok(_) => {}
+            Err(e) => tracing::warn!(
+                "ignoring an unreadable checkpoint {}: {e}",
+                partial.display()
+            ),
+        }
+        let _ = std::fs::remove_file(partial);
+    }
+    Ok(done.min(session.runs.len()))
 }

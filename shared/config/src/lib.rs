@@ -72,7 +72,9 @@ impl Default for ServoParams {
             },
             force_limit_n: 3.3,
             command_expiry_ms: 5.0,
-            state_timeout_ms: 5.0,
+            // Ten device periods: this VM's device ticks arrive up to ~6 ms apart now and then
+            // (docs/realtime.md), and each stale device interrupts a trial.
+            state_timeout_ms: 10.0,
             gain_stale_ms: 60.0,
             task_stale_ms: 200.0,
             kappa_ramp_per_s: 2.0,
@@ -89,8 +91,15 @@ impl Default for ServoParams {
 pub struct TaskParams {
     /// Pause between two trials, s.
     pub inter_trial_s: f64,
-    /// How long to wait for the device and servo before starting a session, s.
+    /// How long to wait for the device and servo before starting a session (or, after an
+    /// interrupted trial, before the next one), s.
     pub startup_timeout_s: f64,
+    /// No telemetry from the servo for this long during a trial: the servo is gone and the
+    /// trial is interrupted, ms.
+    pub telemetry_gap_ms: f64,
+    /// In a policy trial, a gain stale for this long (the policy daemon is down or stopped)
+    /// interrupts the trial: its assistance was not the policy's, ms.
+    pub policy_outage_ms: f64,
 }
 
 impl Default for TaskParams {
@@ -98,6 +107,41 @@ impl Default for TaskParams {
         TaskParams {
             inter_trial_s: 0.5,
             startup_timeout_s: 10.0,
+            telemetry_gap_ms: 100.0,
+            policy_outage_ms: 200.0,
+        }
+    }
+}
+
+/// `ar3n up`'s supervision of the daemons, after systemd's `Restart=on-failure`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorParams {
+    /// Restarts of one daemon allowed within `restart_window_s`; one more and the system
+    /// stops (systemd's `StartLimitBurst`). 0: never restart.
+    pub restart_limit: u32,
+    /// The window the restart limit counts in, s (`StartLimitIntervalSec`).
+    pub restart_window_s: f64,
+    /// Delay before the first restart, ms; it doubles with each restart in the window.
+    pub restart_delay_ms: f64,
+    /// Longest delay before a restart, ms.
+    pub restart_delay_max_ms: f64,
+    /// Watchdog interval given to each daemon (`WATCHDOG_USEC`); a daemon silent for two
+    /// intervals is killed and restarted, s.
+    pub watchdog_s: f64,
+    /// A (re)started daemon must report ready within this long, s.
+    pub ready_timeout_s: f64,
+}
+
+impl Default for SupervisorParams {
+    fn default() -> Self {
+        SupervisorParams {
+            restart_limit: 5,
+            restart_window_s: 60.0,
+            restart_delay_ms: 100.0,
+            restart_delay_max_ms: 5000.0,
+            watchdog_s: 2.0,
+            ready_timeout_s: 15.0,
         }
     }
 }
@@ -139,6 +183,7 @@ pub struct SystemConfig {
     pub servo: ServoParams,
     pub task: TaskParams,
     pub policy: PolicyParams,
+    pub supervisor: SupervisorParams,
 }
 
 impl SystemConfig {
@@ -200,6 +245,25 @@ impl SystemConfig {
             ("servo.compute_budget_us", s.compute_budget_us),
             ("servo.fault_clear_ms", s.fault_clear_ms),
             ("task.startup_timeout_s", self.task.startup_timeout_s),
+            ("task.telemetry_gap_ms", self.task.telemetry_gap_ms),
+            ("task.policy_outage_ms", self.task.policy_outage_ms),
+            (
+                "supervisor.restart_window_s",
+                self.supervisor.restart_window_s,
+            ),
+            (
+                "supervisor.restart_delay_ms",
+                self.supervisor.restart_delay_ms,
+            ),
+            (
+                "supervisor.restart_delay_max_ms",
+                self.supervisor.restart_delay_max_ms,
+            ),
+            ("supervisor.watchdog_s", self.supervisor.watchdog_s),
+            (
+                "supervisor.ready_timeout_s",
+                self.supervisor.ready_timeout_s,
+            ),
             ("policy.max_inference_us", self.policy.max_inference_us),
         ] {
             if !pos(v) {

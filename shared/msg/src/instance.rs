@@ -153,6 +153,35 @@ impl Instance {
         let _ = std::fs::remove_dir_all(&self.run_dir);
     }
 
+    /// The instance's files in /dev/shm (iceoryx2's segments), by name.
+    pub fn shm_files(&self) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir("/dev/shm")
+            .map(|d| {
+                d.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(&self.prefix))
+                    .collect()
+            })
+            .unwrap_or_default();
+        v.sort();
+        v
+    }
+
+    /// The files under the instance's iceoryx2 root (node and service records, sockets).
+    pub fn iceoryx_files(&self) -> usize {
+        fn count(p: &Path) -> usize {
+            std::fs::read_dir(p).map_or(0, |d| {
+                d.flatten()
+                    .map(|e| match e.file_type() {
+                        Ok(t) if t.is_dir() => count(&e.path()),
+                        _ => 1,
+                    })
+                    .sum()
+            })
+        }
+        count(Path::new(&self.config.global.root_path().to_string()))
+    }
+
     pub fn iceoryx_config(&self) -> &Config {
         &self.config
     }

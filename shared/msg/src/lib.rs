@@ -467,6 +467,10 @@ pub mod names {
     }
 }
 
+/// In the run directory: the path of the policy the policy daemon activated last, so a
+/// restarted daemon carries on with it rather than with its start-up policy.
+pub const ACTIVE_POLICY_FILE: &str = "policy-active";
+
 /// The daemons, by the names their status services and nodes use.
 pub const DAEMONS: [&str; 4] = ["device", "servo", "task", "policy"];
 
@@ -754,6 +758,29 @@ pub fn listener(f: &EventFactory<Svc>, service: &'static str) -> Result<Listener
         service,
         reason: format!("{e:?}"),
     })
+}
+
+/// Waits for a notification on `listener` for at most `timeout`, then drains it.
+///
+/// `Listener::timed_wait` times out through `SO_RCVTIMEO`, which the kernel rounds up to
+/// whole jiffies (4 ms at HZ=250): a 5 ms timeout took 8 to 12 ms. `ppoll` on the
+/// listener's socket uses a high-resolution timer. Allocation-free.
+pub fn wait_event(listener: &Listener<Svc>, timeout: std::time::Duration) {
+    use iceoryx2::prelude::FileDescriptorBased;
+    // SAFETY: the descriptor stays owned by the listener, which outlives this call.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut p = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd and a valid timespec; no signal mask is changed.
+    unsafe { libc::ppoll(&mut p, 1, &ts, std::ptr::null()) };
+    let _ = listener.try_wait(|_| {});
 }
 
 /// The newest sample of a subscriber, draining the older ones; `None` if nothing new.

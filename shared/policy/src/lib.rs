@@ -12,7 +12,6 @@ pub mod writer;
 
 use sha2::{Digest, Sha256};
 use std::path::Path;
-use std::time::Instant;
 use tract_onnx::prelude::*;
 
 /// Input length: the paper's n.
@@ -69,6 +68,17 @@ pub fn encode(model: &tract_onnx::pb::ModelProto) -> Vec<u8> {
 }
 
 /// A policy's identity: the first 8 bytes of the SHA-256 of its file.
+/// CPU time this thread has used, ns.
+fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid timespec to fill; the clock exists on every Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 pub fn policy_id(bytes: &[u8]) -> u64 {
     let h = Sha256::digest(bytes);
     u64::from_be_bytes(h[..8].try_into().expect("a SHA-256 has 32 bytes"))
@@ -163,7 +173,9 @@ pub enum PolicyError {
         value: f32,
         hint: &'static str,
     },
-    #[error("{file}: inference takes {p99_us:.0} µs at p99, over the budget of {budget_us:.0} µs")]
+    #[error(
+        "{file}: inference takes {p99_us:.0} µs of CPU time at p99, over the budget of {budget_us:.0} µs"
+    )]
     TooSlow {
         file: String,
         p99_us: f64,
@@ -477,18 +489,28 @@ impl Policy {
                 });
             }
         }
-        // Latency over the probes, after a warm-up.
+        // The policy's own cost over the probes, after a warm-up: the thread's CPU time, not
+        // wall time, so that load on the machine does not refuse a good policy (the soak's
+        // CPU-load fault made wall-clock p99 2.1–2.4 ms for a 0.1 ms policy). The best of up
+        // to three rounds leaves out cache and frequency hiccups.
         let mut times = Vec::with_capacity(400);
-        for i in 0..450 {
-            let h = &probes[i % probes.len()].1;
-            let t = Instant::now();
-            self.raw_gain(h)?;
-            if i >= 50 {
-                times.push(t.elapsed().as_secs_f64() * 1e6);
+        self.p99_us = f64::INFINITY;
+        for _round in 0..3 {
+            times.clear();
+            for i in 0..450 {
+                let h = &probes[i % probes.len()].1;
+                let t = thread_cpu_ns();
+                self.raw_gain(h)?;
+                if i >= 50 {
+                    times.push(thread_cpu_ns().saturating_sub(t) as f64 / 1e3);
+                }
+            }
+            times.sort_by(f64::total_cmp);
+            self.p99_us = self.p99_us.min(times[(times.len() * 99) / 100]);
+            if self.p99_us <= limits.max_inference_us {
+                break;
             }
         }
-        times.sort_by(f64::total_cmp);
-        self.p99_us = times[(times.len() * 99) / 100];
         if self.p99_us > limits.max_inference_us {
             return Err(PolicyError::TooSlow {
                 file: self.name.clone(),
@@ -578,6 +600,26 @@ fn unsupported_generic(e: TractError) -> PolicyError {
 mod tests {
     use super::writer::{Head, seeded_mlp};
     use super::*;
+
+    #[test]
+    fn the_inference_budget_is_cpu_time_and_refuses_a_policy_over_it() {
+        let bytes = writer::seeded_mlp(&[25, 32, 32, 32, 1], 3, writer::Head::Kappa)
+            .to_onnx()
+            .unwrap();
+        let tight = Limits {
+            max_inference_us: 0.001,
+            ..Limits::default()
+        };
+        let e = Policy::load_bytes(&bytes, "tight", &tight)
+            .err()
+            .expect("over budget");
+        assert!(
+            matches!(e, PolicyError::TooSlow { .. }) && e.to_string().contains("CPU time"),
+            "{e}"
+        );
+        let p = Policy::load_bytes(&bytes, "ok", &Limits::default()).unwrap();
+        assert!(p.validation_p99_us() > 0.0 && p.validation_p99_us() < 2000.0);
+    }
 
     #[test]
     fn a_written_policy_loads_and_matches_its_forward_pass() {

@@ -1,0 +1,110 @@
+//! The CI soak: `ar3n soak` for a few minutes with every fault, against the real daemons.
+
+use ar3n_system_tests::{System, bin};
+use serde_json::Value;
+use std::process::Command;
+
+#[test]
+fn a_short_soak_with_every_fault_keeps_every_invariant() {
+    let sys = System::new("soak");
+    let out_dir = sys.dir.path().join("report");
+    let policy =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../policies/ar3n-default.onnx");
+    let out = Command::new(bin("ar3n"))
+        .args([
+            "soak",
+            "--duration",
+            "150s",
+            "--window",
+            "15s",
+            "--fault-every",
+            "5s",
+            "--swap-every",
+            "20s",
+            "--load-for",
+            "8s",
+            "--instance",
+            sys.instance.name(),
+            "--out",
+        ])
+        .arg(&out_dir)
+        .arg("--policy")
+        .arg(&policy)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "ar3n soak failed:\n{stdout}\n--- stderr (tail) ---\n{}",
+        stderr
+            .lines()
+            .rev()
+            .take(60)
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+    assert!(stdout.contains("SOAK PASSED"), "{stdout}");
+    let report: Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("soak.json")).unwrap()).unwrap();
+    assert_eq!(report["ok"], true);
+    for inv in report["invariants"].as_array().unwrap() {
+        assert_eq!(inv["ok"], true, "{inv}");
+    }
+    // Every kind of fault was injected, reached its safe state within its bound and recovered.
+    let faults = report["faults"].as_array().unwrap();
+    for kind in [
+        "kill-servo",
+        "stop-policy",
+        "kill-device",
+        "bad-policy",
+        "kill-task",
+        "cpu-load",
+        "kill-policy",
+    ] {
+        let of: Vec<&Value> = faults.iter().filter(|f| f["kind"] == kind).collect();
+        assert!(!of.is_empty(), "no {kind} fault in {faults:?}");
+        for f in of {
+            assert_eq!(f["ok"], true, "{f}");
+            assert!(f["time_to_recovery_ms"].is_number(), "{f}");
+            if let (Some(safe), Some(limit)) =
+                (f["time_to_safe_ms"].as_f64(), f["safe_limit_ms"].as_f64())
+            {
+                assert!(safe <= limit, "{f}");
+            }
+        }
+    }
+    // The daemons were restarted by the supervisor, sessions went on, swaps happened.
+    for d in ["device", "servo", "task", "policy"] {
+        assert!(
+            report["restarts"][d].as_u64().unwrap() >= 1,
+            "{d} never restarted"
+        );
+    }
+    let sessions = report["sessions"].as_array().unwrap();
+    assert!(
+        sessions.iter().filter(|s| s["complete"] == true).count() >= 1,
+        "{sessions:?}"
+    );
+    assert!(
+        sessions
+            .iter()
+            .any(|s| s["interrupted"].as_u64().unwrap() > 0)
+    );
+    assert!(!report["swaps"].as_array().unwrap().is_empty());
+    assert!(report["windows"].as_array().unwrap().len() >= 8);
+    assert!(
+        report["shm_files_after_shutdown"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+    assert!(
+        sys.instance.shm_files().is_empty(),
+        "{:?}",
+        sys.instance.shm_files()
+    );
+}
