@@ -73,7 +73,7 @@ fn up_runs_a_session_that_matches_the_offline_simulator() {
         .collect();
     assert_eq!(lines.len(), 3, "{lines:?}");
     for (i, (line, controller)) in lines.iter().zip(["none", "er", "const:0.5"]).enumerate() {
-        assert_eq!(line["interrupted"], false);
+        assert_eq!(line["interrupted"], false, "{line}");
         assert_eq!(line["assistance"], controller);
         let m = &line["metrics"];
         assert_eq!(m["completed"], true, "{line}");

@@ -272,12 +272,33 @@ impl Shape {
                 format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
             ))
         })?;
-        let points = parse_csv(&text, &shown)?;
+        let name = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| shown.clone());
+        Shape::from_csv(&name, &shown, &text, cfg)
+    }
+
+    /// Parses a shape from CSV text, exactly as [`Shape::load_csv`] reads a file's
+    /// contents; `name` is the shape's name and names it in errors.
+    pub fn from_csv_str(name: &str, text: &str, cfg: &Config) -> Result<Shape, ShapeError> {
+        Shape::from_csv(name, name, text, cfg)
+    }
+
+    /// The one code path of CSV shapes: `shown` names the source in errors.
+    fn from_csv(name: &str, shown: &str, text: &str, cfg: &Config) -> Result<Shape, ShapeError> {
+        if text.len() as u64 > MAX_FILE_BYTES {
+            return Err(ShapeError::TooLarge {
+                file: shown.to_owned(),
+                what: format!("{} bytes, the limit is {MAX_FILE_BYTES}", text.len()),
+            });
+        }
+        let points = parse_csv(text, shown)?;
         let (lo, hi) = bounds(&points);
         let extent = (hi - lo).max();
         if extent > MAX_EXTENT_CM {
             return Err(ShapeError::TooLarge {
-                file: shown,
+                file: shown.to_owned(),
                 what: format!(
                     "it spans {extent:.1} cm, more than {MAX_EXTENT_CM} cm; coordinates are in \
                      centimetres (a desktop device's workspace is about 16 cm), so scale it"
@@ -286,16 +307,12 @@ impl Shape {
         }
         let path = Path::from_points(&points, cfg.tracking.spacing_cm).map_err(|source| {
             ShapeError::Path {
-                file: shown.clone(),
+                file: shown.to_owned(),
                 source,
             }
         })?;
-        let name = file
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| shown.clone());
         Ok(Shape {
-            name,
+            name: name.to_owned(),
             path: Arc::new(path),
         })
     }
