@@ -108,3 +108,71 @@ fn a_short_soak_with_every_fault_keeps_every_invariant() {
         sys.instance.shm_files()
     );
 }
+
+#[test]
+fn bench_writes_its_tables_with_the_machine_and_every_measure() {
+    let sys = System::new("bench");
+    let out_dir = sys.dir.path().join("bench");
+    let policy =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../policies/ar3n-default.onnx");
+    let out = Command::new(bin("ar3n"))
+        .args([
+            "bench",
+            "--rt-for",
+            "4s",
+            "--swaps",
+            "2",
+            "--inferences",
+            "2000",
+            "--env-for",
+            "300ms",
+            "--train-steps",
+            "300",
+            "--instance",
+            sys.instance.name(),
+            "--out",
+        ])
+        .arg(&out_dir)
+        .arg("--policy")
+        .arg(&policy)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "ar3n bench failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let md = std::fs::read_to_string(out_dir.join("bench.md")).unwrap();
+    for needle in [
+        "Machine: ",
+        "kernel ",
+        "PREEMPT_RT",
+        "cyclictest",
+        "servo period jitter",
+        "state-to-command",
+        "inference alone",
+        "hot-swap, file renamed in → first gain from it",
+        "environment steps/s",
+        "training, paper settings: 300 steps",
+    ] {
+        assert!(md.contains(needle), "`{needle}` missing from:\n{md}");
+    }
+    let report: Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("bench.json")).unwrap()).unwrap();
+    assert_eq!(
+        report["rt"]["swaps_ms"].as_array().unwrap().len(),
+        2,
+        "{report}"
+    );
+    assert!(report["rt"]["swap_failures"].as_array().unwrap().is_empty());
+    assert!(report["env_steps_per_s"].as_f64().unwrap() > 1000.0);
+    assert!(report["inference_us"]["count"].as_u64().unwrap() == 2000);
+    // Servo cycles were counted over the run (about 4 000 at 1 kHz).
+    let servo = report["rt"]["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r[0] == "servo period jitter")
+        .unwrap();
+    assert!(servo[1]["count"].as_u64().unwrap() > 2000, "{servo}");
+}

@@ -1,5 +1,6 @@
 //! `ar3n`: the AR3n-rt command line.
 
+mod bench;
 mod eval;
 mod machine;
 mod policy;
@@ -40,6 +41,8 @@ struct Cli {
 enum Command {
     /// Start the whole system (simulated device, servo, task) and run a session.
     Up(up::Args),
+    /// Measure loop timing beside cyclictest, hot-swap, inference, environment and training speed.
+    Bench(bench::Args),
     /// Run the whole system for a long time under a schedule of faults; report and check it.
     Soak(soak::Args),
     /// Keep THREADS cores busy for SECONDS (the soak's CPU load).
@@ -84,6 +87,7 @@ fn main() -> ExitCode {
         Command::Up(args) => up::run(args),
         Command::Status(args) => status::run(args),
         Command::Soak(args) => soak::run(args),
+        Command::Bench(args) => bench::run(args),
         Command::Burn { threads, seconds } => {
             soak::burn(threads, seconds);
             Ok(())
