@@ -348,6 +348,8 @@ fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // Training speed as `ar3n train` runs it.
+    crate::train::one_rayon_thread();
     let policy = args
         .policy
         .clone()

@@ -289,14 +289,19 @@ fn train_one(job: &Job, seed: u64, bar: &ProgressBar) -> anyhow::Result<PathBuf>
     Ok(out)
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
-    // candle splits matrix products over rayon threads; at 32-wide layers that costs
-    // more than it gains, and the cores are better used for runs of several seeds.
+/// candle splits matrix products over rayon threads; at 32-wide layers that costs more
+/// than it gains, and the cores are better used for runs of several seeds. Call before any
+/// thread is spawned.
+pub fn one_rayon_thread() {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // SAFETY: nothing else runs yet (no thread has been spawned), so no concurrent
-        // reader of the environment exists.
+        // SAFETY: called first thing in a command, before any thread exists, so there is no
+        // concurrent reader of the environment.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    one_rayon_thread();
     let cfg = crate::load_config(args.config.as_deref())?;
     let mut params: SacParams = match &args.params {
         Some(f) => {
