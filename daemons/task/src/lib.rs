@@ -593,3 +593,77 @@ pub fn recover(
     }
     Ok(done.min(session.runs.len()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn session(cfg: &Config) -> Session {
+        Session::parse(
+            "[[trial]]\nshapes = \"circle\"\nrepetitions = 4\nassistance = \"er\"\n",
+            "s.toml",
+            None,
+            cfg,
+        )
+        .unwrap()
+    }
+
+    fn line(s: &Session, cfg: &Config, i: usize, why: Option<&str>) -> String {
+        let run = &s.runs[i];
+        let t = TrialTracker::new(cfg, run);
+        serde_json::to_string(&t.summary(s, run, i as u64 + 1, why.map(String::from))).unwrap()
+    }
+
+    #[test]
+    fn a_crashed_task_resumes_after_its_last_whole_summary_and_keeps_the_checkpointed_trial() {
+        let cfg = Config::default();
+        let s = session(&cfg);
+        let dir = std::env::temp_dir().join(format!("ar3n-recover-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("summaries.jsonl");
+        let partial = partial_file(&file);
+        // Two whole lines, a third cut short by the crash, and the third trial's checkpoint.
+        let cut = line(&s, &cfg, 2, Some("x"));
+        std::fs::write(
+            &file,
+            format!(
+                "{}\n{}\n{}",
+                line(&s, &cfg, 0, None),
+                line(&s, &cfg, 1, None),
+                &cut[..cut.len() / 2]
+            ),
+        )
+        .unwrap();
+        std::fs::write(
+            &partial,
+            line(
+                &s,
+                &cfg,
+                2,
+                Some("the task daemon stopped during the trial"),
+            ),
+        )
+        .unwrap();
+        assert_eq!(recover(&file, &partial, &s).unwrap(), 3);
+        let rows: Vec<TrialSummary> = std::fs::read_to_string(&file)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(rows.len(), 3);
+        assert_eq!(rows.iter().map(|r| r.index).collect::<Vec<_>>(), [0, 1, 2]);
+        assert!(rows[2].interrupted && rows[2].interruption.as_deref().unwrap().contains("task"));
+        assert!(!partial.exists());
+        // Recovering again changes nothing: the checkpoint is gone, three trials are recorded.
+        assert_eq!(recover(&file, &partial, &s).unwrap(), 3);
+        // A checkpoint of a trial already recorded is not added twice.
+        std::fs::write(&partial, line(&s, &cfg, 1, Some("dup"))).unwrap();
+        assert_eq!(recover(&file, &partial, &s).unwrap(), 3);
+        assert_eq!(std::fs::read_to_string(&file).unwrap().lines().count(), 3);
+        // A file that is not a summaries file is refused with a way out, not overwritten.
+        std::fs::write(&file, "not json\n").unwrap();
+        let e = recover(&file, &partial, &s).unwrap_err().to_string();
+        assert!(e.contains("move the file away"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
