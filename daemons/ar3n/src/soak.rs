@@ -937,7 +937,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let mut w = m.watch.expect("a watch for the active fault");
             if w.resume_ns == 0 {
                 let back = match rec.kind {
-                    FaultKind::StopPolicy => cont_at.is_some_and(|t| now >= t),
+                    // SIGCONT due, or the watchdog already replaced the stopped daemon.
+                    FaultKind::StopPolicy => {
+                        cont_at.is_some_and(|t| now >= t)
+                            || (sup.is_ready("policy") && sup.pid("policy") != *old_pid)
+                    }
                     FaultKind::BadPolicy | FaultKind::CpuLoad => true,
                     k => {
                         let d = k.daemon().expect("kill faults name a daemon");
@@ -945,11 +949,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     }
                 };
                 if back {
-                    if rec.kind == FaultKind::StopPolicy
-                        && let Some(pid) = *old_pid
-                    {
-                        // SAFETY: signalling our own child.
-                        unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+                    if rec.kind == FaultKind::StopPolicy {
+                        // Only the stopped process itself (still our child): a replaced one
+                        // was reaped and its pid may be another's now.
+                        if let Some(pid) = *old_pid
+                            && sup.pid("policy") == Some(pid)
+                        {
+                            // SAFETY: signalling our own child.
+                            unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+                        }
                         cont_at = None;
                     }
                     w.resume_ns = monotonic_ns();
