@@ -347,16 +347,19 @@ impl Supervisor {
                 Phase::Starting { since } => {
                     if ready {
                         slot.phase = Phase::Running;
-                        let down = slot.down_since.take().map_or(Duration::ZERO, |t| now - t);
-                        tracing::info!(
-                            "{name} ready again, {:.0} ms after it went away",
-                            down.as_secs_f64() * 1e3
-                        );
-                        self.events.push(Event {
-                            at: now,
-                            daemon: name,
-                            kind: EventKind::Ready { down },
-                        });
+                        // A planned start (`restart_fresh`) has nothing to report.
+                        if let Some(t) = slot.down_since.take() {
+                            let down = now - t;
+                            tracing::info!(
+                                "{name} ready again, {:.0} ms after it went away",
+                                down.as_secs_f64() * 1e3
+                            );
+                            self.events.push(Event {
+                                at: now,
+                                daemon: name,
+                                kind: EventKind::Ready { down },
+                            });
+                        }
                     } else if now.duration_since(since) > ready_timeout {
                         kill_and_reap(slot);
                         let how = format!("did not become ready within {ready_timeout:?}");
