@@ -115,6 +115,11 @@ pub struct Run {
     pub time_limit_s: f64,
 }
 
+/// Most runs (shape tracings) a session may expand into: at the default one-minute time
+/// limit, about a week of tracing. More is a typo (`repetitions = 1000000`), and expanding
+/// it would take all the memory before the session could be refused.
+pub const MAX_RUNS: usize = 10_000;
+
 /// A validated session, expanded into runs.
 #[derive(Debug, Clone)]
 pub struct Session {
@@ -219,6 +224,16 @@ impl Session {
                     )));
                 }
             }
+            let added = u64::from(t.repetitions).saturating_mul(shapes.len() as u64);
+            if runs.len() as u64 + added > MAX_RUNS as u64 {
+                return Err(bad(format!(
+                    "{} repetitions of {} shapes make {added} runs, which with the {} before \
+                     exceed the limit of {MAX_RUNS} runs per session",
+                    t.repetitions,
+                    shapes.len(),
+                    runs.len()
+                )));
+            }
             for repetition in 0..t.repetitions {
                 for shape in &shapes {
                     let index = runs.len();
@@ -291,5 +306,34 @@ mod tests {
         assert!(m.contains("speed"), "{m}");
         let m = e("[[trial]]\nshapes = \"nan.csv\"\nassistance = \"er\"\n");
         assert!(m.contains("nan.csv"), "{m}");
+    }
+
+    /// Found while fuzzing sessions (tests/fuzz, this input run through the `session` target:
+    /// libFuzzer's out-of-memory): a large `repetitions` expanded into billions of runs and took
+    /// all the memory instead of being refused.
+    #[test]
+    fn huge_repetitions_are_refused_not_expanded() {
+        let cfg = Config::default();
+        let e = |t: &str| {
+            Session::parse(t, "s.toml", None, &cfg)
+                .unwrap_err()
+                .to_string()
+        };
+        let m =
+            e("[[trial]]\nshapes = \"circle\"\nassistance = \"er\"\nrepetitions = 4000000000\n");
+        assert!(
+            m.contains("trial 1") && m.contains("limit of 10000 runs"),
+            "{m}"
+        );
+        // The limit counts the runs of every trial: shapes × repetitions, added up.
+        let two = "[[trial]]\nshapes = \"train\"\nassistance = \"er\"\nrepetitions = 2000\n\
+                   [[trial]]\nshapes = \"circle,square\"\nassistance = \"none\"\nrepetitions = 1001\n";
+        let m = e(two);
+        assert!(m.contains("trial 2") && m.contains("8000 before"), "{m}");
+        let ok = "[[trial]]\nshapes = \"circle\"\nassistance = \"er\"\nrepetitions = 10000\n";
+        assert_eq!(
+            Session::parse(ok, "s.toml", None, &cfg).unwrap().runs.len(),
+            MAX_RUNS
+        );
     }
 }

@@ -19,6 +19,19 @@ pub const INPUT_LEN: usize = 25;
 /// Metadata key declaring the output convention.
 pub const META_OUTPUT: &str = "ar3n.output";
 
+/// Most bytes the intermediate tensors of one inference may take together. Tract sizes them
+/// from the graph's shapes, which a file of a few hundred bytes can make as large as it
+/// likes (25 errors → outer products → 10¹¹ values): the optimised model's shapes are
+/// checked against this before anything runs. An MLP policy needs a few kilobytes.
+pub const MAX_ACTIVATION_BYTES: usize = 16 << 20;
+
+/// Multiply-adds per inference allowed for each µs of the inference budget (the default
+/// budget at least): 10⁵, what a core doing 100 GFMA/s (beyond any CPU this runs on) gets
+/// through in a µs. A model above it cannot meet the budget, and one inference of it can
+/// take seconds (a [1025, 1025] matrix squared from the 25 errors is 10⁹ multiply-adds): it
+/// is refused before it runs. Below it, the measured latency decides.
+pub const MAX_FMAS_PER_BUDGET_US: f64 = 1e5;
+
 /// How the file's output maps to κ.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum OutputConvention {
@@ -280,6 +293,117 @@ fn shape_fits(vi: &tract_onnx::pb::ValueInfoProto, want: &[i64]) -> bool {
             })
 }
 
+/// Refuses what tract would evaluate while loading, before any size can be checked.
+///
+/// Tract's analysis computes every node whose inputs are all known constants (initializers,
+/// `Constant`s, the `Shape` of the input), whatever the size of the result: a
+/// `ConstantOfShape` of [40000, 40000] or the sum of a [40000, 1] and a [1, 40000]
+/// initializer is 6.4 GB from a small file. An exported policy has its constants folded
+/// (as `torch.onnx.export` does by default), so such a node is refused, as is control flow
+/// (subgraphs); `Identity` of a constant (shared weights) passes, as tract does not copy it.
+fn check_constant_nodes(graph: &tract_onnx::pb::GraphProto) -> Result<(), String> {
+    let mut constant: std::collections::HashSet<&str> =
+        graph.initializer.iter().map(|t| t.name.as_str()).collect();
+    constant.extend(
+        graph
+            .sparse_initializer
+            .iter()
+            .filter_map(|t| t.values.as_ref().map(|v| v.name.as_str())),
+    );
+    // Constant sources regardless of node order; `Identity` passes constness on.
+    loop {
+        let before = constant.len();
+        for n in &graph.node {
+            let source = matches!(n.op_type.as_str(), "Constant" | "Shape" | "Size")
+                || (n.op_type == "Identity"
+                    && n.input.iter().all(|i| constant.contains(i.as_str())));
+            if source {
+                constant.extend(n.output.iter().map(String::as_str));
+            }
+        }
+        if constant.len() == before {
+            break;
+        }
+    }
+    for (i, n) in graph.node.iter().enumerate() {
+        let shown = || {
+            if n.name.is_empty() {
+                format!("node {i} (`{}`)", n.op_type)
+            } else {
+                format!("node `{}` (`{}`)", n.name, n.op_type)
+            }
+        };
+        if n.attribute
+            .iter()
+            .any(|a| a.g.is_some() || !a.graphs.is_empty())
+        {
+            return Err(format!(
+                "{} has a subgraph; control flow is not accepted in a policy",
+                shown()
+            ));
+        }
+        let all_constant = n
+            .input
+            .iter()
+            .filter(|i| !i.is_empty())
+            .all(|i| constant.contains(i.as_str()));
+        if all_constant && !matches!(n.op_type.as_str(), "Constant" | "Identity") {
+            return Err(format!(
+                "{} computes only from constants, which tract would evaluate while loading \
+                 whatever their size; fold constants when exporting (torch.onnx.export does by default)",
+                shown()
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Bytes of the optimised model's intermediate tensors, all of them at once (constants are
+/// excluded: the file holds them); `Err` names a node whose shape is not fixed.
+fn activation_bytes(model: &TypedModel) -> Result<usize, String> {
+    let mut total = 0usize;
+    for node in model.nodes() {
+        for o in &node.outputs {
+            if o.fact.konst.is_some() {
+                continue;
+            }
+            let Some(shape) = o.fact.shape.as_concrete() else {
+                return Err(format!(
+                    "the shape {:?} of node `{}` is not fixed",
+                    o.fact.shape, node.name
+                ));
+            };
+            let bytes = shape
+                .iter()
+                .fold(o.fact.datum_type.size_of(), |a, &d| a.saturating_mul(d));
+            total = total.saturating_add(bytes);
+        }
+    }
+    Ok(total)
+}
+
+/// Multiply-adds and divisions of one inference of the optimised model, as tract counts
+/// them; `Err` names a node whose count is not fixed.
+fn inference_fmas(model: &TypedModel) -> Result<f64, String> {
+    let mut total = 0.0;
+    for node in model.nodes() {
+        let inputs = model
+            .node_input_facts(node.id)
+            .map_err(|e| format!("{e:#}"))?;
+        let costs = node.op.cost(&inputs).map_err(|e| format!("{e:#}"))?;
+        for (cost, n) in costs {
+            if !cost.is_compute() {
+                continue;
+            }
+            let n = n
+                .to_i64()
+                .map_err(|_| format!("the cost {n} of node `{}` is not fixed", node.name))?;
+            total += n as f64;
+        }
+    }
+    Ok(total)
+}
+
 impl Policy {
     /// Reads, checks and validates a policy file.
     ///
@@ -401,6 +525,22 @@ impl Policy {
                     .join(", "),
             });
         }
+        // tract looks the outputs up by name and panics on one that nothing produces.
+        let produced = |name: &str| {
+            !name.is_empty()
+                && (graph.input.iter().any(|i| i.name == name)
+                    || graph.initializer.iter().any(|t| t.name == name)
+                    || graph
+                        .node
+                        .iter()
+                        .any(|n| n.output.iter().any(|o| o == name)))
+        };
+        if let Some(o) = graph.output.iter().find(|o| !produced(&o.name)) {
+            return Err(PolicyError::NotOnnx {
+                file,
+                reason: format!("the graph's output `{}` is produced by no node", o.name),
+            });
+        }
         let metadata: Vec<(String, String)> = proto
             .metadata_props
             .iter()
@@ -424,12 +564,47 @@ impl Policy {
             file: file.clone(),
             reason: format!("{e:#}"),
         };
-        let plan = onnx
+        check_constant_nodes(graph).map_err(|reason| PolicyError::Unsupported {
+            file: file.clone(),
+            reason,
+        })?;
+        let optimized = onnx
             .model_for_proto_model(&proto)
             .and_then(|m| m.with_input_fact(0, f32::fact([1, INPUT_LEN]).into()))
             .and_then(|m| m.into_optimized())
-            .and_then(|m| m.into_runnable())
             .map_err(unsupported)?;
+        match activation_bytes(&optimized) {
+            Ok(b) if b <= MAX_ACTIVATION_BYTES => {}
+            Ok(b) => {
+                return Err(PolicyError::Unsupported {
+                    file,
+                    reason: format!(
+                        "one inference would hold {b} bytes of intermediate tensors, more \
+                         than the limit of {MAX_ACTIVATION_BYTES}"
+                    ),
+                });
+            }
+            Err(reason) => return Err(PolicyError::Unsupported { file, reason }),
+        }
+        let max_fmas = MAX_FMAS_PER_BUDGET_US
+            * limits
+                .max_inference_us
+                .max(Limits::default().max_inference_us);
+        match inference_fmas(&optimized) {
+            Ok(n) if n <= max_fmas => {}
+            Ok(n) => {
+                return Err(PolicyError::Unsupported {
+                    file,
+                    reason: format!(
+                        "one inference needs {n:.3e} multiply-adds, more than any CPU does \
+                         within the budget of {} µs (at most {max_fmas:.3e})",
+                        max_fmas / MAX_FMAS_PER_BUDGET_US
+                    ),
+                });
+            }
+            Err(reason) => return Err(PolicyError::Unsupported { file, reason }),
+        }
+        let plan = optimized.into_runnable().map_err(unsupported)?;
         let out_shape = plan
             .model()
             .output_fact(0)
@@ -493,20 +668,40 @@ impl Policy {
         // wall time, so that load on the machine does not refuse a good policy (the soak's
         // CPU-load fault made wall-clock p99 2.1–2.4 ms for a 0.1 ms policy). The best of up
         // to three rounds leaves out cache and frequency hiccups.
-        let mut times = Vec::with_capacity(400);
+        //
+        // A round ends as soon as its p99 must be over the budget (4 of its 400 timings are),
+        // taking the least of those 4 as its p99 (a lower bound), and only the first round
+        // warms up: a model far over the budget costs ~70 inferences, not 1359.
+        const TIMED: usize = 400;
+        let over_at = TIMED - (TIMED * 99) / 100;
+        let mut times = Vec::with_capacity(TIMED);
         self.p99_us = f64::INFINITY;
-        for _round in 0..3 {
+        for round in 0..3 {
             times.clear();
-            for i in 0..450 {
+            let warm_up = if round == 0 { 50 } else { 0 };
+            let mut over = Vec::with_capacity(over_at);
+            for i in 0..warm_up + TIMED {
                 let h = &probes[i % probes.len()].1;
                 let t = thread_cpu_ns();
                 self.raw_gain(h)?;
-                if i >= 50 {
-                    times.push(thread_cpu_ns().saturating_sub(t) as f64 / 1e3);
+                if i >= warm_up {
+                    let us = thread_cpu_ns().saturating_sub(t) as f64 / 1e3;
+                    times.push(us);
+                    if us > limits.max_inference_us {
+                        over.push(us);
+                        if over.len() == over_at {
+                            break;
+                        }
+                    }
                 }
             }
-            times.sort_by(f64::total_cmp);
-            self.p99_us = self.p99_us.min(times[(times.len() * 99) / 100]);
+            let p99 = if over.len() == over_at {
+                over.iter().copied().fold(f64::INFINITY, f64::min)
+            } else {
+                times.sort_by(f64::total_cmp);
+                times[(times.len() * 99) / 100]
+            };
+            self.p99_us = self.p99_us.min(p99);
             if self.p99_us <= limits.max_inference_us {
                 break;
             }
@@ -764,5 +959,205 @@ mod tests {
         proto.metadata_props[0].value = "logits".into();
         let e = Policy::load_bytes(&prost::Message::encode_to_vec(&proto), name, &l).unwrap_err();
         assert!(matches!(e, PolicyError::BadMetadata { .. }), "{e}");
+    }
+
+    /// Found by the `policy` fuzz target (artifact crash-eb7d1553…, 147 bytes, mutated from
+    /// the `control` seed): the graph's output `kappa` is produced by no node (the Sigmoid
+    /// writes `kapp'`), and tract-onnx 0.23.10 panicked (`no entry found for key`,
+    /// model.rs:192) instead of returning an error.
+    #[test]
+    fn an_output_no_node_produces_is_refused_not_a_panic() {
+        const CRASH: &str = "08083a88010a350a066572726f7273120165220a5265647563654d65616e2a0b0a04617865734001a001072a\
+            0f0a086b65327064696d731801a001020a130a016512056b6170702722075369676d6f69641207636f6e7472\
+            6f6c5a180a066572726f7273120e0a0c080112080a0208010a02081962170a056b61707061120e0a0c080112\
+            080a0208010a02080142040a00100d";
+        match Policy::load_bytes(&unhex(CRASH), "fuzz.onnx", &Limits::default()) {
+            Err(e @ PolicyError::NotOnnx { .. }) => {
+                assert!(
+                    e.to_string()
+                        .contains("output `kappa` is produced by no node"),
+                    "{e}"
+                )
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    fn unhex(s: &str) -> Vec<u8> {
+        (0..s.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+            .collect()
+    }
+
+    // Hand-written models (onnx 1.23.2's helper) run through the `policy` fuzz target
+    // (tests/fuzz): each one aborted it (out of memory) or took minutes, from a few hundred
+    // bytes that max_file_bytes does not stop.
+    /// `const_of_shape.onnx`, 298 bytes.
+    const CONST_OF_SHAPE: &str = "08083a9f020a380a0573686170651203626967220f436f6e7374616e744f6653686170652a190a0576616c75\
+            652a0d08011001220400000000420176a001040a250a0362696712016d220a5265647563654d65616e2a0f0a\
+            086b65657064696d731801a001020a350a066572726f7273120165220a5265647563654d65616e2a0b0a0461\
+            7865734001a001072a0f0a086b65657064696d731801a001020a0e0a01650a016d12017a22034d756c0a130a\
+            017a12056b6170706122075369676d6f6964120e636f6e73745f6f665f73686170652a1d0802100742057368\
+            6170654a10409c000000000000409c0000000000005a180a066572726f7273120e0a0c080112080a0208010a\
+            02081962170a056b61707061120e0a0c080112080a0208010a02080142040a00100d";
+
+    /// `outer_products.onnx`, 481 bytes.
+    const OUTER_PRODUCTS: &str = "08083ad6030a260a066572726f72731202743022095472616e73706f73652a0d0a047065726d40014000a001\
+            070a180a0274300a066572726f727312026f3022064d61744d756c0a170a026f300a047273316d1202663022\
+            07526573686170650a220a0266301202743122095472616e73706f73652a0d0a047065726d40014000a00107\
+            0a140a0274310a02663012026f3122064d61744d756c0a170a026f310a047273316d12026631220752657368\
+            6170650a220a0266311202743222095472616e73706f73652a0d0a047065726d40014000a001070a140a0274\
+            320a02663112026f3222064d61744d756c0a170a026f320a047273316d120266322207526573686170650a25\
+            0a0266321202725f220a5265647563654d65616e2a0f0a086b65657064696d731800a001020a170a02725f0a\
+            047273313112026d5f2207526573686170650a140a026d5f12056b6170706122075369676d6f6964120e6f75\
+            7465725f70726f64756374732a1c0802100742047273316d4a100100000000000000ffffffffffffffff2a1c\
+            080210074204727331314a10010000000000000001000000000000005a180a066572726f7273120e0a0c0801\
+            12080a0208010a02081962170a056b61707061120e0a0c080112080a0208010a02080142040a00100d";
+
+    /// `shape_concat.onnx`, 1412 bytes.
+    const SHAPE_CONCAT: &str = "08083af90a0a130a066572726f727312027330220553686170650a210a0273300a027330120273312206436f\
+            6e6361742a0b0a04617869731800a001020a210a0273310a027331120273322206436f6e6361742a0b0a0461\
+            7869731800a001020a210a0273320a027332120273332206436f6e6361742a0b0a04617869731800a001020a\
+            210a0273330a027333120273342206436f6e6361742a0b0a04617869731800a001020a210a0273340a027334\
+            120273352206436f6e6361742a0b0a04617869731800a001020a210a0273350a027335120273362206436f6e\
+            6361742a0b0a04617869731800a001020a210a0273360a027336120273372206436f6e6361742a0b0a046178\
+            69731800a001020a210a0273370a027337120273382206436f6e6361742a0b0a04617869731800a001020a21\
+            0a0273380a027338120273392206436f6e6361742a0b0a04617869731800a001020a220a0273390a02733912\
+            037331302206436f6e6361742a0b0a04617869731800a001020a240a037331300a0373313012037331312206\
+            436f6e6361742a0b0a04617869731800a001020a240a037331310a0373313112037331322206436f6e636174\
+            2a0b0a04617869731800a001020a240a037331320a0373313212037331332206436f6e6361742a0b0a046178\
+            69731800a001020a240a037331330a0373313312037331342206436f6e6361742a0b0a04617869731800a001\
+            020a240a037331340a0373313412037331352206436f6e6361742a0b0a04617869731800a001020a240a0373\
+            31350a0373313512037331362206436f6e6361742a0b0a04617869731800a001020a240a037331360a037331\
+            3612037331372206436f6e6361742a0b0a04617869731800a001020a240a037331370a037331371203733138\
+            2206436f6e6361742a0b0a04617869731800a001020a240a037331380a0373313812037331392206436f6e63\
+            61742a0b0a04617869731800a001020a240a037331390a0373313912037332302206436f6e6361742a0b0a04\
+            617869731800a001020a240a037332300a0373323012037332312206436f6e6361742a0b0a04617869731800\
+            a001020a240a037332310a0373323112037332322206436f6e6361742a0b0a04617869731800a001020a240a\
+            037332320a0373323212037332332206436f6e6361742a0b0a04617869731800a001020a240a037332330a03\
+            73323312037332342206436f6e6361742a0b0a04617869731800a001020a240a037332340a03733234120373\
+            32352206436f6e6361742a0b0a04617869731800a001020a240a037332350a0373323512037332362206436f\
+            6e6361742a0b0a04617869731800a001020a240a037332360a0373323612037332372206436f6e6361742a0b\
+            0a04617869731800a001020a240a037332370a0373323712037332382206436f6e6361742a0b0a0461786973\
+            1800a001020a240a037332380a0373323812037332392206436f6e6361742a0b0a04617869731800a001020a\
+            240a037332390a0373323912037333302206436f6e6361742a0b0a04617869731800a001020a1a0a03733330\
+            120273662204436173742a090a02746f1801a001020a250a0273661202736d220a5265647563654d65616e2a\
+            0f0a086b65657064696d731801a001020a140a066572726f72730a02736d12017822034d756c0a240a017812\
+            02725f220a5265647563654d65616e2a0f0a086b65657064696d731800a001020a170a02725f0a0472733131\
+            12026d5f2207526573686170650a140a026d5f12056b6170706122075369676d6f6964120c73686170655f63\
+            6f6e6361742a1c080210074204727331314a10010000000000000001000000000000005a180a066572726f72\
+            73120e0a0c080112080a0208010a02081962170a056b61707061120e0a0c080112080a0208010a0208014204\
+            0a00100d";
+
+    /// `slow_matmul.onnx`, 672 bytes.
+    const SLOW_MATMUL: &str = "08083a95050ae3020a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572\
+            726f72730a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572726f7273\
+            0a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572\
+            726f72730a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572726f7273\
+            0a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572\
+            726f72730a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572726f7273\
+            0a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572726f72730a066572\
+            726f72730a066572726f72730a066572726f72730a066572726f72731204776964652206436f6e6361742a0b\
+            0a04617869731801a001020a260a0477696465120474616c6c22095472616e73706f73652a0d0a047065726d\
+            40014000a001070a180a0474616c6c0a04776964651202737122064d61744d756c0a150a0273710a02737112\
+            0373713222064d61744d756c0a250a03737132120172220a5265647563654d65616e2a0f0a086b6565706469\
+            6d731800a001020a150a01720a047273313112016d2207526573686170650a110a016d0a047a65726f12017a\
+            22034d756c0a130a017a12056b6170706122075369676d6f6964120b736c6f775f6d61746d756c2a1c080210\
+            074204727331314a10010000000000000001000000000000002a100801100142047a65726f4a046042a20d5a\
+            180a066572726f7273120e0a0c080112080a0208010a02081962170a056b61707061120e0a0c080112080a02\
+            08010a02080142040a00100d";
+
+    /// `broadcast_small.onnx`, 309 bytes.
+    const BROADCAST_SMALL: &str = "08083aaa020a0f0a01410a01421202616222034164640a260a026162120361626d220a5265647563654d6561\
+            6e2a0f0a086b65657064696d731801a001020a150a066572726f72730a0361626d12017822034164640a240a\
+            01781202725f220a5265647563654d65616e2a0f0a086b65657064696d731800a001020a170a02725f0a0472\
+            73313112026d5f2207526573686170650a140a026d5f12056b6170706122075369676d6f6964121062726f61\
+            64636173745f636f6e7374732a0f0801080110014201414a04000000002a0f0801080110014201424a040000\
+            00002a1c080210074204727331314a10010000000000000001000000000000005a180a066572726f7273120e\
+            0a0c080112080a0208010a02081962170a056b61707061120e0a0c080112080a0208010a02080142040a0010\
+            0d";
+
+    /// `identity_weights.onnx`, 360 bytes.
+    const IDENTITY_WEIGHTS: &str = "08083add020a110a01571202773022084964656e746974790a120a0277301202773122084964656e74697479\
+            0a120a0277311202773222084964656e746974790a120a0277321202773322084964656e746974790a120a02\
+            77331202773422084964656e746974790a120a0277341202773522084964656e746974790a180a066572726f\
+            72730a02773512026d6d22064d61744d756c0a140a026d6d12056b6170706122075369676d6f696412106964\
+            656e746974795f776569676874732a6f0819080110014201574a640ad7233c0ad7233c0ad7233c0ad7233c0a\
+            d7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0a\
+            d7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c0ad7233c5a180a0665\
+            72726f7273120e0a0c080112080a0208010a02081962170a056b61707061120e0a0c080112080a0208010a02\
+            080142040a00100d";
+
+    fn refusal(bytes: &[u8]) -> String {
+        match Policy::load_bytes(bytes, "evil.onnx", &Limits::default()) {
+            Err(e @ PolicyError::Unsupported { .. }) => e.to_string(),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// tract evaluated a `ConstantOfShape` of [40000, 40000] while loading: 6.4 GB.
+    #[test]
+    fn constant_of_a_huge_shape_is_refused_before_tract_evaluates_it() {
+        let e = refusal(&unhex(CONST_OF_SHAPE));
+        assert!(
+            e.contains("`ConstantOfShape`") && e.contains("only from constants"),
+            "{e}"
+        );
+    }
+
+    /// The sum of a [40000, 1] and a [1, 40000] initializer, folded while loading: 6.4 GB
+    /// from a 320 kB file.
+    #[test]
+    fn a_broadcast_of_constants_is_refused_before_tract_evaluates_it() {
+        let mut m = decode(&unhex(BROADCAST_SMALL)).unwrap();
+        for t in &mut m.graph.as_mut().unwrap().initializer {
+            let dims = match t.name.as_str() {
+                "A" => vec![40000, 1],
+                "B" => vec![1, 40000],
+                _ => continue,
+            };
+            t.dims = dims;
+            t.raw_data = vec![0; 40000 * 4];
+        }
+        let e = refusal(&encode(&m));
+        assert!(
+            e.contains("node 0 (`Add`)") && e.contains("only from constants"),
+            "{e}"
+        );
+    }
+
+    /// `Shape` of the input, doubled 30 times by `Concat`: 4 GB of constants while loading.
+    #[test]
+    fn constants_derived_from_the_input_shape_are_refused() {
+        let e = refusal(&unhex(SHAPE_CONCAT));
+        assert!(
+            e.contains("`Concat`") && e.contains("only from constants"),
+            "{e}"
+        );
+    }
+
+    /// Outer products of the errors with themselves: 10¹¹ values on the first inference.
+    #[test]
+    fn intermediate_tensors_are_bounded_before_anything_runs() {
+        let e = refusal(&unhex(OUTER_PRODUCTS));
+        assert!(e.contains("bytes of intermediate tensors"), "{e}");
+    }
+
+    /// A [1025, 1025] matrix squared on each inference: 10⁹ multiply-adds, and validation
+    /// took minutes before refusing it as too slow.
+    #[test]
+    fn a_model_beyond_any_cpu_within_the_budget_is_refused_unrun() {
+        let e = refusal(&unhex(SLOW_MATMUL));
+        assert!(e.contains("multiply-adds"), "{e}");
+    }
+
+    /// What the checks must keep accepting: `Identity` of a weight, as torch exports a
+    /// shared parameter.
+    #[test]
+    fn identity_of_a_weight_still_loads() {
+        let mut p =
+            Policy::load_bytes(&unhex(IDENTITY_WEIGHTS), "id.onnx", &Limits::default()).unwrap();
+        assert!((p.gain(&[0.0; INPUT_LEN]).unwrap() - 0.5).abs() < 1e-6);
     }
 }
