@@ -449,3 +449,75 @@ fn the_servo_faults_on_a_trial_with_an_out_of_range_gain() {
     assert_eq!(tel.force, [0.0, 0.0]);
     assert!(sys.alive("servo") && sys.alive("device"));
 }
+
+/// The pid of `binary` running on `instance` (from /proc), if any.
+fn daemon_pid(binary: &str, instance: &str) -> Option<i32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+        let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
+        let args: Vec<&[u8]> = cmd.split(|b| *b == 0).collect();
+        let exe = std::path::Path::new(std::str::from_utf8(args.first()?).ok()?);
+        let ours = exe.file_name()? == binary
+            && args
+                .windows(2)
+                .any(|w| w[0] == b"--instance" && w[1] == instance.as_bytes());
+        ours.then_some(pid)
+    })
+}
+
+#[test]
+fn up_restarts_a_killed_servo_marks_the_trial_interrupted_and_finishes_the_session() {
+    let sys = System::new("upkill");
+    let session = sys.dir.path().join("session.toml");
+    std::fs::write(
+        &session,
+        "[[trial]]\nshapes = \"triangle\"\nrepetitions = 3\nassistance = \"er\"\n",
+    )
+    .unwrap();
+    let child = Command::new(bin("ar3n"))
+        .args([
+            "up",
+            "--headless",
+            "--no-policy",
+            "--instance",
+            sys.instance.name(),
+            "--session",
+        ])
+        .arg(&session)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let summaries = sys.instance.run_dir().join("summaries.jsonl");
+    // Into the first trial: the device has started it.
+    let servo = wait_for(20.0, "the servo to run", || {
+        daemon_pid("ar3n-servo", sys.instance.name())
+    });
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    // SAFETY: killing the servo process of this test's own instance.
+    unsafe { libc::kill(servo, libc::SIGKILL) };
+    let restarted = wait_for(10.0, "a new servo", || {
+        daemon_pid("ar3n-servo", sys.instance.name()).filter(|p| *p != servo)
+    });
+    assert_ne!(restarted, servo);
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "ar3n up failed:\n{stderr}\n{stdout}");
+    assert!(stdout.contains("Restarts: servo 1"), "{stdout}");
+    assert!(
+        stderr.contains("servo died; restarting in 100 ms"),
+        "{stderr}"
+    );
+    let lines: Vec<Value> = std::fs::read_to_string(&summaries)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3, "{lines:?}");
+    assert_eq!(lines[0]["interrupted"], true, "{}", lines[0]);
+    let why = lines[0]["interruption"].as_str().unwrap();
+    assert!(why.contains("servo"), "{why}");
+    // The next trials ran whole on the restarted servo.
+    assert!(lines[1..].iter().any(|l| l["metrics"]["completed"] == true));
+}
