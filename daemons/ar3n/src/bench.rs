@@ -305,7 +305,7 @@ fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult> {
             from_percentiles(&dev.wake_latency),
         ),
         (
-            "device period jitter (|Δt − 1 ms|)".into(),
+            "device period jitter (abs(Δt − 1 ms))".into(),
             from_percentiles(&dev.period_jitter),
         ),
         (
