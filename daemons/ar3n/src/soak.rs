@@ -231,13 +231,11 @@ struct Mon {
     trial: Option<Trial>,
     policy: Option<PolicyState>,
     /// Monotonic time the newest policy state or gain was received.
-    policy_rx_ns: u64,
     servo_status: BTreeMap<u32, u64>,
     overruns: u64,
     servo_dead_since: Option<u64>,
     force_expiry_ns: u64,
     watch: Option<Watch>,
-    last_state_seq: u64,
     violations: Vec<String>,
     nonfinite: u64,
     latest_tel: Option<ServoTelemetry>,
@@ -282,7 +280,6 @@ impl Mon {
         {
             w.safe_ns = Some(s.t_ns);
         }
-        self.last_state_seq = s.seq;
     }
 
     fn on_telemetry(&mut self, t: &ServoTelemetry) {
@@ -368,7 +365,6 @@ impl Mon {
     }
 
     fn on_policy_activity(&mut self, now: u64) {
-        self.policy_rx_ns = now;
         let Some(wt) = self.watch.as_mut() else {
             return;
         };
@@ -687,6 +683,20 @@ fn check_session(
     Ok((rows, interrupted))
 }
 
+/// Trials of session `session` that a fault hit but whose summary is not marked interrupted.
+fn unmarked(rows: &[TrialSummary], hit: &[(usize, u64, String)], session: usize) -> Vec<String> {
+    hit.iter()
+        .filter(|(s, id, _)| {
+            *s == session && rows.iter().any(|r| r.trial_id == *id && !r.interrupted)
+        })
+        .map(|(s, id, why)| {
+            format!(
+                "session {s} trial {id} was hit by {why} but its summary is not marked interrupted"
+            )
+        })
+        .collect()
+}
+
 fn has_null(v: &serde_json::Value) -> bool {
     match v {
         serde_json::Value::Null => true,
@@ -803,13 +813,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         win: WindowAcc::new(),
         trial: None,
         policy: None,
-        policy_rx_ns: 0,
         servo_status: BTreeMap::new(),
         overruns: 0,
         servo_dead_since: None,
         force_expiry_ns: expiry_ns,
         watch: None,
-        last_state_seq: 0,
         violations: Vec::new(),
         nonfinite: 0,
         latest_tel: None,
@@ -867,17 +875,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .join(format!("session-{session_no:03}.jsonl"));
                 let rec = match check_session(&summaries, Some(runs)) {
                     Ok((rows, interrupted)) => {
-                        for (s, id, why) in
-                            interrupted_expected.iter().filter(|e| e.0 == session_no)
-                        {
-                            if let Some(r) = rows.iter().find(|r| r.trial_id == *id)
-                                && !r.interrupted
-                            {
-                                violations.push(format!(
-                                    "session {s} trial {id} was hit by {why} but its summary is not marked interrupted"
-                                ));
-                            }
-                        }
+                        violations.extend(unmarked(&rows, &interrupted_expected, session_no));
                         SessionRecord {
                             index: session_no,
                             file: file.display().to_string(),
@@ -1246,15 +1244,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 interrupted,
                 complete: false,
             });
-            for (s, id, why) in interrupted_expected.iter().filter(|e| e.0 == session_no) {
-                if let Some(r) = rows.iter().find(|r| r.trial_id == *id)
-                    && !r.interrupted
-                {
-                    violations.push(format!(
-                        "session {s} trial {id} was hit by {why} but its summary is not marked interrupted"
-                    ));
-                }
-            }
+            violations.extend(unmarked(&rows, &interrupted_expected, session_no));
         }
         Err(e) => violations.push(format!("trial summaries: {e}")),
     }
@@ -1327,30 +1317,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let mut growth = Vec::new();
     for ((name, pid), rs) in &samples {
-        let rss: Vec<u64> = rs.iter().map(|r| r.rss_kib).collect();
-        let fds: Vec<u64> = rs.iter().map(|r| r.fds).collect();
-        let thr: Vec<u64> = rs.iter().map(|r| r.threads).collect();
-        let slack = (rss.first().copied().unwrap_or(0) / 5).max(8 << 10);
-        if grows(&rss, slack) {
-            growth.push(format!(
-                "{name} (pid {pid}) RSS {} → {} KiB",
-                rss[0],
-                rss[rss.len() - 1]
-            ));
-        }
-        if grows(&fds, 3) {
-            growth.push(format!(
-                "{name} (pid {pid}) fds {} → {}",
-                fds[0],
-                fds[fds.len() - 1]
-            ));
-        }
-        if grows(&thr, 2) {
-            growth.push(format!(
-                "{name} (pid {pid}) threads {} → {}",
-                thr[0],
-                thr[thr.len() - 1]
-            ));
+        let rss_slack = (rs[0].rss_kib / 5).max(8 << 10);
+        let series: [(&str, fn(&Resources) -> u64, u64); 3] = [
+            ("RSS KiB", |r| r.rss_kib, rss_slack),
+            ("fds", |r| r.fds, 3),
+            ("threads", |r| r.threads, 2),
+        ];
+        for (what, get, slack) in series {
+            let v: Vec<u64> = rs.iter().map(get).collect();
+            if grows(&v, slack) {
+                growth.push(format!(
+                    "{name} (pid {pid}) {what} {} → {}",
+                    v[0],
+                    v[v.len() - 1]
+                ));
+            }
         }
     }
     if grows(&shm_samples, 2) {
