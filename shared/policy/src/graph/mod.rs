@@ -1,0 +1,278 @@
+//! Graph checks: the static guards on the ONNX graph before tract sees it (its interface,
+//! no control flow, nothing tract would evaluate from constants while loading) and on
+//! the optimised model before anything runs (intermediate tensors, multiply-adds).
+
+use crate::{INPUT_LEN, Limits, MAX_ACTIVATION_BYTES, MAX_FMAS_PER_BUDGET_US, PolicyError};
+use tract_onnx::pb;
+use tract_onnx::prelude::*;
+
+/// A node as errors name it: `node `name` (`Op`)`, or by its index when it has no name.
+pub(crate) fn shown(i: usize, n: &pb::NodeProto) -> String {
+    if n.name.is_empty() {
+        format!("node {i} (`{}`)", n.op_type)
+    } else {
+        format!("node `{}` (`{}`)", n.name, n.op_type)
+    }
+}
+
+fn shape_of(vi: &pb::ValueInfoProto) -> String {
+    use pb::tensor_shape_proto::dimension::Value;
+    let dims = vi
+        .r#type
+        .as_ref()
+        .and_then(|t| match &t.value {
+            Some(pb::type_proto::Value::TensorType(t)) => t.shape.as_ref(),
+            _ => None,
+        })
+        .map(|s| {
+            s.dim
+                .iter()
+                .map(|d| match &d.value {
+                    Some(Value::DimValue(v)) => v.to_string(),
+                    Some(Value::DimParam(p)) => p.clone(),
+                    None => "?".into(),
+                })
+                .collect::<Vec<_>>()
+        });
+    match dims {
+        Some(d) => format!("[{}]", d.join(", ")),
+        None => "no declared shape".into(),
+    }
+}
+
+/// True when a declared shape is compatible with `want` (symbolic dims accepted as batch).
+fn shape_fits(vi: &pb::ValueInfoProto, want: &[i64]) -> bool {
+    use pb::tensor_shape_proto::dimension::Value;
+    let Some(pb::type_proto::Value::TensorType(t)) =
+        vi.r#type.as_ref().and_then(|t| t.value.as_ref())
+    else {
+        return false;
+    };
+    let Some(shape) = &t.shape else {
+        return true; // undeclared: the typed model's facts decide
+    };
+    shape.dim.len() == want.len()
+        && shape
+            .dim
+            .iter()
+            .zip(want)
+            .enumerate()
+            .all(|(i, (d, w))| match &d.value {
+                Some(Value::DimValue(v)) => v == w,
+                Some(Value::DimParam(_)) | None => i == 0,
+            })
+}
+
+/// One input `[1, 25]`, one output `[1, 1]`, and an output something produces.
+pub(crate) fn check_interface(graph: &pb::GraphProto, file: &str) -> Result<(), PolicyError> {
+    let file = file.to_owned();
+    // Initializers may be listed as inputs in older exports: the real inputs are the rest.
+    let inits: std::collections::HashSet<&str> =
+        graph.initializer.iter().map(|t| t.name.as_str()).collect();
+    let inputs: Vec<_> = graph
+        .input
+        .iter()
+        .filter(|i| !inits.contains(i.name.as_str()))
+        .collect();
+    if inputs.len() != 1 || !shape_fits(inputs[0], &[1, INPUT_LEN as i64]) {
+        return Err(PolicyError::WrongInput {
+            file,
+            found: inputs
+                .iter()
+                .map(|i| shape_of(i))
+                .collect::<Vec<_>>()
+                .join(", "),
+        });
+    }
+    if graph.output.len() != 1 || !shape_fits(&graph.output[0], &[1, 1]) {
+        return Err(PolicyError::WrongOutput {
+            file,
+            found: graph
+                .output
+                .iter()
+                .map(shape_of)
+                .collect::<Vec<_>>()
+                .join(", "),
+        });
+    }
+    // tract looks the outputs up by name and panics on one that nothing produces.
+    let produced = |name: &str| {
+        !name.is_empty()
+            && (graph.input.iter().any(|i| i.name == name)
+                || graph.initializer.iter().any(|t| t.name == name)
+                || graph
+                    .node
+                    .iter()
+                    .any(|n| n.output.iter().any(|o| o == name)))
+    };
+    if let Some(o) = graph.output.iter().find(|o| !produced(&o.name)) {
+        return Err(PolicyError::NotOnnx {
+            file,
+            reason: format!("the graph's output `{}` is produced by no node", o.name),
+        });
+    }
+    Ok(())
+}
+
+/// Refuses what tract would evaluate while loading, before any size can be checked.
+///
+/// Tract's analysis computes every node whose inputs are all known constants (initializers,
+/// `Constant`s, the `Shape` of the input), whatever the size of the result: a
+/// `ConstantOfShape` of [40000, 40000] or the sum of a [40000, 1] and a [1, 40000]
+/// initializer is 6.4 GB from a small file. An exported policy has its constants folded
+/// (as `torch.onnx.export` does by default), so such a node is refused, as is control flow
+/// (subgraphs); `Identity` of a constant (shared weights) passes, as tract does not copy it.
+pub(crate) fn check_constants(graph: &pb::GraphProto, file: &str) -> Result<(), PolicyError> {
+    let unsupported = |reason| PolicyError::Unsupported {
+        file: file.to_owned(),
+        reason,
+    };
+    let mut constant: std::collections::HashSet<&str> =
+        graph.initializer.iter().map(|t| t.name.as_str()).collect();
+    constant.extend(
+        graph
+            .sparse_initializer
+            .iter()
+            .filter_map(|t| t.values.as_ref().map(|v| v.name.as_str())),
+    );
+    // Constant sources regardless of node order; `Identity` passes constness on.
+    loop {
+        let before = constant.len();
+        for n in &graph.node {
+            let source = matches!(n.op_type.as_str(), "Constant" | "Shape" | "Size")
+                || (n.op_type == "Identity"
+                    && n.input.iter().all(|i| constant.contains(i.as_str())));
+            if source {
+                constant.extend(n.output.iter().map(String::as_str));
+            }
+        }
+        if constant.len() == before {
+            break;
+        }
+    }
+    for (i, n) in graph.node.iter().enumerate() {
+        if n.attribute
+            .iter()
+            .any(|a| a.g.is_some() || !a.graphs.is_empty())
+        {
+            return Err(unsupported(format!(
+                "{} has a subgraph; control flow is not accepted in a policy",
+                shown(i, n)
+            )));
+        }
+        let all_constant = n
+            .input
+            .iter()
+            .filter(|i| !i.is_empty())
+            .all(|i| constant.contains(i.as_str()));
+        if all_constant && !matches!(n.op_type.as_str(), "Constant" | "Identity") {
+            return Err(unsupported(format!(
+                "{} computes only from constants, which tract would evaluate while loading \
+                 whatever their size; fold constants when exporting (torch.onnx.export does by default)",
+                shown(i, n)
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Bytes of the optimised model's intermediate tensors, all of them at once (constants are
+/// excluded: the file holds them); `Err` names a node whose shape is not fixed.
+fn activation_bytes(model: &TypedModel) -> Result<usize, String> {
+    let mut total = 0usize;
+    for node in model.nodes() {
+        for o in &node.outputs {
+            if o.fact.konst.is_some() {
+                continue;
+            }
+            let Some(shape) = o.fact.shape.as_concrete() else {
+                return Err(format!(
+                    "the shape {:?} of node `{}` is not fixed",
+                    o.fact.shape, node.name
+                ));
+            };
+            let bytes = shape
+                .iter()
+                .fold(o.fact.datum_type.size_of(), |a, &d| a.saturating_mul(d));
+            total = total.saturating_add(bytes);
+        }
+    }
+    Ok(total)
+}
+
+/// Multiply-adds and divisions of one inference of the optimised model, as tract counts
+/// them; `Err` names a node whose count is not fixed.
+fn inference_fmas(model: &TypedModel) -> Result<f64, String> {
+    let mut total = 0.0;
+    for node in model.nodes() {
+        let inputs = model
+            .node_input_facts(node.id)
+            .map_err(|e| format!("{e:#}"))?;
+        let costs = node.op.cost(&inputs).map_err(|e| format!("{e:#}"))?;
+        for (cost, n) in costs {
+            if !cost.is_compute() {
+                continue;
+            }
+            let n = n
+                .to_i64()
+                .map_err(|_| format!("the cost {n} of node `{}` is not fixed", node.name))?;
+            total += n as f64;
+        }
+    }
+    Ok(total)
+}
+
+/// The optimised model's intermediate tensors within [`MAX_ACTIVATION_BYTES`] and its
+/// multiply-adds within what any CPU gets through in the budget.
+pub(crate) fn check_optimised(
+    model: &TypedModel,
+    limits: &Limits,
+    file: &str,
+) -> Result<(), PolicyError> {
+    let unsupported = |reason| PolicyError::Unsupported {
+        file: file.to_owned(),
+        reason,
+    };
+    let bytes = activation_bytes(model).map_err(unsupported)?;
+    if bytes > MAX_ACTIVATION_BYTES {
+        return Err(unsupported(format!(
+            "one inference would hold {bytes} bytes of intermediate tensors, more \
+             than the limit of {MAX_ACTIVATION_BYTES}"
+        )));
+    }
+    let max_fmas = MAX_FMAS_PER_BUDGET_US
+        * limits
+            .max_inference_us
+            .max(Limits::default().max_inference_us);
+    let n = inference_fmas(model).map_err(unsupported)?;
+    if n > max_fmas {
+        return Err(unsupported(format!(
+            "one inference needs {n:.3e} multiply-adds, more than any CPU does \
+             within the budget of {} µs (at most {max_fmas:.3e})",
+            max_fmas / MAX_FMAS_PER_BUDGET_US
+        )));
+    }
+    Ok(())
+}
+
+/// The plan has one output, of shape `[1, 1]`.
+pub(crate) fn check_plan_output(plan: &TypedSimplePlan, file: &str) -> Result<(), PolicyError> {
+    let model = plan.model();
+    let shape = model
+        .output_fact(0)
+        .ok()
+        .and_then(|f| f.shape.as_concrete().map(|s| s.to_vec()));
+    if model.outputs.len() != 1 || shape != Some(vec![1, 1]) {
+        return Err(PolicyError::WrongOutput {
+            file: file.to_owned(),
+            found: model
+                .output_fact(0)
+                .map(|f| format!("{:?}", f.shape))
+                .unwrap_or_default(),
+        });
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod hostile_tests;
