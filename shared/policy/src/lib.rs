@@ -2,8 +2,9 @@
 //! the assistance gain κ ∈ [0, 1].
 //!
 //! A file is loaded, optimised once and validated before it may run: its input and output
-//! shapes, bounded work for tract while loading, finite outputs inside [0, 1] on a fixed
-//! set of probe histories, an inference time within budget, and a size limit. Output conventions: κ directly, or a squashed action a ∈ [−1, 1] (what a
+//! shapes, finite weights, no constant folding for tract while loading, finite outputs inside
+//! [0, 1] on a fixed set of probe histories, an inference time within budget, and a size
+//! limit. Output conventions: κ directly, or a squashed action a ∈ [−1, 1] (what a
 //! Stable-Baselines3 export gives), declared in the file's metadata under `ar3n.output`
 //! and mapped to κ = (a + 1) / 2. A policy's id is the hash of its bytes.
 //!
@@ -113,6 +114,16 @@ pub enum PolicyError {
         "{file}: `{META_OUTPUT}` = `{value}` is not a known output convention (use `kappa` or `squashed-action`)"
     )]
     BadMetadata { file: String, value: String },
+    /// A weight or constant of the graph is NaN or infinite: such a policy can give a
+    /// finite but meaningless gain (tract's tanh maps NaN to a finite value).
+    #[error(
+        "{file}: {what} holds {value}, not a finite number; every weight and constant of a policy must be finite"
+    )]
+    NonFiniteConstant {
+        file: String,
+        what: String,
+        value: String,
+    },
     #[error("{file}: tract cannot run this model ({reason})")]
     Unsupported { file: String, reason: String },
     #[error("{file}: on the `{probe}` probe history the gain is {value}, not a finite number")]
@@ -139,3 +150,6 @@ pub enum PolicyError {
     #[error("inference failed: {0}")]
     Run(String),
 }
+
+#[cfg(test)]
+mod testing;

@@ -1,6 +1,9 @@
 //! Graph checks: the static guards on the ONNX graph before tract sees it (its interface,
-//! no control flow, nothing tract would evaluate from constants while loading) and on
-//! the optimised model before anything runs (intermediate tensors, multiply-adds).
+//! finite constants, no control flow, nothing tract would evaluate from constants while
+//! loading) and on the optimised model before anything runs (intermediate tensors,
+//! multiply-adds).
+
+mod finite;
 
 use crate::{INPUT_LEN, Limits, MAX_ACTIVATION_BYTES, MAX_FMAS_PER_BUDGET_US, PolicyError};
 use tract_onnx::pb;
@@ -114,7 +117,8 @@ pub(crate) fn check_interface(graph: &pb::GraphProto, file: &str) -> Result<(), 
     Ok(())
 }
 
-/// Refuses what tract would evaluate while loading, before any size can be checked.
+/// Refuses non-finite weights and constants ([`finite`]), and what tract would evaluate
+/// while loading, before any size can be checked.
 ///
 /// Tract's analysis computes every node whose inputs are all known constants (initializers,
 /// `Constant`s, the `Shape` of the input), whatever the size of the result: a
@@ -123,6 +127,11 @@ pub(crate) fn check_interface(graph: &pb::GraphProto, file: &str) -> Result<(), 
 /// (as `torch.onnx.export` does by default), so such a node is refused, as is control flow
 /// (subgraphs); `Identity` of a constant (shared weights) passes, as tract does not copy it.
 pub(crate) fn check_constants(graph: &pb::GraphProto, file: &str) -> Result<(), PolicyError> {
+    finite::check(graph).map_err(|(what, value)| PolicyError::NonFiniteConstant {
+        file: file.to_owned(),
+        what,
+        value,
+    })?;
     let unsupported = |reason| PolicyError::Unsupported {
         file: file.to_owned(),
         reason,
