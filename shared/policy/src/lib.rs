@@ -2,7 +2,7 @@
 //! the assistance gain κ ∈ [0, 1].
 //!
 //! A file is loaded, optimised once and validated before it may run: its input and output
-//! shapes, finite weights, no constant folding for tract while loading, finite outputs inside
+//! shapes, finite weights, bounded work for tract while loading, finite outputs inside
 //! [0, 1] on a fixed set of probe histories, an inference time within budget, and a size
 //! limit. Output conventions: κ directly, or a squashed action a ∈ [−1, 1] (what a
 //! Stable-Baselines3 export gives), declared in the file's metadata under `ar3n.output`
@@ -38,6 +38,18 @@ pub const MAX_ACTIVATION_BYTES: usize = 16 << 20;
 /// take seconds (a [1025, 1025] matrix squared from the 25 errors is 10⁹ multiply-adds): it
 /// is refused before it runs. Below it, the measured latency decides.
 pub const MAX_FMAS_PER_BUDGET_US: f64 = 1e5;
+
+/// Most values tract may compute while loading, over all the nodes it evaluates from
+/// constants (2²⁰: 4 MiB of f32). Tract evaluates every node whose inputs are all known
+/// (weights, `Constant`s, the `Shape` of a tensor whose shape is fixed) whatever the size
+/// of the result, so each such node's output shape is worked out from the graph first and
+/// the sum checked against this. An exported policy folds a handful of values (the `[1, 1]`
+/// `ConstantOfShape` of a Stable-Baselines3 actor).
+pub const MAX_FOLDED_VALUES: u64 = 1 << 20;
+
+/// Most multiply-adds of a `MatMul` or `Gemm` tract may evaluate from constants while
+/// loading, over all such nodes (2²⁴: milliseconds).
+pub const MAX_FOLDED_FMAS: u64 = 1 << 24;
 
 /// How the file's output maps to κ.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

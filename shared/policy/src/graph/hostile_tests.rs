@@ -205,7 +205,7 @@ fn identity_of_a_weight_still_loads() {
 }
 
 /// Every committed seed of the `policy` fuzz target (tests/fuzz/seeds/policy, written by
-/// its gen_models.py) is refused, quickly, except the two that must load.
+/// its gen_models.py) is refused, quickly, except the three that must load.
 #[test]
 fn every_hostile_fuzz_seed_is_still_refused() {
     let dir =
@@ -222,8 +222,8 @@ fn every_hostile_fuzz_seed_is_still_refused() {
         let loaded = Policy::load_bytes(&bytes, &name, &Limits::default());
         let s = t.elapsed().as_secs_f64();
         match (name.as_str(), loaded) {
-            ("control.onnx" | "identity_weights.onnx", Ok(_)) => {}
-            ("control.onnx" | "identity_weights.onnx", Err(e)) => {
+            ("control.onnx" | "identity_weights.onnx" | "sb3_sac_actor.onnx", Ok(_)) => {}
+            ("control.onnx" | "identity_weights.onnx" | "sb3_sac_actor.onnx", Err(e)) => {
                 panic!("{e}")
             }
             // Under the static bounds, refused by its measured time (about the budget in a
@@ -241,5 +241,5 @@ fn every_hostile_fuzz_seed_is_still_refused() {
         assert!(s < 30.0, "{name} took {s:.1} s");
         seen += 1;
     }
-    assert!(seen >= 11, "{seen} seeds in {}", dir.display());
+    assert!(seen >= 14, "{seen} seeds in {}", dir.display());
 }

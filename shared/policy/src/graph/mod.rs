@@ -1,9 +1,12 @@
 //! Graph checks: the static guards on the ONNX graph before tract sees it (its interface,
-//! finite constants, no control flow, nothing tract would evaluate from constants while
-//! loading) and on the optimised model before anything runs (intermediate tensors,
-//! multiply-adds).
+//! finite constants, no control flow, a bound on what tract evaluates while loading) and on
+//! the optimised model before anything runs (intermediate tensors, multiply-adds).
 
 mod finite;
+mod folding;
+mod indexing;
+mod shapes;
+mod values;
 
 use crate::{INPUT_LEN, Limits, MAX_ACTIVATION_BYTES, MAX_FMAS_PER_BUDGET_US, PolicyError};
 use tract_onnx::pb;
@@ -117,15 +120,9 @@ pub(crate) fn check_interface(graph: &pb::GraphProto, file: &str) -> Result<(), 
     Ok(())
 }
 
-/// Refuses non-finite weights and constants ([`finite`]), and what tract would evaluate
-/// while loading, before any size can be checked.
-///
-/// Tract's analysis computes every node whose inputs are all known constants (initializers,
-/// `Constant`s, the `Shape` of the input), whatever the size of the result: a
-/// `ConstantOfShape` of [40000, 40000] or the sum of a [40000, 1] and a [1, 40000]
-/// initializer is 6.4 GB from a small file. An exported policy has its constants folded
-/// (as `torch.onnx.export` does by default), so such a node is refused, as is control flow
-/// (subgraphs); `Identity` of a constant (shared weights) passes, as tract does not copy it.
+/// What the graph holds and asks tract to compute while loading: finite weights and
+/// constants, no control flow, and evaluation from constants within
+/// [`crate::MAX_FOLDED_VALUES`] and [`crate::MAX_FOLDED_FMAS`].
 pub(crate) fn check_constants(graph: &pb::GraphProto, file: &str) -> Result<(), PolicyError> {
     finite::check(graph).map_err(|(what, value)| PolicyError::NonFiniteConstant {
         file: file.to_owned(),
@@ -136,29 +133,6 @@ pub(crate) fn check_constants(graph: &pb::GraphProto, file: &str) -> Result<(), 
         file: file.to_owned(),
         reason,
     };
-    let mut constant: std::collections::HashSet<&str> =
-        graph.initializer.iter().map(|t| t.name.as_str()).collect();
-    constant.extend(
-        graph
-            .sparse_initializer
-            .iter()
-            .filter_map(|t| t.values.as_ref().map(|v| v.name.as_str())),
-    );
-    // Constant sources regardless of node order; `Identity` passes constness on.
-    loop {
-        let before = constant.len();
-        for n in &graph.node {
-            let source = matches!(n.op_type.as_str(), "Constant" | "Shape" | "Size")
-                || (n.op_type == "Identity"
-                    && n.input.iter().all(|i| constant.contains(i.as_str())));
-            if source {
-                constant.extend(n.output.iter().map(String::as_str));
-            }
-        }
-        if constant.len() == before {
-            break;
-        }
-    }
     for (i, n) in graph.node.iter().enumerate() {
         if n.attribute
             .iter()
@@ -169,20 +143,8 @@ pub(crate) fn check_constants(graph: &pb::GraphProto, file: &str) -> Result<(), 
                 shown(i, n)
             )));
         }
-        let all_constant = n
-            .input
-            .iter()
-            .filter(|i| !i.is_empty())
-            .all(|i| constant.contains(i.as_str()));
-        if all_constant && !matches!(n.op_type.as_str(), "Constant" | "Identity") {
-            return Err(unsupported(format!(
-                "{} computes only from constants, which tract would evaluate while loading \
-                 whatever their size; fold constants when exporting (torch.onnx.export does by default)",
-                shown(i, n)
-            )));
-        }
     }
-    Ok(())
+    folding::check(graph).map_err(unsupported)
 }
 
 /// Bytes of the optimised model's intermediate tensors, all of them at once (constants are

@@ -131,3 +131,22 @@ def slow(copies, name):
     model(nodes, [rs11, numpy_helper.from_array(np.array([1e-30], np.float32), "zero")], name)
 slow(41, "slow_matmul")
 slow(17, "slow_matmul_77m")
+
+# 12. Folded from constants but bounded by their declared sizes (shared/policy/src/graph/folding.rs):
+# each is evaluated by tract while loading, 1.6e9 or 1.1e12 values from a few bytes.
+big = numpy_helper.from_array(np.array([40000, 40000], dtype=np.int64), "big")
+one = numpy_helper.from_array(np.array([[1.0]], dtype=np.float32), "one")
+model([h.make_node("Expand", ["one", "big"], ["ex"]),
+       h.make_node("ReduceMean", ["ex"], ["exm"], keepdims=1),
+       h.make_node("Add", ["errors", "exm"], ["x"])] + tail("x"), [big, one, rs11], "expand_const")
+model([h.make_node("Tile", ["one", "big"], ["ti"]),
+       h.make_node("ReduceMean", ["ti"], ["tim"], keepdims=1),
+       h.make_node("Add", ["errors", "tim"], ["x"])] + tail("x"), [big, one, rs11], "tile_const")
+r = [numpy_helper.from_array(np.array(v, dtype=np.int64), n) for v, n in [(0, "r0"), (1 << 40, "r1"), (1, "rd")]]
+model([h.make_node("Range", ["r0", "r1", "rd"], ["ra"]),
+       h.make_node("Cast", ["ra"], ["raf"], to=T.FLOAT),
+       h.make_node("ReduceMean", ["raf"], ["ram"], keepdims=1),
+       h.make_node("Add", ["errors", "ram"], ["x"])] + tail("x"), r + [rs11], "range_const")
+# sb3_sac_actor.onnx (must load) is a copy of shared/policy/tests/data/sb3-sac-actor.onnx, a
+# Stable-Baselines3 SAC actor exported by python/sb3-export/export_sb3_actor.py: Shape ->
+# ConstantOfShape and Shape -> Expand of [1, 1], folded while loading within the bound.
