@@ -241,5 +241,5 @@ fn every_hostile_fuzz_seed_is_still_refused() {
         assert!(s < 30.0, "{name} took {s:.1} s");
         seen += 1;
     }
-    assert!(seen >= 14, "{seen} seeds in {}", dir.display());
+    assert!(seen >= 15, "{seen} seeds in {}", dir.display());
 }
