@@ -1,5 +1,6 @@
-//! Helpers for end-to-end tests: finding (and building) the project's binaries, and
-//! scratch directories that are removed afterwards.
+//! Helpers for end-to-end tests: finding (and building) the project's binaries, scratch
+//! directories that are removed afterwards, systems of real daemons on isolated instances,
+//! `ar3n up` runs and their summaries, and the machine lock.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -71,20 +72,101 @@ impl Drop for Scratch {
     }
 }
 
+/// A hold on the machine: shared by every test that runs realtime daemons, exclusive for
+/// the few that need the machine to themselves (whole uninterrupted trials compared with
+/// the offline simulator, the soak's CPU load). An `flock` on one file, so it holds across
+/// test processes (nextest) and across the threads of one test binary (`cargo test`).
+pub struct MachineLock(#[allow(dead_code)] std::fs::File);
+
+std::thread_local! {
+    /// This thread holds the machine alone: its own systems need no shared hold.
+    static ALONE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn lock(op: i32) -> MachineLock {
+    use std::os::fd::AsRawFd;
+    let path = std::env::temp_dir().join("ar3n-system-tests.lock");
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .unwrap_or_else(|e| panic!("cannot open the machine lock {}: {e}", path.display()));
+    // SAFETY: flock on a descriptor this function owns; it blocks until granted.
+    let rc = unsafe { libc::flock(f.as_raw_fd(), op) };
+    assert_eq!(
+        rc,
+        0,
+        "flock {}: {}",
+        path.display(),
+        std::io::Error::last_os_error()
+    );
+    MachineLock(f)
+}
+
+/// Waits until no other test runs daemons, and keeps them out until dropped.
+pub fn machine_alone() -> MachineLock {
+    let l = lock(libc::LOCK_EX);
+    ALONE.with(|a| a.set(true));
+    l
+}
+
+/// A shared hold (none when this thread already has the machine alone).
+pub fn machine_shared() -> Option<MachineLock> {
+    (!ALONE.with(|a| a.get())).then(|| lock(libc::LOCK_SH))
+}
+
+impl Drop for MachineLock {
+    fn drop(&mut self) {
+        // Exclusive and shared holds are never nested on one thread but in this order.
+        ALONE.with(|a| a.set(false));
+    }
+}
+
 /// Daemons of one isolated instance, started as real processes; killed and cleaned up on drop.
 pub struct System {
     pub instance: ar3n_msg::Instance,
     pub dir: Scratch,
     children: Vec<(String, std::process::Child)>,
+    _machine: Option<MachineLock>,
 }
 
 impl System {
     pub fn new(tag: &str) -> System {
         System {
+            _machine: machine_shared(),
             instance: ar3n_msg::Instance::isolated(tag).expect("an isolated instance"),
             dir: Scratch::new(tag),
             children: Vec::new(),
         }
+    }
+
+    /// `ar3n up --headless` on this instance, running the session `session` (TOML, written
+    /// to `<dir>/session.toml`), with `extra` arguments.
+    pub fn up(&self, session: &str, extra: &[&str]) -> Command {
+        let file = self.dir.path().join("session.toml");
+        std::fs::write(&file, session).expect("the scratch directory is writable");
+        let mut cmd = Command::new(bin("ar3n"));
+        cmd.args(["up", "--headless", "--instance", self.instance.name()])
+            .arg("--session")
+            .arg(&file)
+            .args(extra);
+        cmd
+    }
+
+    /// The path of this instance's summaries file (as `ar3n up` writes it).
+    pub fn summaries_file(&self) -> PathBuf {
+        self.instance.run_dir().join("summaries.jsonl")
+    }
+
+    /// The trial summaries `ar3n up` wrote on this instance, one JSON value per line.
+    pub fn summaries(&self) -> Vec<serde_json::Value> {
+        let file = self.summaries_file();
+        std::fs::read_to_string(&file)
+            .unwrap_or_else(|e| panic!("cannot read {}: {e}", file.display()))
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("each summary line is JSON"))
+            .collect()
     }
 
     /// Starts `binary` on this instance with `args`; its stderr goes to `<dir>/<name>.log`.

@@ -1,6 +1,8 @@
 //! The policy daemon over real processes: known-weight gains, hot-swap, bad files, crashes.
 
-use ar3n_msg::{ErrorHistory, PolicyGain, PolicyState, ServoTelemetry, names, newest, servo_flags};
+use ar3n_msg::{
+    ErrorHistory, PolicyGain, PolicyState, ServoFlags, ServoTelemetry, newest, services,
+};
 use ar3n_policy::writer::{Head, Mlp, seeded_mlp};
 use ar3n_system_tests::{System, wait_for};
 use std::collections::HashMap;
@@ -18,19 +20,10 @@ impl Probe {
     fn new(sys: &System) -> Probe {
         let node = ar3n_msg::node(&sys.instance, "probe").unwrap();
         Probe {
-            hist: ar3n_msg::subscriber(
-                &ar3n_msg::error_history(&node).unwrap(),
-                names::ERROR_HISTORY,
-            )
-            .unwrap(),
-            gain: ar3n_msg::subscriber(&ar3n_msg::gain(&node).unwrap(), names::GAIN).unwrap(),
-            tel: ar3n_msg::subscriber(&ar3n_msg::telemetry(&node).unwrap(), names::TELEMETRY)
-                .unwrap(),
-            state: ar3n_msg::subscriber(
-                &ar3n_msg::policy_state(&node).unwrap(),
-                names::POLICY_STATE,
-            )
-            .unwrap(),
+            hist: services::ERROR_HISTORY.subscriber(&node).unwrap(),
+            gain: services::GAIN.subscriber(&node).unwrap(),
+            tel: services::TELEMETRY.subscriber(&node).unwrap(),
+            state: services::POLICY_STATE.subscriber(&node).unwrap(),
             _node: node,
         }
     }
@@ -56,7 +49,7 @@ impl Probe {
             h.extend(self.histories());
             g.extend(self.gains());
             while let Ok(Some(t)) = self.tel.receive() {
-                fault |= t.flags & servo_flags::FAULT != 0;
+                fault |= t.flags().contains(ServoFlags::FAULT);
             }
             std::thread::sleep(std::time::Duration::from_millis(2));
         }
@@ -351,15 +344,15 @@ fn killing_the_policy_daemon_ramps_kappa_to_zero_and_a_restart_resumes() {
     sys.signal("policy", libc::SIGKILL);
     // Stale after 60 ms, then κ falls at 2/s: zero within 0.56 s of the last gain.
     let t = wait_for(2.0, "κ to reach zero", || {
-        newest(&probe.tel).filter(|t| t.flags & servo_flags::STALE_GAIN != 0 && t.kappa == 0.0)
+        newest(&probe.tel).filter(|t| t.flags().contains(ServoFlags::STALE_GAIN) && t.kappa == 0.0)
     });
-    assert_eq!(t.fault, ar3n_msg::fault::NONE);
+    assert_eq!(t.fault(), Ok(None));
     let p1 = sys.dir.path().join("first.onnx").display().to_string();
     let dir = sys.dir.path().join("policies").display().to_string();
     sys.start("policy", "ar3n-policy", &["--dir", &dir, "--policy", &p1]);
     wait_for(10.0, "gains from the restarted daemon", || {
         newest(&probe.tel).filter(|t| {
-            t.flags & servo_flags::STALE_GAIN == 0 && t.policy_id == id && t.kappa > 0.0
+            !t.flags().contains(ServoFlags::STALE_GAIN) && t.policy_id == id && t.kappa > 0.0
         })
     });
 }

@@ -6,6 +6,8 @@ use std::process::Command;
 
 #[test]
 fn a_short_soak_with_every_fault_keeps_every_invariant() {
+    // Its CPU load and kills must not reach other tests, nor theirs its timing bounds.
+    let _alone = ar3n_system_tests::machine_alone();
     let sys = System::new("soak");
     let out_dir = sys.dir.path().join("report");
     let policy =
@@ -111,6 +113,7 @@ fn a_short_soak_with_every_fault_keeps_every_invariant() {
 
 #[test]
 fn bench_writes_its_tables_with_the_machine_and_every_measure() {
+    let _alone = ar3n_system_tests::machine_alone();
     let sys = System::new("bench");
     let out_dir = sys.dir.path().join("bench");
     let policy =

@@ -4,8 +4,8 @@
 use ar3n_core::rng::derive_seed;
 use ar3n_core::{Config, Shape};
 use ar3n_msg::{
-    DeviceState, ErrorHistory, ServoTelemetry, Trial, assist_mode, device_status, fault,
-    monotonic_ns, names, newest, phase, servo_flags,
+    Assistance, DeviceState, DeviceStatus, ErrorHistory, Fault, Phase, ServoFlags, ServoTelemetry,
+    Trial, monotonic_ns, newest, services,
 };
 use ar3n_system_tests::{System, bin, wait_for};
 use serde_json::Value;
@@ -36,25 +36,17 @@ fn close(live: f64, off: f64, what: &str) {
 
 #[test]
 fn up_runs_a_session_that_matches_the_offline_simulator() {
+    // Whole, uninterrupted trials: no other test's daemons on the same cores.
+    let _alone = ar3n_system_tests::machine_alone();
     let sys = System::new("up");
-    let session = sys.dir.path().join("session.toml");
-    std::fs::write(
-        &session,
-        "seed = 4\n\
-         [[trial]]\nname = \"baseline\"\nshapes = \"wave\"\nassistance = \"none\"\n\
-         [[trial]]\nname = \"er\"\nshapes = \"wave\"\nassistance = \"er\"\n\
-         [[trial]]\nname = \"constant\"\nshapes = \"wave\"\nassistance = \"const:0.5\"\n",
-    )
-    .unwrap();
-    let out = Command::new(bin("ar3n"))
-        .args([
-            "up",
-            "--headless",
-            "--instance",
-            sys.instance.name(),
-            "--session",
-        ])
-        .arg(&session)
+    let out = sys
+        .up(
+            "seed = 4\n\
+             [[trial]]\nname = \"baseline\"\nshapes = \"wave\"\nassistance = \"none\"\n\
+             [[trial]]\nname = \"er\"\nshapes = \"wave\"\nassistance = \"er\"\n\
+             [[trial]]\nname = \"constant\"\nshapes = \"wave\"\nassistance = \"const:0.5\"\n",
+            &[],
+        )
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -65,12 +57,7 @@ fn up_runs_a_session_that_matches_the_offline_simulator() {
         "{stdout}"
     );
 
-    let run_dir = sys.instance.run_dir();
-    let lines: Vec<Value> = std::fs::read_to_string(run_dir.join("summaries.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = sys.summaries();
     assert_eq!(lines.len(), 3, "{lines:?}");
     for (i, (line, controller)) in lines.iter().zip(["none", "er", "const:0.5"]).enumerate() {
         assert_eq!(line["interrupted"], false, "{line}");
@@ -101,9 +88,10 @@ fn up_runs_a_session_that_matches_the_offline_simulator() {
         );
     }
     // The servo reported its rate, overruns and latencies.
-    let servo: Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("servo-stats.json")).unwrap())
-            .unwrap();
+    let servo: Value = serde_json::from_str(
+        &std::fs::read_to_string(sys.instance.run_dir().join("servo-stats.json")).unwrap(),
+    )
+    .unwrap();
     assert!(servo["cycles"].as_u64().unwrap() > 5_000);
     let rate = servo["rate_hz"].as_f64().unwrap();
     assert!((900.0..=1100.0).contains(&rate), "servo rate {rate} Hz");
@@ -150,11 +138,8 @@ struct Probe {
 impl Probe {
     fn new(sys: &System) -> Probe {
         let node = ar3n_msg::node(&sys.instance, "probe").unwrap();
-        let state =
-            ar3n_msg::subscriber(&ar3n_msg::device_state(&node).unwrap(), names::DEVICE_STATE)
-                .unwrap();
-        let tel =
-            ar3n_msg::subscriber(&ar3n_msg::telemetry(&node).unwrap(), names::TELEMETRY).unwrap();
+        let state = services::DEVICE_STATE.subscriber(&node).unwrap();
+        let tel = services::TELEMETRY.subscriber(&node).unwrap();
         Probe {
             _node: node,
             state,
@@ -245,7 +230,7 @@ fn killing_the_servo_zeroes_the_device_within_the_command_expiry_and_a_new_servo
     assert!(
         zeroed
             .iter()
-            .all(|s| s.force == [0.0, 0.0] && s.status & device_status::COMMAND_EXPIRED != 0)
+            .all(|s| s.force == [0.0, 0.0] && s.status().contains(DeviceStatus::COMMAND_EXPIRED))
     );
     let first_zero = after.iter().find(|s| s.force == [0.0, 0.0]).unwrap();
     assert!(
@@ -260,7 +245,7 @@ fn killing_the_servo_zeroes_the_device_within_the_command_expiry_and_a_new_servo
         probe
             .states()
             .iter()
-            .any(|s| force(s.force) > 0.05 && s.status & device_status::COMMAND_EXPIRED == 0)
+            .any(|s| force(s.force) > 0.05 && !s.status().contains(DeviceStatus::COMMAND_EXPIRED))
             .then_some(())
     });
     assert!(sys.alive("device") && sys.alive("task"));
@@ -278,10 +263,10 @@ fn killing_the_task_leaves_the_servo_in_a_safe_state_and_a_new_task_takes_over()
     sys.signal("task", libc::SIGKILL);
     // Within the task timeout (200 ms) and a margin, the servo stops assisting.
     let t = wait_for(2.0, "the servo to notice the task is gone", || {
-        newest(&probe.tel).filter(|t| t.flags & servo_flags::STALE_TASK != 0)
+        newest(&probe.tel).filter(|t| t.flags().contains(ServoFlags::STALE_TASK))
     });
     assert_eq!(t.force, [0.0, 0.0]);
-    assert_eq!(t.fault, fault::NONE);
+    assert_eq!(t.fault(), Ok(None));
     std::thread::sleep(std::time::Duration::from_millis(500));
     let t = newest(&probe.tel).unwrap();
     assert_eq!(
@@ -295,7 +280,7 @@ fn killing_the_task_leaves_the_servo_in_a_safe_state_and_a_new_task_takes_over()
     sys.start("task", "ar3n-task", &["--session", &session]);
     wait_for(20.0, "assistance under the new task", || {
         newest(&probe.tel)
-            .filter(|t| t.flags & servo_flags::STALE_TASK == 0 && force(t.force) > 0.05)
+            .filter(|t| !t.flags().contains(ServoFlags::STALE_TASK) && force(t.force) > 0.05)
     });
 }
 
@@ -303,12 +288,12 @@ fn killing_the_task_leaves_the_servo_in_a_safe_state_and_a_new_task_takes_over()
 fn a_non_finite_device_state_faults_the_servo_to_zero_force_and_it_recovers() {
     let (mut sys, probe) = assisted_system("nanstate", &["--fault", "nan-state@3"]);
     let t = wait_for(10.0, "the servo's fault", || {
-        newest(&probe.tel).filter(|t| t.fault == fault::NON_FINITE_STATE)
+        newest(&probe.tel).filter(|t| t.fault == Fault::NonFiniteState as u32)
     });
     assert_eq!(t.force, [0.0, 0.0]);
-    assert!(t.flags & servo_flags::FAULT != 0);
+    assert!(t.flags().contains(ServoFlags::FAULT));
     wait_for(5.0, "the fault to clear and assistance to resume", || {
-        newest(&probe.tel).filter(|t| t.fault == fault::NONE && force(t.force) > 0.05)
+        newest(&probe.tel).filter(|t| t.fault == 0 && force(t.force) > 0.05)
     });
     assert!(sys.alive("servo") && sys.alive("device") && sys.alive("task"));
     assert!(
@@ -336,14 +321,10 @@ impl Injector {
         sys.start("servo", "ar3n-servo", &[]);
         let probe = Probe::new(sys);
         let node = ar3n_msg::node(&sys.instance, "injector").unwrap();
-        let trial = ar3n_msg::publisher(&ar3n_msg::trial(&node).unwrap(), names::TRIAL).unwrap();
-        let hist = ar3n_msg::publisher(
-            &ar3n_msg::error_history(&node).unwrap(),
-            names::ERROR_HISTORY,
-        )
-        .unwrap();
+        let trial = services::TRIAL.publisher(&node).unwrap();
+        let hist = services::ERROR_HISTORY.publisher(&node).unwrap();
         wait_for(10.0, "the servo to answer", || {
-            newest(&probe.tel).filter(|t| t.flags & servo_flags::STALE_DEVICE == 0)
+            newest(&probe.tel).filter(|t| !t.flags().contains(ServoFlags::STALE_DEVICE))
         });
         (
             Injector {
@@ -360,11 +341,11 @@ impl Injector {
     fn constant_trial(id: u64, kappa: f64) -> Trial {
         let shape = Shape::builtin("circle", &Config::default()).unwrap();
         let mut t = Trial::idle(id);
-        t.set_shape(&shape).unwrap();
+        let pts: Vec<[f64; 2]> = shape.path.points().iter().map(|p| [p.x, p.y]).collect();
+        t.set_path(&shape.name, &pts, shape.path.length()).unwrap();
         t.trial_id = id;
-        t.phase = phase::RUNNING;
-        t.mode = assist_mode::CONSTANT;
-        t.kappa = kappa;
+        t.phase = Phase::Running as u32;
+        t.set_assistance(Assistance::Constant(kappa));
         t
     }
 
@@ -419,7 +400,7 @@ fn a_trial_whose_path_has_nan_is_refused_by_servo_and_device() {
         sys.log("device")
     );
     let tel = newest(&probe.tel).unwrap();
-    assert_eq!(tel.fault, fault::BAD_TRIAL);
+    assert_eq!(tel.fault, Fault::BadTrial as u32);
     assert_eq!(tel.force, [0.0, 0.0]);
     assert!(
         sys.log("servo").contains("not usable"),
@@ -444,7 +425,7 @@ fn the_servo_faults_on_a_trial_with_an_out_of_range_gain() {
     inj.publish(Injector::constant_trial(1, 7.0));
     let tel = wait_for(5.0, "the servo's fault", || {
         inj.history();
-        newest(&probe.tel).filter(|t| t.fault == fault::BAD_TRIAL)
+        newest(&probe.tel).filter(|t| t.fault == Fault::BadTrial as u32)
     });
     assert_eq!(tel.force, [0.0, 0.0]);
     assert!(sys.alive("servo") && sys.alive("device"));
@@ -468,27 +449,15 @@ fn daemon_pid(binary: &str, instance: &str) -> Option<i32> {
 #[test]
 fn up_restarts_a_killed_servo_marks_the_trial_interrupted_and_finishes_the_session() {
     let sys = System::new("upkill");
-    let session = sys.dir.path().join("session.toml");
-    std::fs::write(
-        &session,
-        "[[trial]]\nshapes = \"triangle\"\nrepetitions = 3\nassistance = \"er\"\n",
-    )
-    .unwrap();
-    let child = Command::new(bin("ar3n"))
-        .args([
-            "up",
-            "--headless",
-            "--no-policy",
-            "--instance",
-            sys.instance.name(),
-            "--session",
-        ])
-        .arg(&session)
+    let child = sys
+        .up(
+            "[[trial]]\nshapes = \"triangle\"\nrepetitions = 3\nassistance = \"er\"\n",
+            &["--no-policy"],
+        )
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let summaries = sys.instance.run_dir().join("summaries.jsonl");
     // Into the first trial: the device has started it.
     let servo = wait_for(20.0, "the servo to run", || {
         daemon_pid("ar3n-servo", sys.instance.name())
@@ -509,11 +478,7 @@ fn up_restarts_a_killed_servo_marks_the_trial_interrupted_and_finishes_the_sessi
         stderr.contains("servo died; restarting in 100 ms"),
         "{stderr}"
     );
-    let lines: Vec<Value> = std::fs::read_to_string(&summaries)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = sys.summaries();
     assert_eq!(lines.len(), 3, "{lines:?}");
     assert_eq!(lines[0]["interrupted"], true, "{}", lines[0]);
     let why = lines[0]["interruption"].as_str().unwrap();

@@ -194,8 +194,9 @@ fn eval_names_a_missing_policy() {
 #[test]
 fn shipped_policy_live_matches_offline() {
     let policy = repo().join("policies/ar3n-default.onnx");
+    // Whole, uninterrupted trials: no other test's daemons on the same cores.
+    let _alone = ar3n_system_tests::machine_alone();
     let sys = ar3n_system_tests::System::new("shipped-live");
-    let session = sys.dir.path().join("session.toml");
     let shapes = ["triangle", "lissajous"];
     let mut text = String::from("seed = 9\n");
     for s in shapes {
@@ -203,18 +204,8 @@ fn shipped_policy_live_matches_offline() {
             "[[trial]]\nname = \"{s}\"\nshapes = \"{s}\"\nassistance = \"policy\"\n"
         ));
     }
-    std::fs::write(&session, text).unwrap();
-    let out = Command::new(bin("ar3n"))
-        .args([
-            "up",
-            "--headless",
-            "--instance",
-            sys.instance.name(),
-            "--session",
-        ])
-        .arg(&session)
-        .arg("--policy")
-        .arg(&policy)
+    let out = sys
+        .up(&text, &["--policy", policy.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(
@@ -222,11 +213,7 @@ fn shipped_policy_live_matches_offline() {
         "ar3n up failed:\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let live: Vec<Value> = std::fs::read_to_string(sys.instance.run_dir().join("summaries.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let live = sys.summaries();
     assert_eq!(live.len(), shapes.len());
 
     let json = sys.dir.path().join("offline.json");

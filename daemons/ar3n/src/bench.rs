@@ -12,7 +12,7 @@
 
 use crate::up::{Plan, prepare, start_all};
 use anyhow::{Context, bail};
-use ar3n_msg::{LoopStatus, Percentiles, PolicyGain, monotonic_ns, names};
+use ar3n_msg::{LoopStatus, Percentiles, monotonic_ns, services};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -192,7 +192,7 @@ fn swaps(
     n: usize,
 ) -> anyhow::Result<(Vec<f64>, Vec<String>)> {
     let node = ar3n_msg::node(instance, "bench-swap")?;
-    let gains = ar3n_msg::subscriber::<PolicyGain>(&ar3n_msg::gain(&node)?, names::GAIN)?;
+    let gains = services::GAIN.subscriber(&node)?;
     let mut times = Vec::new();
     let mut failures = Vec::new();
     for k in 0..n {

@@ -2,7 +2,7 @@
 //! constant gains and ER, on the training and the held-out test shapes.
 
 use anyhow::{Context, bail};
-use ar3n_core::{Config, Shape};
+use ar3n_core::{Assistance, Config, Shape};
 use ar3n_sim::stats::{MeanCi, Welch, mean_ci, welch};
 use ar3n_sim::{ControllerRun, ControllerSpec, ShapeSelection, episode_plan, run_controller};
 use serde::Serialize;
@@ -129,9 +129,10 @@ pub fn compare(
     if episodes < 2 {
         bail!("--episodes must be at least 2 for confidence intervals and t-tests");
     }
+    let rule = |a| ControllerSpec::rule(a).expect("none, er and constants are rules");
     let mut specs: Vec<(String, ControllerSpec)> = vec![
-        ("none".into(), ControllerSpec::None),
-        ("er".into(), ControllerSpec::ErrorReduction),
+        ("none".into(), rule(Assistance::None)),
+        ("er".into(), rule(Assistance::ErrorReduction)),
     ];
     for &k in constants {
         if !(0.0..=1.0).contains(&k) {
@@ -141,7 +142,7 @@ pub fn compare(
         if specs.iter().any(|(n, _)| *n == name) {
             bail!("constant gain {k} is given twice");
         }
-        specs.push((name, ControllerSpec::Constant(k)));
+        specs.push((name, rule(Assistance::Constant(k))));
     }
     let mut policy_ctl = crate::policy::PolicyController::load(policy)
         .with_context(|| format!("cannot evaluate {}", policy.display()))?;

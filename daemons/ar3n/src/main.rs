@@ -81,7 +81,7 @@ pub fn load_config(file: Option<&std::path::Path>) -> anyhow::Result<Config> {
 }
 
 fn main() -> ExitCode {
-    ar3n_rt::init_logging();
+    ar3n_daemon::init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Up(args) => up::run(args),

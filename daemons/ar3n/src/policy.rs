@@ -4,7 +4,7 @@
 
 use anyhow::{Context, bail};
 use ar3n_core::{AssistLaw, AssistParams};
-use ar3n_msg::{Instance, PolicyRequest, Text, monotonic_ns, names};
+use ar3n_msg::{Instance, PolicyRequest, Text, monotonic_ns, services};
 use ar3n_policy::{INPUT_LEN, Limits, Policy};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -98,17 +98,15 @@ pub fn request_activation(
 ) -> anyhow::Result<(u64, String)> {
     let path = std::fs::canonicalize(file).unwrap_or_else(|_| file.to_path_buf());
     let node = ar3n_msg::node(instance, &format!("cli-{}", std::process::id()))?;
-    let client = ar3n_msg::policy_control(&node)?
-        .client_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot reach the policy daemon's control service: {e:?}"))?;
+    let client = services::policy_control_client(&node)
+        .context("cannot reach the policy daemon's control service")?;
     let pending = client
         .send_copy(PolicyRequest {
             seq: 1,
             t_ns: monotonic_ns(),
             path: Text::new(&path.display().to_string()),
         })
-        .map_err(|e| anyhow::anyhow!("cannot send the request: {e:?}"))?;
+        .context("cannot send the request to the policy daemon")?;
     let start = Instant::now();
     loop {
         if let Ok(Some(r)) = pending.receive() {
@@ -130,7 +128,7 @@ pub fn request_activation(
 
 fn list(dir: &Path, instance: &Instance) -> anyhow::Result<()> {
     let node = ar3n_msg::node(instance, &format!("cli-{}", std::process::id()))?;
-    let sub = ar3n_msg::subscriber(&ar3n_msg::policy_state(&node)?, names::POLICY_STATE)?;
+    let sub = services::POLICY_STATE.subscriber(&node)?;
     std::thread::sleep(Duration::from_millis(300));
     let state = ar3n_msg::newest(&sub);
     let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)

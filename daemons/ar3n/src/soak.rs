@@ -11,10 +11,10 @@ use crate::supervise::{EventKind, Poll};
 use crate::up::{Plan, prepare, start_all};
 use anyhow::{Context, bail};
 use ar3n_msg::{
-    DeviceState, Instance, LoopStatus, PolicyGain, PolicyState, ServoTelemetry, Trial, assist_mode,
-    monotonic_ns, names, phase, servo_flags,
+    Assistance, Daemon, DeviceState, Instance, Phase, PolicyState, ServoFlags, ServoTelemetry,
+    Trial, monotonic_ns, services,
 };
-use ar3n_task::TrialSummary;
+use ar3n_session::TrialSummary;
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -316,13 +316,13 @@ impl Mon {
         }
         let f = t.force[0].hypot(t.force[1]);
         w.max_force = w.max_force.max(f);
-        if t.flags & servo_flags::STALE_GAIN != 0 {
+        if t.flags().contains(ServoFlags::STALE_GAIN) {
             w.stale_gain_cycles += 1;
         }
         self.latest_tel = Some(*t);
-        let policy_trial = self
-            .trial
-            .is_some_and(|tr| tr.phase == phase::RUNNING && tr.mode == assist_mode::POLICY);
+        let policy_trial = self.trial.is_some_and(|tr| {
+            tr.phase() == Some(Phase::Running) && tr.assistance() == Some(Assistance::Policy)
+        });
         let Some(wt) = self.watch.as_mut() else {
             return;
         };
@@ -331,13 +331,15 @@ impl Mon {
         }
         if wt.safe_ns.is_none() {
             let safe = match wt.kind {
-                FaultKind::KillDevice => t.flags & servo_flags::STALE_DEVICE != 0 && f == 0.0,
+                FaultKind::KillDevice => t.flags().contains(ServoFlags::STALE_DEVICE) && f == 0.0,
                 FaultKind::KillTask => {
-                    f == 0.0 && t.flags & (servo_flags::STALE_TASK | servo_flags::NO_TRIAL) != 0
+                    f == 0.0
+                        && t.flags()
+                            .intersects(ServoFlags::STALE_TASK | ServoFlags::NO_TRIAL)
                 }
                 // The servo stops using the last gain: κ ramps to zero from here.
                 FaultKind::KillPolicy | FaultKind::StopPolicy => {
-                    !policy_trial || t.flags & servo_flags::STALE_GAIN != 0
+                    !policy_trial || t.flags().contains(ServoFlags::STALE_GAIN)
                 }
                 _ => false,
             };
@@ -345,12 +347,12 @@ impl Mon {
                 wt.safe_ns = Some(t.t_ns);
             }
         }
-        let healthy = t.flags
-            & (servo_flags::FAULT
-                | servo_flags::STALE_DEVICE
-                | servo_flags::STALE_TASK
-                | servo_flags::NO_TRIAL)
-            == 0;
+        let healthy = !t.flags().intersects(
+            ServoFlags::FAULT
+                | ServoFlags::STALE_DEVICE
+                | ServoFlags::STALE_TASK
+                | ServoFlags::NO_TRIAL,
+        );
         if wt.recovered_ns.is_none()
             && wt.resume_ns != 0
             && t.t_ns >= wt.resume_ns
@@ -401,15 +403,12 @@ impl Mon {
 /// The monitor thread: its own node, every sample, 1 ms period.
 fn monitor(instance: Instance, mon: Arc<Mutex<Mon>>, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     let node = ar3n_msg::node(&instance, "soak-monitor")?;
-    let states = ar3n_msg::subscriber(&ar3n_msg::device_state(&node)?, names::DEVICE_STATE)?;
-    let tel = ar3n_msg::subscriber(&ar3n_msg::telemetry(&node)?, names::TELEMETRY)?;
-    let trial = ar3n_msg::subscriber(&ar3n_msg::trial(&node)?, names::TRIAL)?;
-    let policy = ar3n_msg::subscriber(&ar3n_msg::policy_state(&node)?, names::POLICY_STATE)?;
-    let gain = ar3n_msg::subscriber::<PolicyGain>(&ar3n_msg::gain(&node)?, names::GAIN)?;
-    let servo_status = ar3n_msg::subscriber::<LoopStatus>(
-        &ar3n_msg::status(&node, "servo")?,
-        "ar3n/servo/status",
-    )?;
+    let states = services::DEVICE_STATE.subscriber(&node)?;
+    let tel = services::TELEMETRY.subscriber(&node)?;
+    let trial = services::TRIAL.subscriber(&node)?;
+    let policy = services::POLICY_STATE.subscriber(&node)?;
+    let gain = services::GAIN.subscriber(&node)?;
+    let servo_status = services::status(Daemon::Servo).subscriber(&node)?;
     let mut clock = ar3n_rt::Periodic::new(Duration::from_millis(1));
     while !stop.load(Ordering::Relaxed) {
         clock.wait();
@@ -1033,11 +1032,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let pid = daemon.and_then(|d| sup.pid(d));
             let mut m = mon.lock().expect("monitor lock");
             let tel = m.latest_tel;
-            let running = m.trial.filter(|t| t.phase == phase::RUNNING);
+            let running = m.trial.filter(|t| t.phase() == Some(Phase::Running));
             let trial = tel
-                .filter(|t| t.flags & servo_flags::NO_TRIAL == 0 && t.trial_id != 0)
+                .filter(|t| !t.flags().contains(ServoFlags::NO_TRIAL) && t.trial_id != 0)
                 .map(|t| (session_no, t.trial_id));
-            let policy_trial = running.is_some_and(|t| t.mode == assist_mode::POLICY);
+            let policy_trial = running.is_some_and(|t| t.assistance() == Some(Assistance::Policy));
             let since = monotonic_ns();
             let (rejected_before, active_before) =
                 m.policy.map_or((0, 0), |p| (p.rejected, p.active_id));
@@ -1156,7 +1155,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // Resources every 5 s, in steady state only (no fault, everything up).
         if now >= next_sample {
             next_sample = now + Duration::from_secs(5);
-            let steady = active.is_none() && ar3n_msg::DAEMONS.iter().all(|d| sup.is_ready(d));
+            let steady = active.is_none()
+                && ar3n_msg::Daemon::ALL
+                    .map(ar3n_msg::Daemon::name)
+                    .iter()
+                    .all(|d| sup.is_ready(d));
             if steady {
                 for (name, pid) in sup.pids() {
                     if let Some(r) = resources(pid) {
@@ -1174,7 +1177,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 (std::mem::replace(&mut m.win, WindowAcc::new()), m.overruns)
             };
             let mut restarts = BTreeMap::new();
-            for d in ar3n_msg::DAEMONS {
+            for d in ar3n_msg::Daemon::ALL.map(ar3n_msg::Daemon::name) {
                 let r = sup.restarts(d);
                 let before = restarts_before.insert(d.to_string(), r).unwrap_or(0);
                 restarts.insert(d.to_string(), r - before);
@@ -1249,7 +1252,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Err(e) => violations.push(format!("trial summaries: {e}")),
     }
     let _ = std::fs::copy(&summaries, &last);
-    if ar3n_task::partial_file(&summaries).exists() {
+    if ar3n_session::partial_file(&summaries).exists() {
         violations.push("a trial checkpoint was left behind: its summary was never written".into());
     }
     for (name, status) in &stopped {
@@ -1387,7 +1390,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         accounted.into_iter().cloned().collect(),
     );
     let mut restarts = BTreeMap::new();
-    for d in ar3n_msg::DAEMONS {
+    for d in ar3n_msg::Daemon::ALL.map(ar3n_msg::Daemon::name) {
         restarts.insert(d.to_string(), sup.restarts(d));
     }
     let ok = invariants.iter().all(|i| i.ok);

@@ -1,8 +1,8 @@
 //! `ar3n status`: what an instance is doing, read from its status and telemetry topics.
 
 use ar3n_msg::{
-    Instance, LoopStatus, ServoTelemetry, Sub, Trial, fault, monotonic_ns, names, phase,
-    servo_flags,
+    Assistance, Daemon, Fault, Instance, LoopStatus, Phase, ServoTelemetry, Sub, Trial,
+    monotonic_ns, services,
 };
 use std::time::Duration;
 
@@ -21,7 +21,7 @@ const STALE_NS: u64 = 3_000_000_000;
 
 pub struct Watcher {
     _node: ar3n_msg::iceoryx2::node::Node<ar3n_msg::Svc>,
-    status: Vec<(&'static str, Sub<LoopStatus>, Option<LoopStatus>)>,
+    status: Vec<(Daemon, Sub<LoopStatus>, Option<LoopStatus>)>,
     trial: Sub<Trial>,
     telemetry: Sub<ServoTelemetry>,
     last_trial: Option<Box<Trial>>,
@@ -37,12 +37,11 @@ impl Watcher {
     pub fn new(instance: &Instance) -> anyhow::Result<Watcher> {
         let node = ar3n_msg::node(instance, &format!("status-{}", std::process::id()))?;
         let mut status = Vec::new();
-        for d in ar3n_msg::DAEMONS {
-            let sub = ar3n_msg::subscriber(&ar3n_msg::status(&node, d)?, "ar3n/*/status")?;
-            status.push((d, sub, None));
+        for d in Daemon::ALL {
+            status.push((d, services::status(d).subscriber(&node)?, None));
         }
-        let trial = ar3n_msg::subscriber(&ar3n_msg::trial(&node)?, names::TRIAL)?;
-        let telemetry = ar3n_msg::subscriber(&ar3n_msg::telemetry(&node)?, names::TELEMETRY)?;
+        let trial = services::TRIAL.subscriber(&node)?;
+        let telemetry = services::TELEMETRY.subscriber(&node)?;
         Ok(Watcher {
             _node: node,
             status,
@@ -77,12 +76,12 @@ impl Watcher {
         let servo = self
             .status
             .iter()
-            .find(|s| s.0 == "servo")
+            .find(|s| s.0 == Daemon::Servo)
             .and_then(|s| s.2);
         let trial = self
             .last_trial
             .as_ref()
-            .filter(|t| t.phase == phase::RUNNING)
+            .filter(|t| t.phase() == Some(Phase::Running))
             .map_or("no trial".to_string(), |t| {
                 format!("trial {} {}", t.trial_id, t.name())
             });
@@ -159,9 +158,9 @@ impl Watcher {
         }
         match &self.last_trial {
             Some(t) if t.trial_id != 0 => {
-                let ph = match t.phase {
-                    phase::RUNNING => "running",
-                    phase::DONE => "done",
+                let ph = match t.phase() {
+                    Some(Phase::Running) => "running",
+                    Some(Phase::Done) => "done",
                     _ => "idle",
                 };
                 out += &format!(
@@ -181,7 +180,7 @@ impl Watcher {
                 t.kappa,
                 u,
                 t.progress_cm,
-                fault::describe(t.fault),
+                Fault::describe_code(t.fault),
                 flags(&t)
             );
         }
@@ -190,35 +189,22 @@ impl Watcher {
 }
 
 fn mode_label(t: &Trial) -> String {
-    match t.mode {
-        ar3n_msg::assist_mode::NONE => "none".into(),
-        ar3n_msg::assist_mode::ER => format!(
+    match t.assistance() {
+        Some(Assistance::ErrorReduction) => format!(
             "er (zone {} cm, gain {} N/cm)",
             t.er_zone_cm, t.er_gain_n_per_cm
         ),
-        ar3n_msg::assist_mode::CONSTANT => format!("const:{}", t.kappa),
-        ar3n_msg::assist_mode::POLICY => "policy".into(),
-        _ => "?".into(),
+        Some(a) => a.label(),
+        None => "?".into(),
     }
 }
 
+/// Every flag the servo sets, in words.
 fn flags(t: &ServoTelemetry) -> String {
-    let mut f = Vec::new();
-    for (bit, name) in [
-        (servo_flags::CLAMPED, "clamped"),
-        (servo_flags::STALE_GAIN, "stale gain"),
-        (servo_flags::STALE_DEVICE, "stale device"),
-        (servo_flags::FAULT, "FAULT"),
-        (servo_flags::NO_TRIAL, "no trial"),
-    ] {
-        if t.flags & bit != 0 {
-            f.push(name);
-        }
-    }
-    if f.is_empty() {
+    if t.flags().is_empty() {
         String::new()
     } else {
-        format!(" [{}]", f.join(", "))
+        format!(" [{}]", t.flags().words())
     }
 }
 

@@ -6,8 +6,8 @@ use crate::supervise::{Poll, Spec, Supervisor, describe_exit};
 use anyhow::{Context, bail};
 use ar3n_config::SystemConfig;
 use ar3n_msg::Instance;
-use ar3n_task::TrialSummary;
-use ar3n_task::session::Session;
+use ar3n_session::Session;
+use ar3n_session::TrialSummary;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -96,7 +96,7 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
         (Some(f), _) => Session::load(f, &model)?,
         (None, None) => Session::default_session(&model),
         (None, Some(_)) => Session::parse(
-            &ar3n_task::session::default_session_with_policy(),
+            &ar3n_session::default_session_with_policy(),
             "(built-in default with a policy trial)",
             None,
             &model,
@@ -119,9 +119,9 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
     let summaries = run_dir.join("summaries.jsonl");
     std::fs::write(&summaries, "")
         .with_context(|| format!("cannot write {}", summaries.display()))?;
-    let _ = std::fs::remove_file(ar3n_task::partial_file(&summaries));
+    let _ = std::fs::remove_file(ar3n_session::partial_file(&summaries));
     let _ = std::fs::remove_file(run_dir.join(ar3n_msg::ACTIVE_POLICY_FILE));
-    for d in ar3n_msg::DAEMONS {
+    for d in ar3n_msg::Daemon::ALL.map(ar3n_msg::Daemon::name) {
         let _ = std::fs::remove_file(run_dir.join(format!("{d}-stats.json")));
     }
     let bin_dir = crate::supervise::bin_dir(plan.bin_dir)?;
@@ -142,7 +142,7 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
     if plan.session.is_none() && plan.policy.is_some() {
         // The task must run the same session as validated here.
         let file = run_dir.join("session.toml");
-        std::fs::write(&file, ar3n_task::session::default_session_with_policy())?;
+        std::fs::write(&file, ar3n_session::default_session_with_policy())?;
         task_args.extend(["--session".into(), file.display().to_string()]);
     }
     let spec = |name, binary, args: &Vec<String>, restart: &[&str]| Spec {
@@ -263,7 +263,8 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
             tracing::warn!("{name} stopped with {}", describe_exit(s));
         }
     }
-    let restarts: Vec<String> = ar3n_msg::DAEMONS
+    let restarts: Vec<String> = ar3n_msg::Daemon::ALL
+        .map(ar3n_msg::Daemon::name)
         .iter()
         .filter(|d| sup.restarts(d) > 0)
         .map(|d| format!("{d} {}", sup.restarts(d)))
@@ -326,7 +327,7 @@ fn print_report(summaries: &Path, run_dir: &Path) {
         println!("    (no trial finished)");
     }
     println!("\nLoop timing (µs: p50 / p99 / p99.9 / max):");
-    for d in ar3n_msg::DAEMONS {
+    for d in ar3n_msg::Daemon::ALL.map(ar3n_msg::Daemon::name) {
         let file = run_dir.join(format!("{d}-stats.json"));
         let Ok(text) = std::fs::read_to_string(&file) else {
             continue;

@@ -8,17 +8,17 @@
 //! swaps it in between two histories. On any failure the running policy stays, and the
 //! reason is logged and reported.
 
+mod infer;
+mod loader;
+
 use anyhow::Context;
 use ar3n_config::SystemConfig;
-use ar3n_msg::{
-    ErrorHistory, Instance, PolicyGain, PolicyResponse, PolicyState, Text, monotonic_ns, names,
-};
+use ar3n_daemon::{CommonArgs, Started, StatusReporter};
+use ar3n_msg::{Daemon, Instance, services};
 use ar3n_policy::{Limits, Policy, PolicyError};
-use ar3n_rt::{Heartbeat, LoopStats, Signals, StatusReporter};
-use notify::{EventKind, RecursiveMode, Watcher};
+use ar3n_rt::RtGranted;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
-use std::time::{Duration, Instant};
 
 #[derive(clap::Parser, Debug)]
 #[command(
@@ -27,12 +27,8 @@ use std::time::{Duration, Instant};
     about = "Policy inference at 50 Hz with hot-swap"
 )]
 pub struct Args {
-    /// The system instance to join.
-    #[arg(long, default_value = "main")]
-    pub instance: String,
-    /// System configuration file (TOML).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub common: CommonArgs,
     /// Policy file to start with. Without one, no gain is published until a policy is
     /// activated (the servo ramps κ to zero meanwhile).
     #[arg(long)]
@@ -43,7 +39,7 @@ pub struct Args {
 }
 
 /// What the loader hands to the inference thread.
-enum Swap {
+pub(crate) enum Swap {
     Activate(Box<Policy>, PathBuf),
     Refused(String),
 }
@@ -110,135 +106,9 @@ fn limits(cfg: &SystemConfig) -> Limits {
     }
 }
 
-/// The loader thread: directory events, control requests and SIGHUP → validated policies.
-fn loader(
-    instance: Instance,
-    dir: PathBuf,
-    limits: Limits,
-    signals: Signals,
-    initial: Vec<PathBuf>,
-    tx: mpsc::Sender<Swap>,
-    trash: mpsc::Receiver<Box<Policy>>,
-) -> anyhow::Result<()> {
-    let (ev_tx, ev_rx) = mpsc::channel();
-    let mut watcher = notify::recommended_watcher(move |res: notify::Result<notify::Event>| {
-        if let Ok(e) = res {
-            let _ = ev_tx.send(e);
-        }
-    })
-    .context("cannot watch the policy directory")?;
-    watcher
-        .watch(&dir, RecursiveMode::NonRecursive)
-        .with_context(|| format!("cannot watch {}", dir.display()))?;
-    let node = ar3n_msg::node(&instance, "policy-loader")?;
-    let server = ar3n_msg::retry(ar3n_msg::OPEN_TIMEOUT, || {
-        ar3n_msg::policy_control(&node)?
-            .server_builder()
-            .create()
-            .map_err(|e| ar3n_msg::MsgError::Port {
-                service: names::POLICY_CONTROL,
-                reason: format!("{e:?}"),
-            })
-    })?;
-    let mut current: Option<PathBuf> = None;
-    let attempt = |path: &Path, current: &mut Option<PathBuf>| -> Result<u64, String> {
-        let started = Instant::now();
-        match load(path, &limits) {
-            Ok(p) => {
-                let id = p.id();
-                tracing::info!(
-                    "policy {} ({:016x}) validated in {:.1} ms (inference p99 {:.1} µs); activating",
-                    path.display(),
-                    id,
-                    started.elapsed().as_secs_f64() * 1e3,
-                    p.validation_p99_us()
-                );
-                *current = Some(path.to_path_buf());
-                remember(&instance, path);
-                let _ = tx.send(Swap::Activate(Box::new(p), path.to_path_buf()));
-                Ok(id)
-            }
-            Err(e) => {
-                let msg = format!("refused: {e}; the running policy stays");
-                tracing::error!("{msg}");
-                let _ = tx.send(Swap::Refused(msg.clone()));
-                Err(msg)
-            }
-        }
-    };
-    // The first that loads: the policy active before a restart, then the start-up one.
-    for p in &initial {
-        if attempt(p, &mut current).is_ok() {
-            break;
-        }
-    }
-    // Created files wait for quiet (a symlink has no close-write); complete ones load at once.
-    let mut pending: Vec<(PathBuf, Instant)> = Vec::new();
-    while !signals.stop_requested() {
-        while let Ok(old) = trash.try_recv() {
-            drop(old); // freeing a plan here keeps the inference thread's tick short
-        }
-        while let Ok(e) = ev_rx.try_recv() {
-            use notify::event::{AccessKind, AccessMode, CreateKind, ModifyKind, RenameMode};
-            for path in e.paths.iter().filter(|p| candidate(p)) {
-                match e.kind {
-                    EventKind::Access(AccessKind::Close(AccessMode::Write))
-                    | EventKind::Modify(ModifyKind::Name(RenameMode::To | RenameMode::Both)) => {
-                        pending.retain(|(p, _)| p != path);
-                        let _ = attempt(path, &mut current);
-                    }
-                    EventKind::Create(
-                        CreateKind::File | CreateKind::Folder | CreateKind::Any | CreateKind::Other,
-                    )
-                    | EventKind::Modify(_) => {
-                        pending.retain(|(p, _)| p != path);
-                        pending.push((path.clone(), Instant::now()));
-                    }
-                    _ => {}
-                }
-            }
-        }
-        let now = Instant::now();
-        let (ready, waiting): (Vec<_>, Vec<_>) = pending
-            .drain(..)
-            .partition(|(_, t)| now.duration_since(*t) > Duration::from_millis(100));
-        pending = waiting;
-        for (path, _) in ready {
-            let _ = attempt(&path, &mut current);
-        }
-        if signals.take_reload() {
-            match current.clone() {
-                Some(p) => {
-                    tracing::info!("SIGHUP: reloading {}", p.display());
-                    let _ = attempt(&p, &mut current);
-                }
-                None => tracing::warn!("SIGHUP: no policy file to reload"),
-            }
-        }
-        while let Ok(Some(req)) = server.receive() {
-            let path = PathBuf::from(req.payload().path.as_str());
-            let (ok, id, message) = match attempt(&path, &mut current) {
-                Ok(id) => (1, id, format!("activated {} ({id:016x})", path.display())),
-                Err(m) => (0, 0, m),
-            };
-            let _ = req.send_copy(PolicyResponse {
-                seq: req.payload().seq,
-                t_ns: monotonic_ns(),
-                ok,
-                _reserved: 0,
-                policy_id: id,
-                message: Text::new(&message),
-            });
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    Ok(())
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let cfg = SystemConfig::load_or_default(args.config.as_deref())?;
-    let instance = Instance::new(&args.instance)?;
-    instance.create_dirs()?;
+    let s = Started::new(&args.common)?;
+    let (cfg, instance) = (&s.cfg, &s.instance);
     let dir = match (&args.dir, cfg.policy.dir.as_str()) {
         (Some(d), _) => d.clone(),
         (None, "") => instance.run_dir().join("policies"),
@@ -246,139 +116,54 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&dir)
         .with_context(|| format!("cannot create the policy directory {}", dir.display()))?;
-    let signals = Signals::install().context("cannot install signal handlers")?;
-    let limits = limits(&cfg);
-
-    let node = ar3n_msg::node(&instance, "policy")?;
-    let (listener, hist_sub, gain_pub, state_pub, status_pub) =
+    let node = ar3n_msg::node(instance, Daemon::Policy.name())?;
+    let (listener, hist_sub, gain_pub, state_pub) =
         ar3n_msg::retry(ar3n_msg::OPEN_TIMEOUT, || {
-            Ok((
-                ar3n_msg::listener(&ar3n_msg::error_history_event(&node)?, names::ERROR_HISTORY)?,
-                ar3n_msg::subscriber(&ar3n_msg::error_history(&node)?, names::ERROR_HISTORY)?,
-                ar3n_msg::publisher(&ar3n_msg::gain(&node)?, names::GAIN)?,
-                ar3n_msg::publisher(&ar3n_msg::policy_state(&node)?, names::POLICY_STATE)?,
-                ar3n_msg::publisher(&ar3n_msg::status(&node, "policy")?, "ar3n/policy/status")?,
+            Ok::<_, ar3n_msg::PortError>((
+                services::ERROR_HISTORY_EVENT.listener(&node)?,
+                services::ERROR_HISTORY.subscriber(&node)?,
+                services::GAIN.publisher(&node)?,
+                services::POLICY_STATE.publisher(&node)?,
             ))
         })?;
-
     let (tx, rx) = mpsc::channel::<Swap>();
     let (trash_tx, trash_rx) = mpsc::channel::<Box<Policy>>();
-    let loader_thread = {
-        let (instance, dir, signals, initial) = (
-            instance.clone(),
-            dir.clone(),
-            signals.clone(),
-            initial_policies(&instance, args.policy.as_deref()),
-        );
-        std::thread::Builder::new()
-            .name("policy-loader".into())
-            .spawn(move || {
-                if let Err(e) = loader(
-                    instance,
-                    dir,
-                    limits,
-                    signals.clone(),
-                    initial,
-                    tx,
-                    trash_rx,
-                ) {
-                    tracing::error!("policy loader stopped: {e:#}");
-                    signals.request_stop();
-                }
-            })?
+    let loader = loader::Loader {
+        instance: instance.clone(),
+        dir: dir.clone(),
+        limits: limits(cfg),
+        signals: s.signals.clone(),
+        initial: initial_policies(instance, args.policy.as_deref()),
+        tx,
+        trash: trash_rx,
     };
-
-    let mut status = StatusReporter::new(status_pub, ar3n_rt::RtGranted::default());
-    let mut stats = LoopStats::default();
-    let heartbeat = Heartbeat::default();
-    let _watchdog = ar3n_rt::spawn_watchdog(heartbeat.clone(), signals.clone());
-    let mut active: Option<Box<Policy>> = None;
-    let mut state = PolicyState {
-        seq: 0,
-        t_ns: monotonic_ns(),
-        active_id: 0,
-        swaps: 0,
-        rejected: 0,
-        active_path: Text::new(""),
-        last_error: Text::new(""),
-    };
-    let _ = state_pub.send_copy(state);
-    let mut gain_seq = 0u64;
-    let mut last_kappa = 0.0f64;
-    let mut last_refresh = Instant::now();
+    let loader_thread = std::thread::Builder::new()
+        .name("policy-loader".into())
+        .spawn(move || {
+            let signals = loader.signals.clone();
+            if let Err(e) = loader.run() {
+                tracing::error!("policy loader stopped: {e:#}");
+                signals.request_stop();
+            }
+        })?;
+    let status = StatusReporter::spawn(instance, Daemon::Policy, RtGranted::default())?;
+    let inference = infer::Inference::new(
+        listener, hist_sub, gain_pub, state_pub, status, rx, trash_tx,
+    );
     ar3n_rt::notify_ready("policy ready");
     tracing::info!(
         "policy daemon on instance `{}`, watching {}",
         instance.name(),
         dir.display()
     );
-    while !signals.stop_requested() {
-        let _ = listener.timed_wait(|_| {}, Duration::from_millis(50));
-        heartbeat.beat();
-        // Swaps happen here, between two histories.
-        while let Ok(s) = rx.try_recv() {
-            state.seq += 1;
-            state.t_ns = monotonic_ns();
-            match s {
-                Swap::Activate(p, path) => {
-                    state.active_id = p.id();
-                    state.active_path = Text::new(&path.display().to_string());
-                    state.swaps += 1;
-                    if let Some(old) = active.replace(p) {
-                        let _ = trash_tx.send(old);
-                    }
-                }
-                Swap::Refused(msg) => {
-                    state.rejected += 1;
-                    state.last_error = Text::new(&msg);
-                }
-            }
-            let _ = state_pub.send_copy(state);
-        }
-        while let Ok(Some(sample)) = hist_sub.receive() {
-            let h: ErrorHistory = *sample.payload();
-            let woke = monotonic_ns();
-            let Some(p) = active.as_mut() else { continue };
-            let t0 = monotonic_ns();
-            let kappa = match p.gain(&h.errors) {
-                Ok(k) => k as f64,
-                Err(e) => {
-                    // Validated files should not get here; keep the previous gain, no gap.
-                    stats.faults += 1;
-                    tracing::error!("{e}; repeating the previous gain");
-                    last_kappa
-                }
-            };
-            let t1 = monotonic_ns();
-            last_kappa = kappa;
-            gain_seq += 1;
-            let _ = gain_pub.send_copy(PolicyGain {
-                seq: gain_seq,
-                t_ns: monotonic_ns(),
-                history_seq: h.seq,
-                history_t_ns: h.t_ns,
-                kappa,
-                policy_id: p.id(),
-            });
-            stats.cycles += 1;
-            stats.wake_latency.record(woke.saturating_sub(h.t_ns));
-            stats.compute.record(t1 - t0);
-            stats.latency.record(monotonic_ns().saturating_sub(h.t_ns));
-        }
-        if last_refresh.elapsed() > Duration::from_millis(100) {
-            ar3n_msg::refresh(&state_pub);
-            last_refresh = Instant::now();
-        }
-        status.maybe_publish(monotonic_ns(), &stats);
-    }
+    let status = inference.run(&s.signals, &s.heartbeat);
     ar3n_rt::notify_stopping();
     let _ = loader_thread.join();
-    status.write_final(instance.run_dir(), "policy", &stats);
     tracing::info!(
         "policy daemon stopped after {} gains; inference {}; history-to-gain {}",
-        stats.cycles,
-        ar3n_rt::describe(&stats.compute.percentiles()),
-        ar3n_rt::describe(&stats.latency.percentiles())
+        status.cycles,
+        status.compute.describe(),
+        status.latency.describe()
     );
     Ok(())
 }

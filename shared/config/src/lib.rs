@@ -10,8 +10,29 @@ use ar3n_core::geometry::TrackingParams;
 use ar3n_core::patient::PatientParams;
 use ar3n_core::reward::RewardParams;
 use ar3n_core::shapes::ShapeParams;
-use ar3n_rt::RtParams;
 use serde::{Deserialize, Serialize};
+
+/// What a daemon's realtime thread asks for (`ar3n_daemon::make_realtime` applies it).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtParams {
+    /// SCHED_FIFO priority (1–99) for the loop thread; 0 to stay SCHED_OTHER.
+    pub fifo_priority: u8,
+    /// CPU to pin the loop thread to; -1 for none.
+    pub cpu: i32,
+    /// mlockall(MCL_CURRENT | MCL_FUTURE) so no page fault stalls the loop.
+    pub lock_memory: bool,
+}
+
+impl Default for RtParams {
+    fn default() -> Self {
+        RtParams {
+            fifo_priority: 80,
+            cpu: -1,
+            lock_memory: true,
+        }
+    }
+}
 
 /// The simulated device's own parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

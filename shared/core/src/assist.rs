@@ -78,6 +78,18 @@ impl AssistLaw {
         }
     }
 
+    /// The law of an assistance mode: none, the configured error reduction, or the
+    /// proportional law (whose κ is a constant's or the policy's).
+    pub fn for_assistance(a: crate::Assistance, p: &AssistParams) -> AssistLaw {
+        match a {
+            crate::Assistance::None => AssistLaw::None,
+            crate::Assistance::ErrorReduction => AssistLaw::error_reduction(p),
+            crate::Assistance::Constant(_) | crate::Assistance::Policy => {
+                AssistLaw::proportional(p)
+            }
+        }
+    }
+
     /// The gain this law applies at error `e` with external gain `kappa`, N/cm.
     pub fn gain(&self, kappa: f64, error_cm: f64) -> f64 {
         match *self {

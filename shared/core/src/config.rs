@@ -7,6 +7,7 @@ use crate::geometry::TrackingParams;
 use crate::patient::PatientParams;
 use crate::reward::RewardParams;
 use crate::shapes::{MAX_EXTENT_CM, ShapeParams};
+use ar3n_types::HISTORY_LEN;
 use serde::{Deserialize, Serialize};
 
 /// Every parameter of the model. Sections and keys are those of the TOML file; a
@@ -85,6 +86,38 @@ impl Config {
     /// Checks every value against its meaningful range; the error names the key.
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
         let mut v = Validator { origin, err: None };
+        self.validate_patient(&mut v);
+        let d = &self.dynamics;
+        v.positive("dynamics.mass_kg", d.mass_kg);
+        v.non_negative("dynamics.damping_n_s_per_m", d.damping_n_s_per_m);
+        let a = &self.assist;
+        v.non_negative("assist.rho_n_per_cm", a.rho_n_per_cm);
+        v.non_negative("assist.er_zone_cm", a.er_zone_cm);
+        v.non_negative("assist.er_gain_n_per_cm", a.er_gain_n_per_cm);
+        v.positive("assist.force_limit_n", a.force_limit_n);
+        v.positive(
+            "assist.force_rate_limit_n_per_s",
+            a.force_rate_limit_n_per_s,
+        );
+        let r = &self.reward;
+        v.non_negative("reward.alpha", r.alpha);
+        v.non_negative("reward.beta", r.beta);
+        v.non_negative("reward.delta", r.delta);
+        self.validate_env(&mut v);
+        let t = &self.tracking;
+        v.non_negative("tracking.window_back_cm", t.window_back_cm);
+        v.positive("tracking.spacing_cm", t.spacing_cm);
+        v.at_least(
+            "tracking.window_ahead_cm",
+            t.window_ahead_cm,
+            t.spacing_cm,
+            "tracking.spacing_cm",
+        );
+        v.range("shapes.size_cm", self.shapes.size_cm, 1.0, MAX_EXTENT_CM);
+        v.err.map_or(Ok(()), Err)
+    }
+
+    fn validate_patient(&self, v: &mut Validator) {
         let p = &self.patient;
         v.non_negative("patient.lambda_t", p.lambda_t);
         v.non_negative("patient.lambda_n", p.lambda_n);
@@ -95,18 +128,9 @@ impl Config {
             p.lambda_w_min,
             "patient.lambda_w_min",
         );
-        v.range(
-            "patient.wind_angle_min_rad",
-            p.wind_angle_min_rad,
-            -std::f64::consts::PI,
-            std::f64::consts::PI,
-        );
-        v.range(
-            "patient.wind_angle_max_rad",
-            p.wind_angle_max_rad,
-            -std::f64::consts::PI,
-            std::f64::consts::PI,
-        );
+        let pi = std::f64::consts::PI;
+        v.range("patient.wind_angle_min_rad", p.wind_angle_min_rad, -pi, pi);
+        v.range("patient.wind_angle_max_rad", p.wind_angle_max_rad, -pi, pi);
         v.at_least(
             "patient.wind_angle_max_rad",
             p.wind_angle_max_rad,
@@ -125,27 +149,10 @@ impl Config {
             "patient.normal_stiffness_n_per_cm",
             p.normal_stiffness_n_per_cm,
         );
+    }
 
-        let d = &self.dynamics;
-        v.positive("dynamics.mass_kg", d.mass_kg);
-        v.non_negative("dynamics.damping_n_s_per_m", d.damping_n_s_per_m);
-
-        let a = &self.assist;
-        v.non_negative("assist.rho_n_per_cm", a.rho_n_per_cm);
-        v.non_negative("assist.er_zone_cm", a.er_zone_cm);
-        v.non_negative("assist.er_gain_n_per_cm", a.er_gain_n_per_cm);
-        v.positive("assist.force_limit_n", a.force_limit_n);
-        v.positive(
-            "assist.force_rate_limit_n_per_s",
-            a.force_rate_limit_n_per_s,
-        );
-
-        let r = &self.reward;
-        v.non_negative("reward.alpha", r.alpha);
-        v.non_negative("reward.beta", r.beta);
-        v.non_negative("reward.delta", r.delta);
-
-        let e = &self.env;
+    fn validate_env(&self, v: &mut Validator) {
+        let (e, d) = (&self.env, &self.dynamics);
         if e.control_hz == 0 || e.physics_hz == 0 || e.physics_hz % e.control_hz != 0 {
             v.fail(
                 "env.physics_hz",
@@ -156,11 +163,14 @@ impl Config {
                 ),
             );
         }
-        if !(1..=1024).contains(&e.history_len) {
+        if e.history_len != HISTORY_LEN {
             v.fail(
                 "env.history_len",
                 e.history_len.to_string(),
-                "must be between 1 and 1024".into(),
+                format!(
+                    "must be {HISTORY_LEN}: the error-history message, the policy files and the \
+                     trainer's networks all take the paper's {HISTORY_LEN} samples"
+                ),
             );
         }
         v.positive("env.time_limit_s", e.time_limit_s);
@@ -187,18 +197,6 @@ impl Config {
                 );
             }
         }
-
-        let t = &self.tracking;
-        v.non_negative("tracking.window_back_cm", t.window_back_cm);
-        v.positive("tracking.spacing_cm", t.spacing_cm);
-        v.at_least(
-            "tracking.window_ahead_cm",
-            t.window_ahead_cm,
-            t.spacing_cm,
-            "tracking.spacing_cm",
-        );
-        v.range("shapes.size_cm", self.shapes.size_cm, 1.0, MAX_EXTENT_CM);
-        v.err.map_or(Ok(()), Err)
     }
 }
 

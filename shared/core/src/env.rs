@@ -42,7 +42,7 @@ impl Default for EnvParams {
         EnvParams {
             physics_hz: 1000,
             control_hz: 50,
-            history_len: 25,
+            history_len: crate::HISTORY_LEN,
             time_limit_s: 60.0,
             end_tolerance_cm: 0.1,
             command_delay_ticks: 0,

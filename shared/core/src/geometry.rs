@@ -36,8 +36,9 @@ pub enum PathError {
 
 /// Shortest path accepted, in centimetres: shorter ones are almost surely a unit mistake.
 pub const MIN_PATH_LENGTH_CM: f64 = 1.0;
-/// Upper bound on resampled points, so a huge shape cannot exhaust memory.
-pub const MAX_PATH_SAMPLES: usize = 1 << 20;
+/// Most resampled points a path may have: what a trial message carries, so that every
+/// shape the core builds can run on the live system (and a huge one cannot exhaust memory).
+pub use ar3n_types::MAX_PATH_SAMPLES;
 
 /// A polyline resampled at uniform arc-length spacing.
 ///

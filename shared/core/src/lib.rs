@@ -19,6 +19,8 @@ pub mod rng;
 pub mod shapes;
 pub mod window;
 
+pub use ar3n_types::{Assistance, HISTORY_LEN, MAX_PATH_SAMPLES};
+
 /// A point or vector in the device's horizontal workspace plane, in centimetres.
 pub type Vec2 = nalgebra::Vector2<f64>;
 

@@ -1,38 +1,43 @@
-//! Realtime support for the AR3n-rt daemons.
+//! Realtime primitives for the AR3n-rt daemons, with no IPC: the clock, absolute-deadline
+//! loops, SCHED_FIFO, pinning and memory locking, timing histograms, a lock-free channel
+//! for what a realtime thread has to say, signals, and sd_notify with the watchdog.
 //!
 //! Each realtime measure is attempted and, when the system refuses it (CI machines, user
 //! services, containers), reported with a clear warning and skipped: the loops still run,
 //! only with weaker timing guarantees, and the status says which measures are in effect.
 
+pub mod alloc;
+mod event;
 mod stats;
-pub use stats::{Histo, LoopStats, StatusReporter, describe};
+pub use event::{EventLogger, EventTx, RtEvent, event_channel};
+pub use stats::{Histo, LoopStats, Percentiles, Timing};
 
-use ar3n_msg::monotonic_ns;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-/// What a realtime thread asks for.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RtParams {
-    /// SCHED_FIFO priority (1–99) for the loop thread; 0 to stay SCHED_OTHER.
-    pub fifo_priority: u8,
-    /// CPU to pin the loop thread to; -1 for none.
-    pub cpu: i32,
-    /// mlockall(MCL_CURRENT | MCL_FUTURE) so no page fault stalls the loop.
-    pub lock_memory: bool,
+/// Nanoseconds on CLOCK_MONOTONIC: the one clock of every timestamp and watchdog.
+#[inline]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes a timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
-impl Default for RtParams {
-    fn default() -> Self {
-        RtParams {
-            fifo_priority: 80,
-            cpu: -1,
-            lock_memory: true,
-        }
-    }
+/// What a realtime thread asks for (the configuration's `rt` sections say it in TOML).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RtRequest {
+    /// SCHED_FIFO priority (1–99) for the loop thread; 0 to stay SCHED_OTHER.
+    pub fifo_priority: u8,
+    /// CPU to pin the loop thread to.
+    pub cpu: Option<usize>,
+    /// mlockall(MCL_CURRENT | MCL_FUTURE) so no page fault stalls the loop.
+    pub lock_memory: bool,
 }
 
 /// What was granted.
@@ -45,7 +50,7 @@ pub struct RtGranted {
 
 /// Locks memory, raises the calling thread to SCHED_FIFO and pins it, as far as
 /// permitted. Call from the loop thread, before the loop, after allocating its buffers.
-pub fn make_realtime(what: &str, p: &RtParams) -> RtGranted {
+pub fn make_realtime(what: &str, p: &RtRequest) -> RtGranted {
     let mut g = RtGranted::default();
     if p.lock_memory && !memlock_unbounded() {
         tracing::warn!(
@@ -85,8 +90,7 @@ pub fn make_realtime(what: &str, p: &RtParams) -> RtGranted {
             );
         }
     }
-    if p.cpu >= 0 {
-        let id = p.cpu as usize;
+    if let Some(id) = p.cpu {
         let ok = core_affinity::get_core_ids().is_some_and(|ids| ids.iter().any(|c| c.id == id))
             && core_affinity::set_for_current(core_affinity::CoreId { id });
         if ok {
@@ -349,9 +353,9 @@ mod tests {
         // Whatever this machine grants, the call returns and says what it got.
         let g = make_realtime(
             "test",
-            &RtParams {
+            &RtRequest {
                 fifo_priority: 1,
-                cpu: 0,
+                cpu: Some(0),
                 lock_memory: false,
             },
         );
@@ -362,19 +366,4 @@ mod tests {
             unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
         }
     }
-}
-
-/// Logs to stderr through `tracing`, filtered by `RUST_LOG` (default `info`).
-pub fn init_logging() {
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(false)
-        .try_init();
-    // iceoryx2 logs on its own; IOX2_LOG_LEVEL (e.g. `debug`) raises it when diagnosing.
-    ar3n_msg::iceoryx2::prelude::set_log_level_from_env_or(
-        ar3n_msg::iceoryx2::prelude::LogLevel::Warn,
-    );
 }

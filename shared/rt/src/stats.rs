@@ -1,7 +1,33 @@
-//! Loop timing statistics in preallocated histograms: recording never allocates.
+//! Loop timing statistics in preallocated histograms: recording never allocates, and the
+//! percentiles are computed by whoever reads them, not by the loop (see [`Timing`]).
 
-use ar3n_msg::Percentiles;
 use hdrhistogram::Histogram;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// Percentiles of a timing distribution, ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Percentiles {
+    pub count: u64,
+    pub p50: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+}
+
+impl fmt::Display for Percentiles {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs (n = {})",
+            self.p50 as f64 / 1e3,
+            self.p99 as f64 / 1e3,
+            self.p999 as f64 / 1e3,
+            self.max as f64 / 1e3,
+            self.count
+        )
+    }
+}
 
 /// A latency histogram in nanoseconds, 1 ns to 10 s at three significant digits.
 pub struct Histo(Histogram<u64>);
@@ -31,16 +57,53 @@ impl Histo {
             max: h.max(),
         }
     }
+
+    /// Adds `other`'s counts (same bounds: no resize, no allocation).
+    pub fn add(&mut self, other: &Histo) {
+        self.0
+            .add(&other.0)
+            .expect("histograms of the same bounds always add");
+    }
+
+    pub fn reset(&mut self) {
+        self.0.reset();
+    }
 }
 
-/// Timing of one loop: wake latency, period jitter, compute time, and an optional
-/// end-to-end latency (the servo's state-to-command).
+/// The histograms of one loop: wake latency, period jitter, compute time, and an optional
+/// end-to-end latency (the servo's state-to-command, the policy's history-to-gain).
+///
+/// A loop records into its own set and, once a second, swaps it for an empty one (a move
+/// of four headers, no copy of counts, no allocation); another thread merges it and
+/// computes the percentiles, so the realtime thread never walks a histogram.
 #[derive(Default)]
-pub struct LoopStats {
+pub struct Timing {
     pub wake_latency: Histo,
     pub period_jitter: Histo,
     pub compute: Histo,
     pub latency: Histo,
+}
+
+impl Timing {
+    pub fn add(&mut self, other: &Timing) {
+        self.wake_latency.add(&other.wake_latency);
+        self.period_jitter.add(&other.period_jitter);
+        self.compute.add(&other.compute);
+        self.latency.add(&other.latency);
+    }
+
+    pub fn reset(&mut self) {
+        self.wake_latency.reset();
+        self.period_jitter.reset();
+        self.compute.reset();
+        self.latency.reset();
+    }
+}
+
+/// A loop's counters and its current timing histograms.
+#[derive(Default)]
+pub struct LoopStats {
+    pub timing: Timing,
     pub cycles: u64,
     pub overruns: u64,
     pub faults: u64,
@@ -53,98 +116,53 @@ impl LoopStats {
     #[inline]
     pub fn wake(&mut self, latency_ns: u64, woke_ns: u64, period_ns: u64) {
         self.cycles += 1;
-        self.wake_latency.record(latency_ns);
+        self.timing.wake_latency.record(latency_ns);
         if let Some(prev) = self.last_wake_ns {
             let dt = woke_ns.saturating_sub(prev);
-            self.period_jitter.record(dt.abs_diff(period_ns));
+            self.timing.period_jitter.record(dt.abs_diff(period_ns));
         }
         self.last_wake_ns = Some(woke_ns);
     }
-}
 
-/// A plain, serialisable summary of percentiles.
-pub fn describe(p: &Percentiles) -> String {
-    format!(
-        "p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs (n = {})",
-        p.p50 as f64 / 1e3,
-        p.p99 as f64 / 1e3,
-        p.p999 as f64 / 1e3,
-        p.max as f64 / 1e3,
-        p.count
-    )
-}
-
-/// Publishes a daemon's [`ar3n_msg::LoopStatus`] once a second, and writes the final one
-/// to the run directory at exit so `ar3n up` can report it.
-pub struct StatusReporter {
-    publisher: ar3n_msg::Pub<ar3n_msg::LoopStatus>,
-    granted: crate::RtGranted,
-    seq: u64,
-    last_t_ns: u64,
-    last_cycles: u64,
-    rate_hz: f64,
-}
-
-impl StatusReporter {
-    pub fn new(publisher: ar3n_msg::Pub<ar3n_msg::LoopStatus>, granted: crate::RtGranted) -> Self {
-        StatusReporter {
-            publisher,
-            granted,
-            seq: 0,
-            last_t_ns: ar3n_msg::monotonic_ns(),
-            last_cycles: 0,
-            rate_hz: 0.0,
-        }
-    }
-
-    pub fn snapshot(&self, now_ns: u64, stats: &LoopStats) -> ar3n_msg::LoopStatus {
-        ar3n_msg::LoopStatus {
-            seq: self.seq,
-            t_ns: now_ns,
-            pid: std::process::id(),
-            fifo_priority: self.granted.fifo_priority as u32,
-            cycles: stats.cycles,
-            rate_hz: self.rate_hz,
-            overruns: stats.overruns,
-            faults: stats.faults,
-            memory_locked: self.granted.memory_locked as u32,
-            cpu_plus_one: self.granted.cpu.map_or(0, |c| c as u32 + 1),
-            wake_latency: stats.wake_latency.percentiles(),
-            period_jitter: stats.period_jitter.percentiles(),
-            compute: stats.compute.percentiles(),
-            latency: stats.latency.percentiles(),
-        }
-    }
-
-    pub fn set_granted(&mut self, granted: crate::RtGranted) {
-        self.granted = granted;
-    }
-
-    pub fn published(&self) -> u64 {
-        self.seq
-    }
-
-    /// Publishes when a second has passed since the last report. Allocation-free.
+    /// Hands the timing recorded so far out in exchange for `empty`. Allocation-free.
     #[inline]
-    pub fn maybe_publish(&mut self, now_ns: u64, stats: &LoopStats) {
-        let dt = now_ns.saturating_sub(self.last_t_ns);
-        if dt < 1_000_000_000 {
-            return;
-        }
-        self.rate_hz = (stats.cycles - self.last_cycles) as f64 * 1e9 / dt as f64;
-        self.last_cycles = stats.cycles;
-        self.last_t_ns = now_ns;
-        self.seq += 1;
-        let _ = self.publisher.send_copy(self.snapshot(now_ns, stats));
+    pub fn swap_timing(&mut self, empty: Timing) -> Timing {
+        std::mem::replace(&mut self.timing, empty)
     }
+}
 
-    /// Writes the final status as JSON to `<run_dir>/<daemon>-stats.json`.
-    pub fn write_final(&self, run_dir: &std::path::Path, daemon: &str, stats: &LoopStats) {
-        let s = self.snapshot(ar3n_msg::monotonic_ns(), stats);
-        let file = run_dir.join(format!("{daemon}-stats.json"));
-        let text = serde_json::to_string_pretty(&s).expect("plain numbers serialise");
-        if let Err(e) = std::fs::write(&file, text) {
-            tracing::warn!("cannot write {}: {e}", file.display());
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn swapped_timing_adds_up_to_the_whole() {
+        let mut s = LoopStats::default();
+        let mut total = Timing::default();
+        for i in 1..=1000u64 {
+            s.wake(i * 1000, i * 1_000_000, 1_000_000);
+            s.timing.compute.record(i);
+            if i % 300 == 0 {
+                let t = s.swap_timing(Timing::default());
+                total.add(&t);
+            }
         }
+        total.add(&s.timing);
+        let p = total.compute.percentiles();
+        assert_eq!((p.count, p.max), (1000, 1000));
+        assert_eq!(total.wake_latency.percentiles().count, 1000);
+        assert_eq!(total.period_jitter.percentiles().count, 999);
+        assert_eq!(s.cycles, 1000);
+        assert_eq!(
+            Percentiles {
+                count: 3,
+                p50: 1500,
+                p99: 2000,
+                p999: 2000,
+                max: 2500
+            }
+            .to_string(),
+            "p50 1.5 µs, p99 2.0 µs, p99.9 2.0 µs, max 2.5 µs (n = 3)"
+        );
     }
 }

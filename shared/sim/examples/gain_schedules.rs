@@ -25,7 +25,7 @@ fn main() {
             .resolve(&cfg)
             .unwrap();
         let plan = episode_plan(shapes.len(), 20, 1);
-        let mut er = ErrorReduction;
+        let mut er = Rule::new(ar3n_core::Assistance::ErrorReduction).unwrap();
         let r = run_controller(&cfg, "er", &mut er, &shapes, &plan);
         let s = summarise(&r.episodes);
         let g = |s: &Vec<(&str, MetricStats)>, k: &str| s.iter().find(|x| x.0 == k).unwrap().1.mean;
@@ -37,7 +37,7 @@ fn main() {
             g(&s, "mean_kappa_rate_sq")
         );
         for k in [0.5, 0.75, 1.0] {
-            let mut c = ConstantGain(k);
+            let mut c = Rule::new(ar3n_core::Assistance::Constant(k)).unwrap();
             let r = run_controller(&cfg, "c", &mut c, &shapes, &plan);
             let s = summarise(&r.episodes);
             println!("  const {k} {:.4}", g(&s, "mean_reward"));

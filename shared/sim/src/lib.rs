@@ -5,7 +5,10 @@ pub mod stats;
 
 use ar3n_core::rng::derive_seed;
 use ar3n_core::shapes::{BUILTINS, ShapeError, Split};
-use ar3n_core::{AssistLaw, AssistParams, Config, Env, EpisodeMetrics, Shape, TracePoint};
+use ar3n_core::{
+    AssistLaw, AssistParams, Assistance, Config, Env, EpisodeMetrics, Shape, TracePoint,
+};
+use ar3n_types::AssistanceError;
 use serde::Serialize;
 use std::path::PathBuf;
 use std::str::FromStr;
@@ -20,49 +23,36 @@ pub trait Controller {
     fn reset(&mut self) {}
 }
 
-/// No assistance at all.
-pub struct NoAssistance;
+/// A rule that needs no policy: no assistance, error reduction, or a constant κ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rule(Assistance);
 
-impl Controller for NoAssistance {
-    fn law(&self, _: &AssistParams) -> AssistLaw {
-        AssistLaw::None
+impl Rule {
+    /// `None` for [`Assistance::Policy`], which needs a policy file.
+    pub fn new(a: Assistance) -> Option<Rule> {
+        (a != Assistance::Policy).then_some(Rule(a))
     }
-    fn gain(&mut self, _: &[f64]) -> f64 {
-        0.0
-    }
-}
 
-/// The rule-based error-reduction baseline; its switching happens in the 1 kHz law.
-pub struct ErrorReduction;
-
-impl Controller for ErrorReduction {
-    fn law(&self, assist: &AssistParams) -> AssistLaw {
-        AssistLaw::error_reduction(assist)
-    }
-    fn gain(&mut self, _: &[f64]) -> f64 {
-        0.0
-    }
-}
-
-/// The proportional law with a constant κ.
-pub struct ConstantGain(pub f64);
-
-impl Controller for ConstantGain {
-    fn law(&self, assist: &AssistParams) -> AssistLaw {
-        AssistLaw::proportional(assist)
-    }
-    fn gain(&mut self, _: &[f64]) -> f64 {
+    pub fn assistance(&self) -> Assistance {
         self.0
+    }
+}
+
+impl Controller for Rule {
+    fn law(&self, assist: &AssistParams) -> AssistLaw {
+        AssistLaw::for_assistance(self.0, assist)
+    }
+    fn gain(&mut self, _: &[f64]) -> f64 {
+        self.0.kappa()
     }
 }
 
 /// A controller as named on the command line.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ControllerSpec {
-    None,
-    ErrorReduction,
-    Constant(f64),
-    /// A policy file; built by the caller (this crate does not link an inference runtime).
+    /// `none`, `er` or `const:K`.
+    Rule(Rule),
+    /// `policy:FILE`; built by the caller (this crate does not link an inference runtime).
     Policy(PathBuf),
 }
 
@@ -79,36 +69,43 @@ pub enum SpecError {
 impl FromStr for ControllerSpec {
     type Err = SpecError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "none" => Ok(ControllerSpec::None),
-            "er" => Ok(ControllerSpec::ErrorReduction),
-            _ if s.starts_with("policy:") && s.len() > "policy:".len() => {
-                Ok(ControllerSpec::Policy(PathBuf::from(&s["policy:".len()..])))
+        if let Some(file) = s.strip_prefix("policy:").filter(|f| !f.is_empty()) {
+            return Ok(ControllerSpec::Policy(PathBuf::from(file)));
+        }
+        match s.parse::<Assistance>() {
+            Ok(a) => Rule::new(a)
+                .map(ControllerSpec::Rule)
+                .ok_or_else(|| SpecError::UnknownController(s.to_owned())),
+            Err(AssistanceError::BadGain { spec, value }) => {
+                Err(SpecError::BadGain { spec, value })
             }
-            _ => match s.strip_prefix("const:") {
-                Some(v) => match v.parse::<f64>() {
-                    Ok(k) if (0.0..=1.0).contains(&k) => Ok(ControllerSpec::Constant(k)),
-                    _ => Err(SpecError::BadGain {
-                        spec: s.to_owned(),
-                        value: v.to_owned(),
-                    }),
-                },
-                None => Err(SpecError::UnknownController(s.to_owned())),
-            },
+            Err(AssistanceError::Unknown(_)) => Err(SpecError::UnknownController(s.to_owned())),
         }
     }
 }
 
 impl ControllerSpec {
+    /// A rule's spec.
+    pub fn rule(a: Assistance) -> Option<ControllerSpec> {
+        Rule::new(a).map(ControllerSpec::Rule)
+    }
+
     /// The controller, or `None` for a policy (which the caller builds).
     pub fn build(&self) -> Option<Box<dyn Controller>> {
         match self {
-            ControllerSpec::None => Some(Box::new(NoAssistance)),
-            ControllerSpec::ErrorReduction => Some(Box::new(ErrorReduction)),
-            ControllerSpec::Constant(k) => Some(Box::new(ConstantGain(*k))),
+            ControllerSpec::Rule(r) => Some(Box::new(*r)),
             ControllerSpec::Policy(_) => None,
         }
     }
+}
+
+/// A shape list that does not parse.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ShapeSelectionError {
+    #[error("`{part}` is neither `train`, `test`, a built-in shape ({builtins}) nor a CSV file")]
+    Unknown { part: String, builtins: String },
+    #[error("no shapes given")]
+    Empty,
 }
 
 /// Which shapes to run: a split, a built-in name, or a CSV file; comma-separated
@@ -124,7 +121,7 @@ enum ShapeItem {
 }
 
 impl FromStr for ShapeSelection {
-    type Err = String;
+    type Err = ShapeSelectionError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let mut items = Vec::new();
         for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
@@ -136,15 +133,15 @@ impl FromStr for ShapeSelection {
                     ShapeItem::File(part.into())
                 }
                 _ => {
-                    return Err(format!(
-                        "`{part}` is neither `train`, `test`, a built-in shape ({}) nor a CSV file",
-                        BUILTINS.map(|b| b.name).join(", ")
-                    ));
+                    return Err(ShapeSelectionError::Unknown {
+                        part: part.to_owned(),
+                        builtins: BUILTINS.map(|b| b.name).join(", "),
+                    });
                 }
             });
         }
         if items.is_empty() {
-            return Err("no shapes given".into());
+            return Err(ShapeSelectionError::Empty);
         }
         Ok(ShapeSelection(items))
     }
@@ -289,9 +286,15 @@ mod tests {
 
     #[test]
     fn parses_controllers() {
-        assert_eq!("none".parse(), Ok(ControllerSpec::None));
-        assert_eq!("er".parse(), Ok(ControllerSpec::ErrorReduction));
-        assert_eq!("const:0.5".parse(), Ok(ControllerSpec::Constant(0.5)));
+        let rule = |a| ControllerSpec::rule(a).unwrap();
+        assert_eq!("none".parse(), Ok(rule(Assistance::None)));
+        assert_eq!("er".parse(), Ok(rule(Assistance::ErrorReduction)));
+        assert_eq!("const:0.5".parse(), Ok(rule(Assistance::Constant(0.5))));
+        assert_eq!(ControllerSpec::rule(Assistance::Policy), None);
+        assert_eq!(
+            "policy".parse::<ControllerSpec>(),
+            Err(SpecError::UnknownController("policy".into()))
+        );
         assert!(matches!(
             "const:1.5".parse::<ControllerSpec>(),
             Err(SpecError::BadGain { .. })
@@ -355,8 +358,9 @@ mod tests {
         let cfg = Config::default();
         let shapes = Shape::split(Split::Test, &cfg).unwrap();
         let plan = episode_plan(shapes.len(), 6, 3);
-        let a = run_controller(&cfg, "er", &mut ErrorReduction, &shapes, &plan);
-        let b = run_controller(&cfg, "er", &mut ErrorReduction, &shapes, &plan);
+        let mut er = Rule::new(Assistance::ErrorReduction).unwrap();
+        let a = run_controller(&cfg, "er", &mut er, &shapes, &plan);
+        let b = run_controller(&cfg, "er", &mut er, &shapes, &plan);
         assert_eq!(a.episodes, b.episodes);
         assert!(a.traces.iter().all(Option::is_some));
         assert_eq!(a.episodes[0].shape, "triangle");

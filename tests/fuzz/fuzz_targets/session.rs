@@ -5,7 +5,7 @@
 
 use ar3n_config::SystemConfig;
 use ar3n_core::Config;
-use ar3n_task::session::Session;
+use ar3n_session::Session;
 use libfuzzer_sys::fuzz_target;
 use std::path::PathBuf;
 use std::sync::OnceLock;

@@ -1,10 +1,16 @@
 //! Session files: a list of trials, each a set of shapes traced a number of times under
-//! one assistance mode.
+//! one assistance mode, expanded into runs (one tracing of one shape each); and the
+//! summaries file, one line per run, that the task writes and the tools read.
+
+pub mod summary;
+pub use summary::{TrialSummary, partial_file, recover};
 
 use ar3n_core::rng::derive_seed;
-use ar3n_core::{Config, Shape};
-use ar3n_sim::{ControllerSpec, ShapeSelection};
-use serde::{Deserialize, Serialize};
+use ar3n_core::{Config, Shape, ShapeError};
+use ar3n_sim::{ShapeSelection, ShapeSelectionError};
+pub use ar3n_types::Assistance;
+use ar3n_types::AssistanceError;
+use serde::Deserialize;
 use std::path::Path;
 
 /// The session `ar3n up` runs when given none: the same shape without assistance, with
@@ -64,42 +70,12 @@ fn default_repetitions() -> u32 {
     1
 }
 
-/// How a trial is assisted.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Assistance {
-    None,
-    ErrorReduction,
-    Constant(f64),
-    Policy,
-}
-
-impl Assistance {
-    pub fn parse(s: &str) -> Result<Assistance, String> {
-        if s == "policy" {
-            return Ok(Assistance::Policy);
-        }
-        match s.parse::<ControllerSpec>() {
-            Ok(ControllerSpec::None) => Ok(Assistance::None),
-            Ok(ControllerSpec::ErrorReduction) => Ok(Assistance::ErrorReduction),
-            Ok(ControllerSpec::Constant(k)) => Ok(Assistance::Constant(k)),
-            Ok(ControllerSpec::Policy(_)) => Err(
-                "`policy:FILE` is for `ar3n simulate`; in a session write `policy` (the policy \
-                 daemon's active policy, chosen with `ar3n up --policy` or `ar3n policy activate`)"
-                    .into(),
-            ),
-            Err(e) => Err(format!("{e}, or `policy`")),
-        }
+/// How a session's trial is assisted: `none`, `er`, `const:K` or `policy`.
+fn parse_assistance(s: &str) -> Result<Assistance, TrialProblem> {
+    if s.starts_with("policy:") {
+        return Err(TrialProblem::PolicyFile);
     }
-
-    pub fn label(&self) -> String {
-        match self {
-            Assistance::None => "none".into(),
-            Assistance::ErrorReduction => "er".into(),
-            Assistance::Constant(k) => format!("const:{k}"),
-            Assistance::Policy => "policy".into(),
-        }
-    }
+    s.parse().map_err(TrialProblem::Assistance)
 }
 
 /// One tracing of one shape: what the task publishes as a trial.
@@ -136,14 +112,51 @@ pub enum SessionError {
         #[source]
         source: std::io::Error,
     },
-    #[error("session {origin}: {message}")]
-    Parse { origin: String, message: String },
-    #[error("session {origin}, trial {index} (`{name}`): {message}")]
+    #[error("session {origin}: {source}")]
+    Parse {
+        origin: String,
+        #[source]
+        source: Box<toml::de::Error>,
+    },
+    #[error("session {origin}: no trials: add at least one [[trial]] table")]
+    NoTrials { origin: String },
+    #[error("session {origin}, trial {index} (`{name}`): {problem}")]
     Trial {
         origin: String,
         index: usize,
         name: String,
-        message: String,
+        #[source]
+        problem: TrialProblem,
+    },
+}
+
+/// What is wrong with one trial of a session.
+#[derive(Debug, thiserror::Error)]
+pub enum TrialProblem {
+    #[error("assistance: {0}")]
+    Assistance(#[source] AssistanceError),
+    #[error(
+        "assistance: `policy:FILE` is for `ar3n simulate`; in a session write `policy` (the \
+         policy daemon's active policy, chosen with `ar3n up --policy` or `ar3n policy activate`)"
+    )]
+    PolicyFile,
+    #[error("repetitions must be at least 1")]
+    NoRepetitions,
+    #[error("time_limit_s must be positive, got {0}")]
+    TimeLimit(f64),
+    #[error("shapes: {0}")]
+    Selection(#[source] ShapeSelectionError),
+    #[error("shapes: {0}")]
+    Shape(#[source] ShapeError),
+    #[error(
+        "{repetitions} repetitions of {shapes} shapes make {added} runs, which with the {before} \
+         before exceed the limit of {MAX_RUNS} runs per session"
+    )]
+    TooManyRuns {
+        repetitions: u32,
+        shapes: usize,
+        added: u64,
+        before: usize,
     },
 }
 
@@ -171,33 +184,29 @@ impl Session {
     ) -> Result<Session, SessionError> {
         let f: SessionFile = toml::from_str(text).map_err(|e| SessionError::Parse {
             origin: origin.to_owned(),
-            message: e.to_string(),
+            source: Box::new(e),
         })?;
         if f.trial.is_empty() {
-            return Err(SessionError::Parse {
+            return Err(SessionError::NoTrials {
                 origin: origin.to_owned(),
-                message: "no trials: add at least one [[trial]] table".into(),
             });
         }
         let mut runs = Vec::new();
         for (i, t) in f.trial.iter().enumerate() {
             let name = t.name.clone().unwrap_or_else(|| format!("trial {}", i + 1));
-            let bad = |message: String| SessionError::Trial {
+            let bad = |problem: TrialProblem| SessionError::Trial {
                 origin: origin.to_owned(),
                 index: i + 1,
                 name: name.clone(),
-                message,
+                problem,
             };
-            let assistance =
-                Assistance::parse(&t.assistance).map_err(|e| bad(format!("assistance: {e}")))?;
+            let assistance = parse_assistance(&t.assistance).map_err(bad)?;
             if t.repetitions == 0 {
-                return Err(bad("repetitions must be at least 1".into()));
+                return Err(bad(TrialProblem::NoRepetitions));
             }
             let time_limit_s = t.time_limit_s.unwrap_or(cfg.env.time_limit_s);
             if !(time_limit_s.is_finite() && time_limit_s > 0.0) {
-                return Err(bad(format!(
-                    "time_limit_s must be positive, got {time_limit_s}"
-                )));
+                return Err(bad(TrialProblem::TimeLimit(time_limit_s)));
             }
             // Relative shape files are relative to the session file.
             let spec: String = t
@@ -212,27 +221,17 @@ impl Session {
                 })
                 .collect::<Vec<_>>()
                 .join(",");
-            let sel: ShapeSelection = spec.parse().map_err(|e| bad(format!("shapes: {e}")))?;
-            let shapes = sel.resolve(cfg).map_err(|e| bad(format!("shapes: {e}")))?;
-            for s in &shapes {
-                if s.path.points().len() > ar3n_msg::MAX_PATH_SAMPLES {
-                    return Err(bad(format!(
-                        "shape `{}` needs {} samples, more than a trial carries ({})",
-                        s.name,
-                        s.path.points().len(),
-                        ar3n_msg::MAX_PATH_SAMPLES
-                    )));
-                }
-            }
+            // The core refuses paths longer than a trial carries when it builds them.
+            let sel: ShapeSelection = spec.parse().map_err(|e| bad(TrialProblem::Selection(e)))?;
+            let shapes = sel.resolve(cfg).map_err(|e| bad(TrialProblem::Shape(e)))?;
             let added = u64::from(t.repetitions).saturating_mul(shapes.len() as u64);
             if runs.len() as u64 + added > MAX_RUNS as u64 {
-                return Err(bad(format!(
-                    "{} repetitions of {} shapes make {added} runs, which with the {} before \
-                     exceed the limit of {MAX_RUNS} runs per session",
-                    t.repetitions,
-                    shapes.len(),
-                    runs.len()
-                )));
+                return Err(bad(TrialProblem::TooManyRuns {
+                    repetitions: t.repetitions,
+                    shapes: shapes.len(),
+                    added,
+                    before: runs.len(),
+                }));
             }
             for repetition in 0..t.repetitions {
                 for shape in &shapes {

@@ -1,0 +1,62 @@
+//! The summaries file as the task writes it: one fsync'd line per trial, and the running
+//! trial's checkpoint (temporary file and rename: never half a file).
+
+use anyhow::Context;
+use ar3n_session::{TrialSummary, partial_file, recover};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub struct Summaries {
+    file: PathBuf,
+    partial: PathBuf,
+    out: std::fs::File,
+}
+
+impl Summaries {
+    /// Opens `file` for appending; with `resume`, restores it after a crash first and
+    /// returns the index of the first run to do.
+    pub fn open(file: &Path, resume: bool, runs: usize) -> anyhow::Result<(Summaries, usize)> {
+        let partial = partial_file(file);
+        let first = if resume {
+            recover(file, &partial, runs)?
+        } else {
+            let _ = std::fs::remove_file(&partial);
+            0
+        };
+        let out = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(file)
+            .with_context(|| format!("cannot open the summaries file {}", file.display()))?;
+        let s = Summaries {
+            file: file.to_path_buf(),
+            partial,
+            out,
+        };
+        Ok((s, first))
+    }
+
+    /// Rewrites the running trial's checkpoint.
+    pub fn checkpoint(&self, s: &TrialSummary) -> anyhow::Result<()> {
+        let tmp = self.partial.with_extension("partial.tmp");
+        std::fs::write(&tmp, serde_json::to_vec(s)?)
+            .and_then(|_| std::fs::rename(&tmp, &self.partial))
+            .with_context(|| {
+                format!(
+                    "cannot write the trial checkpoint {}",
+                    self.partial.display()
+                )
+            })
+    }
+
+    /// Appends a finished trial (and drops its checkpoint).
+    pub fn append(&mut self, s: &TrialSummary) -> anyhow::Result<()> {
+        let line = serde_json::to_string(s)?;
+        writeln!(self.out, "{line}")
+            .and_then(|_| self.out.flush())
+            .and_then(|_| self.out.sync_data())
+            .with_context(|| format!("cannot write to {}", self.file.display()))?;
+        let _ = std::fs::remove_file(&self.partial);
+        Ok(())
+    }
+}

@@ -1,0 +1,103 @@
+//! What every daemon process does the same way, so that each daemon's `main` is one line
+//! and its `run` holds only its own job:
+//!
+//! - [`CommonArgs`]: `--instance` and `--config`, flattened into each daemon's arguments;
+//! - [`main`]: logging, argument parsing, and the error report and exit code;
+//! - [`Started`]: the configuration, the instance and its run directory, the signal flags,
+//!   the heartbeat and the supervisor's watchdog;
+//! - [`make_realtime`]: the configuration's `rt` section applied to the calling thread;
+//! - [`StatusReporter`]: the loop's status, published once a second by a thread of its own.
+
+mod status;
+
+pub use status::{StatusError, StatusReporter};
+
+use anyhow::Context;
+use ar3n_config::{RtParams, SystemConfig};
+use ar3n_msg::Instance;
+use ar3n_rt::{Heartbeat, RtGranted, RtRequest, Signals};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// The arguments every daemon takes.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CommonArgs {
+    /// The system instance to join.
+    #[arg(long, default_value = "main")]
+    pub instance: String,
+    /// System configuration file (TOML).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// A daemon's `main`: logs to stderr, parses `A`, runs, and reports an error as one log
+/// line with its causes and a failure exit code (systemd and `ar3n up` restart on it).
+pub fn main<A: clap::Parser>(run: impl FnOnce(A) -> anyhow::Result<()>) -> ExitCode {
+    init_logging();
+    match run(A::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Logs to stderr through `tracing`, filtered by `RUST_LOG` (default `info`).
+pub fn init_logging() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(false)
+        .try_init();
+    // iceoryx2 logs on its own; IOX2_LOG_LEVEL (e.g. `debug`) raises it when diagnosing.
+    ar3n_msg::iceoryx2::prelude::set_log_level_from_env_or(
+        ar3n_msg::iceoryx2::prelude::LogLevel::Warn,
+    );
+}
+
+/// A daemon that has started: everything it needs before opening its ports.
+pub struct Started {
+    pub cfg: SystemConfig,
+    pub instance: Instance,
+    pub signals: Signals,
+    /// Bumped by the loop; the watchdog feeds the supervisor only while it advances.
+    pub heartbeat: Heartbeat,
+    _watchdog: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Started {
+    /// Loads the configuration, opens the instance (creating its run directory), installs
+    /// the signal handlers and starts the watchdog if the supervisor asked for one.
+    pub fn new(args: &CommonArgs) -> anyhow::Result<Started> {
+        let cfg = SystemConfig::load_or_default(args.config.as_deref())?;
+        let instance = Instance::new(&args.instance)?;
+        instance.create_dirs()?;
+        let signals = Signals::install().context("cannot install signal handlers")?;
+        let heartbeat = Heartbeat::default();
+        let watchdog = ar3n_rt::spawn_watchdog(heartbeat.clone(), signals.clone());
+        Ok(Started {
+            cfg,
+            instance,
+            signals,
+            heartbeat,
+            _watchdog: watchdog,
+        })
+    }
+}
+
+/// Applies the configuration's `rt` section to the calling thread, as far as permitted.
+pub fn make_realtime(what: &str, p: &RtParams) -> RtGranted {
+    ar3n_rt::make_realtime(what, &request(p))
+}
+
+/// The configuration's realtime section as the request `ar3n-rt` takes.
+pub fn request(p: &RtParams) -> RtRequest {
+    RtRequest {
+        fifo_priority: p.fifo_priority,
+        cpu: usize::try_from(p.cpu).ok(),
+        lock_memory: p.lock_memory,
+    }
+}

@@ -1,0 +1,235 @@
+//! The typed vocabulary of the messages: bit sets and codes are `u32` on the wire and
+//! typed everywhere else, with one name per bit for every reader (`ar3n status`, the
+//! task's interruptions, the soak).
+
+use std::fmt;
+
+bitflags::bitflags! {
+    /// Bits of [`crate::DeviceState::status`].
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct DeviceStatus: u32 {
+        /// Force output is enabled.
+        const ENABLED = 1;
+        /// The device is in a fault state and applies no force.
+        const FAULT = 2;
+        const CALIBRATED = 4;
+        /// The newest command had expired (or none was received): force zeroed.
+        const COMMAND_EXPIRED = 8;
+        /// The applied force was clamped to the device limit.
+        const CLAMPED = 16;
+        /// A (simulated) patient is tracing a trial.
+        const PATIENT_ACTIVE = 32;
+    }
+}
+
+bitflags::bitflags! {
+    /// Bits of [`crate::ServoTelemetry::flags`].
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct ServoFlags: u32 {
+        /// The force was saturated or rate-limited.
+        const CLAMPED = 1;
+        /// No fresh policy gain: κ is ramping to zero.
+        const STALE_GAIN = 2;
+        /// No fresh device state: force zero.
+        const STALE_DEVICE = 4;
+        /// A fault holds the force at zero (see `fault`).
+        const FAULT = 8;
+        /// No running trial: force zero.
+        const NO_TRIAL = 16;
+        /// The task stopped publishing error histories during a trial: force zero.
+        const STALE_TASK = 32;
+    }
+}
+
+impl ServoFlags {
+    /// What each flag means, in the words `ar3n status` shows.
+    pub fn describe(flag: ServoFlags) -> &'static str {
+        match flag {
+            ServoFlags::CLAMPED => "clamped",
+            ServoFlags::STALE_GAIN => "stale gain",
+            ServoFlags::STALE_DEVICE => "stale device",
+            ServoFlags::FAULT => "FAULT",
+            ServoFlags::NO_TRIAL => "no trial",
+            ServoFlags::STALE_TASK => "stale task",
+            _ => "?",
+        }
+    }
+
+    /// The set flags in words, `-` when none.
+    pub fn words(self) -> String {
+        let v: Vec<&str> = self.iter().map(ServoFlags::describe).collect();
+        if v.is_empty() {
+            "-".into()
+        } else {
+            v.join(", ")
+        }
+    }
+}
+
+/// Why the servo is in fault ([`crate::ServoTelemetry::fault`], 0 for none).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Fault {
+    NonFiniteState = 1,
+    NonFiniteGain = 2,
+    BadTrial = 3,
+    StaleDevice = 4,
+    Overruns = 5,
+    DeviceFault = 6,
+}
+
+impl Fault {
+    pub const ALL: [Fault; 6] = [
+        Fault::NonFiniteState,
+        Fault::NonFiniteGain,
+        Fault::BadTrial,
+        Fault::StaleDevice,
+        Fault::Overruns,
+        Fault::DeviceFault,
+    ];
+
+    /// The wire code; 0 is no fault.
+    pub fn code(fault: Option<Fault>) -> u32 {
+        fault.map_or(0, |f| f as u32)
+    }
+
+    /// The fault of a wire code: `Ok(None)` for 0, `Err(code)` for a code no servo sends.
+    pub fn from_code(code: u32) -> Result<Option<Fault>, u32> {
+        match code {
+            0 => Ok(None),
+            _ => Fault::ALL
+                .into_iter()
+                .find(|f| *f as u32 == code)
+                .map(Some)
+                .ok_or(code),
+        }
+    }
+
+    /// A wire code in words.
+    pub fn describe_code(code: u32) -> &'static str {
+        match Fault::from_code(code) {
+            Ok(None) => "none",
+            Ok(Some(f)) => f.describe(),
+            Err(_) => "unknown",
+        }
+    }
+
+    pub fn describe(self) -> &'static str {
+        match self {
+            Fault::NonFiniteState => "non-finite or out-of-range device state",
+            Fault::NonFiniteGain => "non-finite or out-of-range gain",
+            Fault::BadTrial => "the trial is not usable (its path or assistance parameters)",
+            Fault::StaleDevice => "no fresh device state",
+            Fault::Overruns => "too many consecutive overruns",
+            Fault::DeviceFault => "the device reports a fault",
+        }
+    }
+}
+
+impl fmt::Display for Fault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.pad(self.describe())
+    }
+}
+
+/// Trial phases ([`crate::Trial::phase`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Phase {
+    Idle = 0,
+    Running = 1,
+    Done = 2,
+}
+
+impl Phase {
+    pub fn from_code(code: u32) -> Option<Phase> {
+        [Phase::Idle, Phase::Running, Phase::Done]
+            .into_iter()
+            .find(|p| *p as u32 == code)
+    }
+}
+
+/// What a [`crate::DeviceCommand`] asks for ([`crate::DeviceCommand::mode`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum CommandMode {
+    /// Apply no force.
+    Zero = 0,
+    /// Apply `force`.
+    Force = 1,
+}
+
+impl CommandMode {
+    pub fn from_code(code: u32) -> Option<CommandMode> {
+        match code {
+            0 => Some(CommandMode::Zero),
+            1 => Some(CommandMode::Force),
+            _ => None,
+        }
+    }
+}
+
+/// The daemons of the realtime core, by the names their nodes and status services use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Daemon {
+    Device,
+    Servo,
+    Task,
+    Policy,
+}
+
+impl Daemon {
+    pub const ALL: [Daemon; 4] = [Daemon::Device, Daemon::Servo, Daemon::Task, Daemon::Policy];
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            Daemon::Device => "device",
+            Daemon::Servo => "servo",
+            Daemon::Task => "task",
+            Daemon::Policy => "policy",
+        }
+    }
+
+    /// `ar3n/<daemon>/status`.
+    pub const fn status_service(self) -> &'static str {
+        match self {
+            Daemon::Device => "ar3n/device/status",
+            Daemon::Servo => "ar3n/servo/status",
+            Daemon::Task => "ar3n/task/status",
+            Daemon::Policy => "ar3n/policy/status",
+        }
+    }
+}
+
+impl fmt::Display for Daemon {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.pad(self.name())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_servo_flag_and_fault_has_words() {
+        for flag in ServoFlags::all().iter() {
+            assert_ne!(ServoFlags::describe(flag), "?", "{flag:?}");
+        }
+        assert_eq!(ServoFlags::all().iter().count(), 6);
+        assert_eq!(
+            (ServoFlags::STALE_TASK | ServoFlags::CLAMPED).words(),
+            "clamped, stale task"
+        );
+        assert_eq!(ServoFlags::empty().words(), "-");
+        for f in Fault::ALL {
+            assert_eq!(Fault::from_code(f as u32), Ok(Some(f)));
+        }
+        assert_eq!(Fault::from_code(0), Ok(None));
+        assert_eq!(Fault::from_code(77), Err(77));
+        assert_eq!(Fault::describe_code(77), "unknown");
+        for d in Daemon::ALL {
+            assert_eq!(d.status_service(), format!("ar3n/{d}/status"));
+        }
+    }
+}
