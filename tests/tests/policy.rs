@@ -252,7 +252,7 @@ fn bad_policy_files_are_each_refused_with_their_own_reason_while_the_policy_keep
             "not a readable ONNX model",
         ),
         ("wrong-shape.onnx", wrong.to_onnx().unwrap(), "[1, 24]"),
-        ("nan.onnx", nan_model(), "not a finite number"),
+        ("nan.onnx", ar3n_policy::writer::nan_bias_model(), "not a finite number"),
         ("out-of-range.onnx", range_bytes, "outside [0, 1]"),
         ("large.onnx", vec![7u8; 150_000], "larger than the limit"),
     ];
@@ -267,6 +267,7 @@ fn bad_policy_files_are_each_refused_with_their_own_reason_while_the_policy_keep
         let mut f = std::fs::OpenOptions::new()
             .write(true)
             .create(true)
+            .truncate(true)
             .mode(0o664)
             .open(dir.join("shared.onnx"))
             .unwrap();
@@ -313,21 +314,6 @@ fn bad_policy_files_are_each_refused_with_their_own_reason_while_the_policy_keep
     );
     let (_, gains, fault) = probe.collect(300);
     assert!(!gains.is_empty() && gains.iter().all(|g| g.policy_id == id) && !fault);
-}
-
-/// A one-Gemm model with NaN bias and no squashing: its output is NaN.
-fn nan_model() -> Vec<u8> {
-    let single = seeded_mlp(&[25, 1], 4, Head::Kappa).to_onnx().unwrap();
-    let mut proto = ar3n_policy::decode(&single).unwrap();
-    let g = proto.graph.as_mut().unwrap();
-    g.node.truncate(1);
-    g.node[0].output[0] = "kappa".into();
-    g.initializer
-        .iter_mut()
-        .find(|t| t.name == "b0")
-        .unwrap()
-        .float_data[0] = f32::NAN;
-    ar3n_policy::encode(&proto)
 }
 
 /// A squashed-action network relabelled as κ: its negative outputs are out of range.

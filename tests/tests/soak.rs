@@ -56,29 +56,7 @@ fn a_short_soak_with_every_fault_keeps_every_invariant() {
     for inv in report["invariants"].as_array().unwrap() {
         assert_eq!(inv["ok"], true, "{inv}");
     }
-    // Every kind of fault was injected, reached its safe state within its bound and recovered.
-    let faults = report["faults"].as_array().unwrap();
-    for kind in [
-        "kill-servo",
-        "stop-policy",
-        "kill-device",
-        "bad-policy",
-        "kill-task",
-        "cpu-load",
-        "kill-policy",
-    ] {
-        let of: Vec<&Value> = faults.iter().filter(|f| f["kind"] == kind).collect();
-        assert!(!of.is_empty(), "no {kind} fault in {faults:?}");
-        for f in of {
-            assert_eq!(f["ok"], true, "{f}");
-            assert!(f["time_to_recovery_ms"].is_number(), "{f}");
-            if let (Some(safe), Some(limit)) =
-                (f["time_to_safe_ms"].as_f64(), f["safe_limit_ms"].as_f64())
-            {
-                assert!(safe <= limit, "{f}");
-            }
-        }
-    }
+    check_faults(report["faults"].as_array().unwrap());
     // The daemons were restarted by the supervisor, sessions went on, swaps happened.
     for d in ["device", "servo", "task", "policy"] {
         assert!(
@@ -109,6 +87,31 @@ fn a_short_soak_with_every_fault_keeps_every_invariant() {
         "{:?}",
         sys.instance.shm_files()
     );
+}
+
+/// Every kind of fault was injected, reached its safe state within its bound and recovered.
+fn check_faults(faults: &[Value]) {
+    for kind in [
+        "kill-servo",
+        "stop-policy",
+        "kill-device",
+        "bad-policy",
+        "kill-task",
+        "cpu-load",
+        "kill-policy",
+    ] {
+        let of: Vec<&Value> = faults.iter().filter(|f| f["kind"] == kind).collect();
+        assert!(!of.is_empty(), "no {kind} fault in {faults:?}");
+        for f in of {
+            assert_eq!(f["ok"], true, "{f}");
+            assert!(f["time_to_recovery_ms"].is_number(), "{f}");
+            if let (Some(safe), Some(limit)) =
+                (f["time_to_safe_ms"].as_f64(), f["safe_limit_ms"].as_f64())
+            {
+                assert!(safe <= limit, "{f}");
+            }
+        }
+    }
 }
 
 #[test]

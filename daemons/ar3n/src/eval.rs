@@ -20,21 +20,8 @@ pub struct Args {
     /// name or a CSV file. Repeat the option for several sets.
     #[arg(long = "shapes", default_values = ["train", "test"])]
     shapes: Vec<ShapeSelection>,
-    /// Episodes per controller and shape set; every controller gets the same patients.
-    #[arg(long, default_value_t = 50)]
-    episodes: usize,
-    /// Seed of the episode plan.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Model configuration file (TOML); defaults are the paper's values.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Write the full comparison (summaries, tests, per-episode metrics) as JSON.
-    #[arg(long)]
-    json: Option<PathBuf>,
-    /// Write Fig. 4 and Fig. 5 as PNGs under this directory, one subdirectory per shape set.
-    #[arg(long)]
-    plot: Option<PathBuf>,
+    #[command(flatten)]
+    offline: crate::offline::OfflineArgs,
     /// Exit with status 3 unless the policy meets every target on every shape set.
     #[arg(long)]
     require_targets: bool,
@@ -275,7 +262,7 @@ struct SetJson<'a> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let cfg = crate::load_config(args.config.as_deref())?;
+    let cfg = crate::load_config(args.offline.config.as_deref())?;
     let bytes = std::fs::read(&args.policy)
         .with_context(|| format!("cannot read the policy {}", args.policy.display()))?;
     let mut results = Vec::new();
@@ -286,18 +273,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             &args.policy,
             &shapes,
             &args.constants,
-            args.episodes,
-            args.seed,
+            args.offline.episodes,
+            args.offline.seed,
         )?;
         print_set(&report);
         println!();
-        if let Some(dir) = &args.plot {
+        if let Some(dir) = &args.offline.plot {
             let sub = dir.join(format!("set{i}-{}", report.shapes.join("-")));
             crate::simulate::write_plots(&sub, &cfg, &shapes, &runs)?;
         }
         results.push((report, runs));
     }
-    if let Some(file) = &args.json {
+    if let Some(file) = &args.offline.json {
         let report = Report {
             policy: args.policy.display().to_string(),
             policy_id: format!("{:016x}", ar3n_policy::policy_id(&bytes)),

@@ -3,6 +3,7 @@
 mod bench;
 mod eval;
 mod machine;
+mod offline;
 mod policy;
 mod simulate;
 mod soak;

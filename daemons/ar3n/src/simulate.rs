@@ -4,7 +4,6 @@ use anyhow::{Context, bail};
 use ar3n_plot::Run;
 use ar3n_sim::{ControllerSpec, ShapeSelection, episode_plan, run_controller, summarise};
 use serde::Serialize;
-use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(clap::Args)]
@@ -16,21 +15,8 @@ pub struct Args {
     /// comma-separated lists are allowed.
     #[arg(long, default_value = "test")]
     shapes: ShapeSelection,
-    /// Episodes per controller; episode i runs shape i mod (number of shapes).
-    #[arg(long, default_value_t = 50)]
-    episodes: usize,
-    /// Seed of the episode plan: the same seed gives the same patients to every controller.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Model configuration file (TOML); defaults are the paper's values.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Write every metric, per controller and per episode, to this JSON file.
-    #[arg(long)]
-    json: Option<PathBuf>,
-    /// Write PNG plots (trajectories, force along the path, switch-on errors) here.
-    #[arg(long)]
-    plot: Option<PathBuf>,
+    #[command(flatten)]
+    offline: crate::offline::OfflineArgs,
 }
 
 #[derive(Serialize)]
@@ -43,8 +29,8 @@ struct Report<'a> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let cfg = crate::load_config(args.config.as_deref())?;
-    if args.episodes == 0 {
+    let cfg = crate::load_config(args.offline.config.as_deref())?;
+    if args.offline.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
     let mut specs = Vec::new();
@@ -56,7 +42,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         specs.push((name.as_str(), spec));
     }
     let shapes = args.shapes.resolve(&cfg)?;
-    let plan = episode_plan(shapes.len(), args.episodes, args.seed);
+    let plan = episode_plan(shapes.len(), args.offline.episodes, args.offline.seed);
     let started = Instant::now();
     let runs: Vec<ar3n_sim::ControllerRun> = specs
         .iter()
@@ -82,16 +68,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let secs = started.elapsed().as_secs_f64();
     tracing::info!(
         "simulated {} episodes in {secs:.2} s ({:.2} M physics steps/s)",
-        runs.len() * args.episodes,
+        runs.len() * args.offline.episodes,
         ticks / secs / 1e6
     );
 
     print_table(&runs);
 
-    if let Some(file) = &args.json {
+    if let Some(file) = &args.offline.json {
         let report = Report {
-            seed: args.seed,
-            episodes: args.episodes,
+            seed: args.offline.seed,
+            episodes: args.offline.episodes,
             shapes: shapes.iter().map(|s| s.name.as_str()).collect(),
             config: &cfg,
             controllers: runs.iter().map(|r| r.report()).collect(),
@@ -101,7 +87,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .with_context(|| format!("cannot write the JSON report to {}", file.display()))?;
         tracing::info!("wrote {}", file.display());
     }
-    if let Some(dir) = &args.plot {
+    if let Some(dir) = &args.offline.plot {
         write_plots(dir, &cfg, &shapes, &runs)?;
     }
     Ok(())

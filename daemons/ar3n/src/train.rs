@@ -218,31 +218,42 @@ fn train_one(job: &Job, seed: u64, bar: &ProgressBar) -> anyhow::Result<PathBuf>
     write_atomic(&out, &bytes)?;
     write_curve(&beside(&out, "curve.csv"), &trained.curve)?;
     if job.args.plot {
-        let series: Vec<(f64, f64, f64)> = trained
-            .curve
-            .iter()
-            .map(|c| (c.step as f64, c.mean_reward, c.recent_mean_reward))
-            .collect();
-        let validation: Vec<(f64, f64)> = trained
-            .validation
-            .iter()
-            .map(|v| (v.step as f64, v.mean_reward))
-            .collect();
-        ar3n_plot::learning_curve(
-            &beside(&out, "curve.png"),
-            &format!("SAC, seed {seed}"),
-            &series,
-            &validation,
-        )?;
+        plot_curve(&out, seed, &trained)?;
     }
+    let evaluation = evaluate(job, &out)?;
+    write_card(job, &out, seed, &bytes, &trained, check, evaluation)?;
+    Ok(out)
+}
 
+fn plot_curve(out: &Path, seed: u64, trained: &ar3n_trainer::Trained) -> anyhow::Result<()> {
+    let series: Vec<(f64, f64, f64)> = trained
+        .curve
+        .iter()
+        .map(|c| (c.step as f64, c.mean_reward, c.recent_mean_reward))
+        .collect();
+    let validation: Vec<(f64, f64)> = trained
+        .validation
+        .iter()
+        .map(|v| (v.step as f64, v.mean_reward))
+        .collect();
+    ar3n_plot::learning_curve(
+        &beside(out, "curve.png"),
+        &format!("SAC, seed {seed}"),
+        &series,
+        &validation,
+    )?;
+    Ok(())
+}
+
+/// The written policy against no assistance, constant gains and ER on both splits.
+fn evaluate(job: &Job, out: &Path) -> anyhow::Result<Vec<crate::eval::SetReport>> {
     let mut evaluation = Vec::new();
     for sel in ["train", "test"] {
         let sel: ShapeSelection = sel.parse().expect("built-in split");
         let shapes = sel.resolve(job.cfg)?;
         let (report, _) = crate::eval::compare(
             job.cfg,
-            &out,
+            out,
             &shapes,
             &[0.25, 0.5, 0.75, 1.0],
             job.args.eval_episodes,
@@ -250,13 +261,25 @@ fn train_one(job: &Job, seed: u64, bar: &ProgressBar) -> anyhow::Result<PathBuf>
         )?;
         evaluation.push(report);
     }
-    let sha = ar3n_policy::sha256_hex(&bytes);
+    Ok(evaluation)
+}
+
+fn write_card(
+    job: &Job,
+    out: &Path,
+    seed: u64,
+    bytes: &[u8],
+    trained: &ar3n_trainer::Trained,
+    check: ExportCheck,
+    evaluation: Vec<crate::eval::SetReport>,
+) -> anyhow::Result<()> {
+    let sha = ar3n_policy::sha256_hex(bytes);
     let card = ModelCard {
         file: out
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default(),
-        policy_id: format!("{:016x}", ar3n_policy::policy_id(&bytes)),
+        policy_id: format!("{:016x}", ar3n_policy::policy_id(bytes)),
         sha256: sha,
         trainer: concat!(
             "ar3n-trainer ",
@@ -283,10 +306,10 @@ fn train_one(job: &Job, seed: u64, bar: &ProgressBar) -> anyhow::Result<PathBuf>
         final_evaluation: evaluation,
     };
     write_atomic(
-        &beside(&out, "card.json"),
+        &beside(out, "card.json"),
         serde_json::to_string_pretty(&card)?.as_bytes(),
     )?;
-    Ok(out)
+    Ok(())
 }
 
 /// candle splits matrix products over rayon threads; at 32-wide layers that costs more

@@ -101,7 +101,7 @@ impl ServoCore {
         self.safety.set_over_budget(over);
     }
 
-    /// 4. κ for this cycle, with the stale-gain ramp in policy trials; returns the flags
+    /// Step 4: κ for this cycle, with the stale-gain ramp in policy trials; returns the flags
     /// it raised, the policy and the gain's age.
     fn kappa(&mut self, now_ns: u64) -> (ServoFlags, u64, u64) {
         let mut flags = ServoFlags::empty();

@@ -77,7 +77,7 @@ impl SafetyChain {
         ok.then_some(g)
     }
 
-    /// 5. Overruns: a seq gap means states were skipped (never replayed); a cycle over
+    /// Step 5, overruns: a seq gap means states were skipped (never replayed); a cycle over
     /// budget counts too.
     fn count_overruns(&mut self, seq: u64) {
         let mut overrun = self.over_budget;
@@ -96,7 +96,7 @@ impl SafetyChain {
         }
     }
 
-    /// 1. and 5.: the checks of one device state, in order, and the latch.
+    /// Steps 1 and 5: the checks of one device state, in order, and the latch.
     /// `bad_trial` is a running trial the servo cannot use.
     pub fn check(&mut self, s: &DeviceState, bad_trial: bool) -> (Checked, Option<Transition>) {
         self.count_overruns(s.seq);
@@ -128,7 +128,7 @@ impl SafetyChain {
         (checked, transition)
     }
 
-    /// 4. No device state within the timeout: a fault once states had come.
+    /// Step 4: no device state within the timeout: a fault once states had come.
     pub fn stale_device(&mut self) -> Option<Transition> {
         if self.last_state_seq.is_some() {
             self.latch(Fault::StaleDevice)
@@ -157,7 +157,7 @@ impl SafetyChain {
         None
     }
 
-    /// 4. The κ of a policy trial: the newest gain while fresh, else ramping from the
+    /// Step 4: the κ of a policy trial: the newest gain while fresh, else ramping from the
     /// current κ to zero (returns κ and whether the gain was stale).
     pub fn policy_kappa(
         &self,

@@ -53,7 +53,7 @@ fn steady_state_cycle_allocates_only_iceoryx2s_per_sample_state() {
     let mut cycle = |servo: &mut Servo, seq: u64, counter: Option<&Counter>| {
         // Around the circle, alternately inside and outside ER's zone: the law switches.
         let a = seq as f64 * 1e-3;
-        let r = 5.0 + if (seq / 50) % 2 == 0 { 0.5 } else { 0.1 };
+        let r = 5.0 + if (seq / 50).is_multiple_of(2) { 0.5 } else { 0.1 };
         let mut s = DeviceState::zeroed();
         s.seq = seq;
         s.t_ns = monotonic_ns();
@@ -63,7 +63,7 @@ fn steady_state_cycle_allocates_only_iceoryx2s_per_sample_state() {
         s.status = DeviceStatus::ENABLED.bits();
         state_pub.send_copy(s).unwrap();
         notifier.notify().unwrap();
-        if seq % 20 == 0 {
+        if seq.is_multiple_of(20) {
             // The task's sign of life, as at 50 Hz.
             hist_pub
                 .send_copy(ErrorHistory {
@@ -99,7 +99,6 @@ fn steady_state_cycle_allocates_only_iceoryx2s_per_sample_state() {
     for seq in 1201..=1200 + cycles {
         cycle(&mut servo, seq, Some(&counter));
     }
-    drop(cycle);
     let a = counter.finish();
     let status = servo.status_reports() - status_before;
     assert!(

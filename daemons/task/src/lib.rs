@@ -139,7 +139,7 @@ impl Task {
             self.clock.wait();
             s.heartbeat.beat();
             n += 1;
-            if n % 100 == 0 {
+            if n.is_multiple_of(100) {
                 ar3n_msg::refresh(&self.trial_pub);
             }
             while let Ok(Some(t)) = self.tel_sub.receive() {
@@ -224,10 +224,10 @@ impl Task {
             }
             watch.check_silence(received, monotonic_ns());
             // Late joiners (a restarted servo or device, `ar3n status`) get the trial.
-            if self.stats.cycles % 100 == 0 {
+            if self.stats.cycles.is_multiple_of(100) {
                 ar3n_msg::refresh(&self.trial_pub);
             }
-            if self.stats.cycles % 1000 == 0 {
+            if self.stats.cycles.is_multiple_of(1000) {
                 summaries.checkpoint(&tracker.summary(session, run, trial_id, crashed()))?;
             }
             self.stats

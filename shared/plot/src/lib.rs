@@ -317,20 +317,6 @@ pub fn assist_on_violins(file: &Path, groups: &[(&str, Vec<f64>)]) -> Result<(),
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn kde_integrates_to_one() {
-        let xs = [0.3, 0.35, 0.4, 0.5, 0.9];
-        let grid: Vec<f64> = (0..=4000).map(|i| -2.0 + i as f64 * 0.001).collect();
-        let d = kde(&xs, &grid);
-        let area: f64 = d.iter().sum::<f64>() * 0.001;
-        assert!((area - 1.0).abs() < 1e-3, "{area}");
-    }
-}
-
 /// Fig. 7: mean reward per decision of each training episode against environment steps,
 /// and its running mean; `points` are (step, episode mean reward, running mean). With
 /// `validation` (step, mean reward of the deterministic policy) that too.
@@ -407,4 +393,18 @@ pub fn learning_curve(
         .map_err(&e)?;
     root.present().map_err(&e)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kde_integrates_to_one() {
+        let xs = [0.3, 0.35, 0.4, 0.5, 0.9];
+        let grid: Vec<f64> = (0..=4000).map(|i| -2.0 + i as f64 * 0.001).collect();
+        let d = kde(&xs, &grid);
+        let area: f64 = d.iter().sum::<f64>() * 0.001;
+        assert!((area - 1.0).abs() < 1e-3, "{area}");
+    }
 }

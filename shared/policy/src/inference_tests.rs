@@ -1,7 +1,7 @@
 use super::*;
 use crate::testing::*;
 use crate::writer::{Head, seeded_mlp};
-use crate::{decode, encode, policy_id};
+use crate::policy_id;
 
 #[test]
 fn a_written_policy_loads_and_matches_its_forward_pass() {
@@ -68,17 +68,7 @@ fn bad_files_are_refused_with_their_own_reason() {
     // A model whose output is NaN whatever the input (one Gemm with a NaN bias, no
     // squashing): refused for its weight, before it runs.
     let bytes = seeded_mlp(&[25, 8, 1], 4, Head::Kappa).to_onnx().unwrap();
-    let single = seeded_mlp(&[25, 1], 4, Head::Kappa).to_onnx().unwrap();
-    let mut nan = decode(&single).unwrap();
-    let g = nan.graph.as_mut().unwrap();
-    g.node.truncate(1);
-    g.node[0].output[0] = "kappa".into();
-    g.initializer
-        .iter_mut()
-        .find(|t| t.name == "b0")
-        .unwrap()
-        .float_data[0] = f32::NAN;
-    let e = Policy::load_bytes(&encode(&nan), name, &l).unwrap_err();
+    let e = Policy::load_bytes(&crate::writer::nan_bias_model(), name, &l).unwrap_err();
     assert!(
         matches!(e, PolicyError::NonFiniteConstant { .. })
             && e.to_string()

@@ -22,7 +22,7 @@ pub use file::{decode, encode, policy_id, sha256_hex, write_file};
 pub use inference::{Policy, probes};
 
 /// Input length: the paper's n.
-pub const INPUT_LEN: usize = 25;
+pub const INPUT_LEN: usize = ar3n_types::HISTORY_LEN;
 /// Metadata key declaring the output convention.
 pub const META_OUTPUT: &str = "ar3n.output";
 

@@ -233,6 +233,24 @@ fn value_info(name: &str, dims: &[i64]) -> pb::ValueInfoProto {
     }
 }
 
+/// A hostile fixture for tests: one Gemm with a NaN bias and no squashing, so its output
+/// is NaN whatever the input. The loader must refuse it by the initializer's name.
+pub fn nan_bias_model() -> Vec<u8> {
+    let single = seeded_mlp(&[25, 1], 4, Head::Kappa)
+        .to_onnx()
+        .expect("a seeded MLP encodes");
+    let mut proto = crate::decode(&single).expect("a seeded MLP decodes");
+    let g = proto.graph.as_mut().expect("a seeded MLP has a graph");
+    g.node.truncate(1);
+    g.node[0].output[0] = "kappa".into();
+    g.initializer
+        .iter_mut()
+        .find(|t| t.name == "b0")
+        .expect("the first layer's bias is b0")
+        .float_data[0] = f32::NAN;
+    crate::encode(&proto)
+}
+
 /// A deterministic MLP with the given layer sizes and pseudo-random weights (for tests,
 /// benchmarks and examples): `sizes` = [25, 32, 32, 32, 1] is the paper's network.
 pub fn seeded_mlp(sizes: &[usize], seed: u64, head: Head) -> Mlp {

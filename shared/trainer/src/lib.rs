@@ -8,16 +8,16 @@
 
 pub mod buffer;
 pub mod nets;
+mod sac;
+
+pub use sac::train;
 
 use ar3n_core::rng::derive_seed;
-use ar3n_core::{AssistLaw, Config, Env, Shape};
+use ar3n_core::{AssistLaw, Config, Shape};
 use ar3n_policy::writer::Mlp;
-use buffer::{Batch, ReplayBuffer};
 use candle_core::{Device, Tensor};
-use nets::{Actor, Adam, TwinCritic, matrix, scalar};
-use rand::{Rng, SeedableRng};
+use nets::Actor;
 use serde::{Deserialize, Serialize};
-use std::time::Instant;
 
 /// SAC's settings. Defaults are the paper's (3 × 32, lr 1e-5, batch 128, γ = 0.5,
 /// α = 0.5, 50K steps) and Stable-Baselines3's for what the paper does not give.
@@ -152,7 +152,8 @@ impl SacParams {
                 "train_freq and gradient_steps must be at least 1",
             );
         }
-        if !(self.log_std_min < self.log_std_max) {
+        // Also refuses NaN bounds.
+        if self.log_std_min.partial_cmp(&self.log_std_max) != Some(std::cmp::Ordering::Less) {
             return bad("log_std_min", "must be below log_std_max");
         }
         if self.validate_every > 0 && self.validation_episodes == 0 {
@@ -307,311 +308,8 @@ pub fn training_episode_seed(seed: u64, episode: u64) -> u64 {
     derive_seed(derive_seed(seed, 0x7472_6169_6e69_6e67), episode)
 }
 
-struct Updater {
-    actor: Actor,
-    critic: TwinCritic,
-    target: TwinCritic,
-    actor_opt: Adam,
-    critic_opt: Adam,
-    batch: Batch,
-    eps: Vec<f32>,
-    dev: Device,
-    /// log α and its Adam moments (used when α is tuned).
-    log_alpha: f64,
-    alpha_m: f64,
-    alpha_v: f64,
-    alpha_t: i32,
-}
-
-/// Standard normal draws (Box–Muller) from the trainer's generator.
-fn normals(rng: &mut impl Rng, out: &mut Vec<f32>, n: usize) {
-    out.clear();
-    while out.len() < n {
-        let u1: f64 = 1.0 - rng.random::<f64>();
-        let u2: f64 = rng.random::<f64>();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let t = std::f64::consts::TAU * u2;
-        out.push((r * t.cos()) as f32);
-        if out.len() < n {
-            out.push((r * t.sin()) as f32);
-        }
-    }
-}
-
-impl Updater {
-    /// One SAC gradient step (critics, then actor on the updated critics, then targets),
-    /// as Stable-Baselines3 orders it. Returns (critic loss, actor loss).
-    fn update(
-        &mut self,
-        p: &SacParams,
-        buf: &ReplayBuffer,
-        rng: &mut impl Rng,
-    ) -> candle_core::Result<(f32, f32)> {
-        let b = p.batch_size;
-        let dim = OBS_DIM;
-        buf.sample(rng, b, &mut self.batch);
-        let dev = &self.dev;
-        let obs = matrix(&self.batch.obs, b, dim, dev)?;
-        let next_obs = matrix(&self.batch.next_obs, b, dim, dev)?;
-        let action = matrix(&self.batch.action, b, 1, dev)?;
-        let reward = matrix(&self.batch.reward, b, 1, dev)?;
-        let not_done = matrix(&self.batch.done, b, 1, dev)?.affine(-1.0, 1.0)?;
-        let alpha = self.log_alpha.exp();
-
-        normals(rng, &mut self.eps, b);
-        let eps_next = matrix(&self.eps, b, 1, dev)?;
-        let next = self.actor.sample(&next_obs, &eps_next)?;
-        let q_next = self
-            .target
-            .q(&next_obs, &next.kappa, true)?
-            .min_keepdim(0)?
-            .squeeze(0)?;
-        let soft = (q_next - (next.log_prob * alpha)?)?;
-        let y = (reward + ((soft * not_done)? * p.gamma)?)?.detach();
-
-        let q = self.critic.q(&obs, &action, false)?;
-        let critic_loss = q.broadcast_sub(&y)?.sqr()?.mean_all()?;
-        self.critic_opt
-            .backward_step(self.critic.params_mut(), &critic_loss)?;
-
-        normals(rng, &mut self.eps, b);
-        let eps_pi = matrix(&self.eps, b, 1, dev)?;
-        let pi = self.actor.sample(&obs, &eps_pi)?;
-        let q_pi = self
-            .critic
-            .q(&obs, &pi.kappa, true)?
-            .min_keepdim(0)?
-            .squeeze(0)?;
-        let actor_loss = ((&pi.log_prob * alpha)? - q_pi)?.mean_all()?;
-        if let Some(target) = p.target_entropy {
-            // SB3: loss = −log α · mean(log π + target); one Adam step on log α.
-            let mean_logp = scalar(&pi.log_prob.mean_all()?)? as f64;
-            let g = -(mean_logp + target);
-            self.alpha_t += 1;
-            self.alpha_m = 0.9 * self.alpha_m + 0.1 * g;
-            self.alpha_v = 0.999 * self.alpha_v + 0.001 * g * g;
-            let m = self.alpha_m / (1.0 - 0.9f64.powi(self.alpha_t));
-            let v = self.alpha_v / (1.0 - 0.999f64.powi(self.alpha_t));
-            self.log_alpha -= p.learning_rate * m / (v.sqrt() + 1e-8);
-        }
-        self.actor_opt
-            .backward_step(self.actor.params_mut(), &actor_loss)?;
-
-        self.target.track(&self.critic, p.tau)?;
-        Ok((scalar(&critic_loss)?, scalar(&actor_loss)?))
-    }
-}
-
-/// The observation: the 25-sample error history.
-pub const OBS_DIM: usize = 25;
-
-/// Trains a policy with `params` on `shapes` (in turn, one patient seed per episode).
-///
-/// `progress` is called every [`PROGRESS_EVERY`] steps and once at the end.
-pub fn train(
-    cfg: &Config,
-    params: &SacParams,
-    shapes: &[Shape],
-    seed: u64,
-    mut progress: impl FnMut(&Progress),
-) -> Result<Trained, TrainError> {
-    params.validate()?;
-    if shapes.is_empty() {
-        return Err(TrainError::NoShapes);
-    }
-    if cfg.env.history_len != OBS_DIM {
-        return Err(TrainError::Param {
-            key: "env.history_len",
-            why: format!(
-                "the policy format takes {OBS_DIM} samples, the configuration has {}",
-                cfg.env.history_len
-            ),
-        });
-    }
-    let started = Instant::now();
-    let dev = Device::Cpu;
-    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(derive_seed(seed, 0x5ac));
-    let actor = Actor::new(
-        &mut rng,
-        OBS_DIM,
-        &params.hidden,
-        (params.log_std_min, params.log_std_max),
-        &dev,
-    )?;
-    let critic = TwinCritic::new(&mut rng, OBS_DIM + 1, &params.hidden, &dev)?;
-    let target = critic.duplicate()?;
-    let mut up = Updater {
-        actor_opt: Adam::new(actor.params(), params.learning_rate),
-        critic_opt: Adam::new(critic.params(), params.learning_rate),
-        actor,
-        critic,
-        target,
-        batch: Batch::default(),
-        eps: Vec::with_capacity(params.batch_size),
-        dev: dev.clone(),
-        log_alpha: params.entropy_temperature.ln(),
-        alpha_m: 0.0,
-        alpha_v: 0.0,
-        alpha_t: 0,
-    };
-    let mut buf = ReplayBuffer::new(OBS_DIM, params.buffer_size.min(params.steps as usize));
-
-    let law = AssistLaw::proportional(&cfg.assist);
-    let mut episode = 0u64;
-    let mut env = Env::new(cfg, law, &shapes[0], training_episode_seed(seed, 0));
-    let mut obs: Vec<f64> = env.observation().to_vec();
-    let mut scratch = (Vec::new(), Vec::new());
-    let mut eps1 = Vec::with_capacity(1);
-
-    let mut curve: Vec<CurvePoint> = Vec::new();
-    let mut recent: std::collections::VecDeque<f64> = Default::default();
-    let mut ep = EpisodeLosses::default();
-    let mut blocks = Vec::new();
-    let mut block = (0.0f64, 0u64);
-    let mut updates = 0u64;
-    let mut last_report = (Instant::now(), 0u64);
-    let mut rate = 0.0;
-    let mut validation = Vec::new();
-    let mut best: Option<(f64, u64, Vec<Vec<f32>>)> = None;
-
-    for step in 0..params.steps {
-        let kappa = if step < params.learning_starts {
-            rng.random::<f64>()
-        } else {
-            normals(&mut rng, &mut eps1, 1);
-            let (kappa, log_prob) = up.actor.act(&obs, eps1[0] as f64, &mut scratch);
-            ep.entropy -= log_prob;
-            ep.entropy_n += 1;
-            kappa
-        };
-        let out = env.step(kappa);
-        let next = env.observation();
-        buf.push(&obs, kappa, out.reward, next, out.completed);
-        if out.done() {
-            let m = env.metrics();
-            recent.push_back(m.mean_reward);
-            if recent.len() > params.reward_window {
-                recent.pop_front();
-            }
-            curve.push(CurvePoint {
-                step: step + 1,
-                episode,
-                shape: m.shape.clone(),
-                mean_reward: m.mean_reward,
-                recent_mean_reward: recent.iter().sum::<f64>() / recent.len() as f64,
-                total_reward: m.total_reward,
-                mean_error_cm: m.mean_error_cm,
-                mean_force_n: m.mean_force_n,
-                mean_kappa: m.mean_kappa,
-                critic_loss: ep.critic / ep.n as f64,
-                actor_loss: ep.actor / ep.n as f64,
-                entropy: ep.entropy / ep.entropy_n as f64,
-            });
-            ep = EpisodeLosses::default();
-            episode += 1;
-            let shape = &shapes[(episode % shapes.len() as u64) as usize];
-            obs.clear();
-            obs.extend_from_slice(env.reset(shape, training_episode_seed(seed, episode)));
-        } else {
-            obs.clear();
-            obs.extend_from_slice(next);
-        }
-
-        if step >= params.learning_starts && (step + 1) % params.train_freq == 0 {
-            for _ in 0..params.gradient_steps {
-                let (cl, al) = up.update(params, &buf, &mut rng)?;
-                if !cl.is_finite() {
-                    return Err(TrainError::Diverged {
-                        step,
-                        what: "critic loss",
-                    });
-                }
-                if !al.is_finite() {
-                    return Err(TrainError::Diverged {
-                        step,
-                        what: "actor loss",
-                    });
-                }
-                ep.critic += cl as f64;
-                ep.actor += al as f64;
-                ep.n += 1;
-                updates += 1;
-                block.0 += cl as f64;
-                block.1 += 1;
-                if block.1 == LOSS_BLOCK {
-                    blocks.push(block.0 / block.1 as f64);
-                    block = (0.0, 0);
-                }
-            }
-        }
-
-        let done_steps = step + 1;
-        if params.validate_every > 0
-            && done_steps > params.learning_starts
-            && (done_steps % params.validate_every == 0 || done_steps == params.steps)
-        {
-            let v = validate(
-                cfg,
-                &up.actor,
-                shapes,
-                params.validation_episodes,
-                done_steps,
-            );
-            if best.as_ref().is_none_or(|(r, _, _)| v.mean_reward > *r) {
-                best = Some((v.mean_reward, done_steps, up.actor.snapshot()));
-            }
-            validation.push(v);
-        }
-        if done_steps % PROGRESS_EVERY == 0 || done_steps == params.steps {
-            let dt = last_report.0.elapsed().as_secs_f64();
-            if dt > 0.0 {
-                rate = (done_steps - last_report.1) as f64 / dt;
-            }
-            last_report = (Instant::now(), done_steps);
-            progress(&Progress {
-                step: done_steps,
-                steps: params.steps,
-                episodes: episode,
-                steps_per_s: rate,
-                recent_mean_reward: curve.last().map(|c| c.recent_mean_reward),
-                critic_loss: (ep.n > 0).then(|| ep.critic / ep.n as f64),
-            });
-        }
-    }
-    let mut exported_step = params.steps;
-    if params.keep_best {
-        if let Some((_, step, weights)) = best {
-            up.actor.restore(weights)?;
-            exported_step = step;
-        }
-    }
-    let mut policy = up.actor.export()?;
-    policy.metadata = vec![
-        ("ar3n.trainer".into(), "ar3n-trainer SAC".into()),
-        ("ar3n.seed".into(), seed.to_string()),
-        ("ar3n.steps".into(), exported_step.to_string()),
-    ];
-    Ok(Trained {
-        policy,
-        curve,
-        critic_loss_blocks: blocks,
-        steps: params.steps,
-        updates,
-        wall_s: started.elapsed().as_secs_f64(),
-        actor: up.actor,
-        validation,
-        exported_step,
-    })
-}
-
-#[derive(Default)]
-struct EpisodeLosses {
-    critic: f64,
-    actor: f64,
-    n: u64,
-    entropy: f64,
-    entropy_n: u64,
-}
+/// The observation: the error history (the one length the messages and policy files use).
+pub const OBS_DIM: usize = ar3n_core::HISTORY_LEN;
 
 /// The actor's deterministic κ for each row of `inputs` (`[N × 25]`), computed by candle:
 /// the reference an exported file must match.
