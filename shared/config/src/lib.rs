@@ -304,12 +304,70 @@ impl SystemConfig {
         if s.max_consecutive_overruns == 0 {
             return bad("servo.max_consecutive_overruns", 0.0, "must be at least 1");
         }
+        self.validate_timing(origin)?;
         for (key, rt) in [
             ("device.rt.fifo_priority", d.rt),
             ("servo.rt.fifo_priority", s.rt),
         ] {
             if rt.fifo_priority > 99 {
                 return bad(key, rt.fifo_priority as f64, "must be 0 (off) to 99");
+            }
+        }
+        Ok(())
+    }
+}
+
+impl SystemConfig {
+    /// Combinations that cannot run: a timeout shorter than the period of what it waits for
+    /// would make every state stale, expire every command before the next, or ramp every
+    /// policy gain away before it could be used.
+    fn validate_timing(&self, origin: &str) -> Result<(), ConfigError> {
+        let physics_ms = 1e3 / self.env.physics_hz.max(1) as f64;
+        let control_ms = 1e3 / self.env.control_hz.max(1) as f64;
+        let s = &self.servo;
+        for (key, value, at_least, what) in [
+            (
+                "servo.state_timeout_ms",
+                s.state_timeout_ms,
+                physics_ms,
+                "one device period",
+            ),
+            (
+                "servo.command_expiry_ms",
+                s.command_expiry_ms,
+                physics_ms,
+                "one device period",
+            ),
+            (
+                "device.max_command_expiry_ms",
+                self.device.max_command_expiry_ms,
+                physics_ms,
+                "one device period",
+            ),
+            (
+                "servo.gain_stale_ms",
+                s.gain_stale_ms,
+                control_ms,
+                "one policy period",
+            ),
+            (
+                "servo.task_stale_ms",
+                s.task_stale_ms,
+                control_ms,
+                "one policy period",
+            ),
+        ] {
+            if value <= at_least {
+                return Err(ConfigError::Invalid {
+                    origin: origin.to_owned(),
+                    key,
+                    value: value.to_string(),
+                    reason: format!(
+                        "must be longer than {what} ({at_least} ms at env.physics_hz = {}, \
+                         env.control_hz = {}), or nothing it waits for can ever be on time",
+                        self.env.physics_hz, self.env.control_hz
+                    ),
+                });
             }
         }
         Ok(())
@@ -342,5 +400,33 @@ mod tests {
         assert!(e.to_string().contains("device.force_limit_n"), "{e}");
         let e = SystemConfig::from_toml_str("[servo.rt]\nfifo_priority = 120\n", "t").unwrap_err();
         assert!(e.to_string().contains("fifo_priority"), "{e}");
+    }
+
+    #[test]
+    fn combinations_that_cannot_run_are_refused() {
+        let e = |t: &str| SystemConfig::from_toml_str(t, "t").unwrap_err().to_string();
+        // Every state would be stale at 1 kHz with a 0.5 ms timeout.
+        let m = e("[servo]\nstate_timeout_ms = 0.5\n");
+        assert!(
+            m.contains("servo.state_timeout_ms") && m.contains("one device period"),
+            "{m}"
+        );
+        // A gain that goes stale before the next one at 50 Hz.
+        let m = e("[servo]\ngain_stale_ms = 15\n");
+        assert!(
+            m.contains("servo.gain_stale_ms") && m.contains("one policy period"),
+            "{m}"
+        );
+        // The history length is the messages' and the policy files'.
+        let m = e("[env]\nhistory_len = 30\n");
+        assert!(
+            m.contains("env.history_len") && m.contains("must be 25"),
+            "{m}"
+        );
+        // At a slower device rate the default 5 ms command life is too short.
+        let m = e("[env]\nphysics_hz = 200\n");
+        assert!(m.contains("servo.command_expiry_ms") && m.contains("5 ms"), "{m}");
+        SystemConfig::from_toml_str("[servo]\nstate_timeout_ms = 2\ngain_stale_ms = 25\n", "t")
+            .unwrap();
     }
 }
