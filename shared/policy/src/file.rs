@@ -7,11 +7,16 @@ use std::path::Path;
 use tract_onnx::prelude::Framework;
 
 /// Parses an ONNX file into its protobuf model (for tools and tests that edit files).
-pub fn decode(bytes: &[u8]) -> Result<tract_onnx::pb::ModelProto, String> {
+pub fn decode(bytes: &[u8]) -> Result<tract_onnx::pb::ModelProto, DecodeError> {
     tract_onnx::onnx()
         .proto_model_for_read(&mut &bytes[..])
-        .map_err(|e| format!("{e:#}"))
+        .map_err(DecodeError)
 }
+
+/// Bytes that do not decode as an ONNX protobuf; shows tract's whole chain of causes.
+#[derive(Debug, thiserror::Error)]
+#[error("{0:#}")]
+pub struct DecodeError(pub tract_onnx::prelude::TractError);
 
 /// Encodes a protobuf model as an ONNX file.
 pub fn encode(model: &tract_onnx::pb::ModelProto) -> Vec<u8> {
@@ -150,7 +155,7 @@ pub(crate) fn decode_policy(
         file: file.to_owned(),
         reason,
     };
-    let proto = decode(bytes).map_err(not_onnx)?;
+    let proto = decode(bytes).map_err(|e| not_onnx(e.to_string()))?;
     if proto.graph.is_none() {
         return Err(not_onnx("it has no graph".into()));
     }

@@ -18,7 +18,7 @@ mod inference;
 mod timing;
 pub mod writer;
 
-pub use file::{decode, encode, policy_id, sha256_hex, write_file};
+pub use file::{DecodeError, decode, encode, policy_id, sha256_hex, write_file};
 pub use inference::{Policy, probes};
 
 /// Input length: the paper's n.
