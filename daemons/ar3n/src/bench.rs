@@ -12,7 +12,7 @@
 
 use crate::up::{Plan, prepare, start_all};
 use anyhow::{Context, bail};
-use ar3n_msg::{LoopStatus, Percentiles, monotonic_ns, services};
+use ar3n_msg::{Daemon, LoopStatus, Percentiles, monotonic_ns, services};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -178,7 +178,7 @@ fn parse_cyclictest(text: &str) -> Result<Vec<Row>, String> {
         .collect())
 }
 
-fn read_stats(run_dir: &Path, d: &str) -> Option<LoopStatus> {
+fn read_stats(run_dir: &Path, d: Daemon) -> Option<LoopStatus> {
     let text = std::fs::read_to_string(run_dir.join(format!("{d}-stats.json"))).ok()?;
     serde_json::from_str(&text).ok()
 }
@@ -289,9 +289,9 @@ fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult> {
     };
     let run_dir = instance.run_dir();
     let (dev, servo, pol) = (
-        read_stats(run_dir, "device"),
-        read_stats(run_dir, "servo"),
-        read_stats(run_dir, "policy"),
+        read_stats(run_dir, Daemon::Device),
+        read_stats(run_dir, Daemon::Servo),
+        read_stats(run_dir, Daemon::Policy),
     );
     let (Some(dev), Some(servo), Some(pol)) = (dev, servo, pol) else {
         bail!(

@@ -138,12 +138,14 @@ impl FaultKind {
             })
     }
 
-    fn daemon(self) -> Option<&'static str> {
+    fn daemon(self) -> Option<Daemon> {
         match self {
-            FaultKind::KillServo => Some("servo"),
-            FaultKind::KillDevice => Some("device"),
-            FaultKind::KillTask => Some("task"),
-            FaultKind::KillPolicy | FaultKind::StopPolicy | FaultKind::BadPolicy => Some("policy"),
+            FaultKind::KillServo => Some(Daemon::Servo),
+            FaultKind::KillDevice => Some(Daemon::Device),
+            FaultKind::KillTask => Some(Daemon::Task),
+            FaultKind::KillPolicy | FaultKind::StopPolicy | FaultKind::BadPolicy => {
+                Some(Daemon::Policy)
+            }
             FaultKind::CpuLoad => None,
         }
     }
@@ -905,7 +907,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .with_context(|| format!("cannot keep {}", file.display()))?;
                 std::fs::write(&summaries, "")?;
                 session_no += 1;
-                if let Err(e) = sup.restart_fresh("task") {
+                if let Err(e) = sup.restart_fresh(Daemon::Task) {
                     violations.push(format!("cannot start the next session: {e:#}"));
                     break;
                 }
@@ -922,7 +924,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if m.servo_dead_since.is_some()
                 && let Some((rec, _, Some(old))) = &active
                 && rec.kind == FaultKind::KillServo
-                && sup.pid("servo").is_some_and(|p| p != *old)
+                && sup.pid(Daemon::Servo).is_some_and(|p| p != *old)
             {
                 m.servo_dead_since = None;
             }
@@ -937,7 +939,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     // SIGCONT due, or the watchdog already replaced the stopped daemon.
                     FaultKind::StopPolicy => {
                         cont_at.is_some_and(|t| now >= t)
-                            || (sup.is_ready("policy") && sup.pid("policy") != *old_pid)
+                            || (sup.is_ready(Daemon::Policy) && sup.pid(Daemon::Policy) != *old_pid)
                     }
                     FaultKind::BadPolicy | FaultKind::CpuLoad => true,
                     k => {
@@ -950,7 +952,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         // Only the stopped process itself (still our child): a replaced one
                         // was reaped and its pid may be another's now.
                         if let Some(pid) = *old_pid
-                            && sup.pid("policy") == Some(pid)
+                            && sup.pid(Daemon::Policy) == Some(pid)
                         {
                             // SAFETY: signalling our own child.
                             unsafe { libc::kill(pid as i32, libc::SIGCONT) };
@@ -1094,7 +1096,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     index: fault_n,
                     kind,
                     at_s: secs(now),
-                    daemon,
+                    daemon: daemon.map(Daemon::name),
                     trial,
                     policy_trial,
                     safe_state: kind.safe_state(),
@@ -1122,10 +1124,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // Policy swaps, while the policy daemon is up and no policy fault runs.
         if now >= next_swap
             && now < end
-            && sup.is_ready("policy")
+            && sup.is_ready(Daemon::Policy)
             && !active
                 .as_ref()
-                .is_some_and(|a| a.0.daemon == Some("policy"))
+                .is_some_and(|a| a.0.kind.daemon() == Some(Daemon::Policy))
         {
             let file = if swap_to_b { &pb } else { &pa };
             let t = Instant::now();
@@ -1155,11 +1157,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // Resources every 5 s, in steady state only (no fault, everything up).
         if now >= next_sample {
             next_sample = now + Duration::from_secs(5);
-            let steady = active.is_none()
-                && ar3n_msg::Daemon::ALL
-                    .map(ar3n_msg::Daemon::name)
-                    .iter()
-                    .all(|d| sup.is_ready(d));
+            let steady = active.is_none() && sup.all_ready(&Daemon::ALL);
             if steady {
                 for (name, pid) in sup.pids() {
                     if let Some(r) = resources(pid) {
@@ -1177,7 +1175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 (std::mem::replace(&mut m.win, WindowAcc::new()), m.overruns)
             };
             let mut restarts = BTreeMap::new();
-            for d in ar3n_msg::Daemon::ALL.map(ar3n_msg::Daemon::name) {
+            for d in Daemon::ALL {
                 let r = sup.restarts(d);
                 let before = restarts_before.insert(d.to_string(), r).unwrap_or(0);
                 restarts.insert(d.to_string(), r - before);
@@ -1390,7 +1388,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         accounted.into_iter().cloned().collect(),
     );
     let mut restarts = BTreeMap::new();
-    for d in ar3n_msg::Daemon::ALL.map(ar3n_msg::Daemon::name) {
+    for d in Daemon::ALL {
         restarts.insert(d.to_string(), sup.restarts(d));
     }
     let ok = invariants.iter().all(|i| i.ok);

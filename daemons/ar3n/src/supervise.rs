@@ -10,7 +10,7 @@
 
 use anyhow::{Context, bail};
 use ar3n_config::SupervisorParams;
-use std::collections::VecDeque;
+use ar3n_msg::Daemon;
 use std::os::unix::net::UnixDatagram;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
@@ -18,10 +18,14 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+mod restart;
+
+pub use restart::{RestartPolicy, RestartSchedule};
+
 /// How to start one daemon.
 #[derive(Debug, Clone)]
 pub struct Spec {
-    pub name: &'static str,
+    pub daemon: Daemon,
     pub binary: &'static str,
     pub args: Vec<String>,
     /// Added to `args` when the daemon is restarted after a failure.
@@ -51,7 +55,7 @@ fn signal_name(sig: i32) -> &'static str {
 #[derive(Debug, Clone)]
 pub struct Event {
     pub at: Instant,
-    pub daemon: &'static str,
+    pub daemon: Daemon,
     pub kind: EventKind,
 }
 
@@ -85,8 +89,7 @@ struct Slot {
     phase: Phase,
     /// When it went away (for the down time of its next `Ready`).
     down_since: Option<Instant>,
-    /// Restarts within the window.
-    recent: VecDeque<Instant>,
+    schedule: RestartSchedule,
     restarts: u32,
 }
 
@@ -123,6 +126,10 @@ impl Supervisor {
         Duration::from_secs_f64(self.params.watchdog_s)
     }
 
+    fn ready_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.params.ready_timeout_s)
+    }
+
     fn spawn(&self, spec: &Spec, restart: bool) -> anyhow::Result<(Child, UnixDatagram)> {
         let path = self.bin_dir.join(spec.binary);
         if !path.exists() {
@@ -131,7 +138,7 @@ impl Supervisor {
                 path.display()
             );
         }
-        let sock_path = self.run_dir.join(format!("{}.notify", spec.name));
+        let sock_path = self.run_dir.join(format!("{}.notify", spec.daemon));
         let _ = std::fs::remove_file(&sock_path);
         let socket = UnixDatagram::bind(&sock_path)
             .with_context(|| format!("cannot create the notify socket {}", sock_path.display()))?;
@@ -162,10 +169,10 @@ impl Supervisor {
                 since: Instant::now(),
             },
             down_since: None,
-            recent: VecDeque::new(),
+            schedule: RestartSchedule::new(RestartPolicy::from_params(&self.params)),
             restarts: 0,
         });
-        let timeout = Duration::from_secs_f64(self.params.ready_timeout_s);
+        let timeout = self.ready_timeout();
         let slot = self.slots.last_mut().expect("just pushed");
         let start = Instant::now();
         loop {
@@ -179,65 +186,58 @@ impl Supervisor {
                 slot.child = None;
                 bail!(
                     "{} exited during start-up ({})",
-                    slot.spec.name,
+                    slot.spec.daemon,
                     describe_exit(s)
                 );
             }
             if start.elapsed() > timeout || stop.load(Ordering::Relaxed) {
-                bail!("{} did not become ready within {timeout:?}", slot.spec.name);
+                bail!(
+                    "{} did not become ready within {timeout:?}",
+                    slot.spec.daemon
+                );
             }
             std::thread::sleep(Duration::from_millis(10));
         }
     }
 
-    /// Process ids of the daemons now running (or starting), by name.
-    pub fn pids(&self) -> Vec<(&'static str, u32)> {
+    /// Process ids of the daemons now running (or starting).
+    pub fn pids(&self) -> Vec<(Daemon, u32)> {
         self.slots
             .iter()
-            .filter_map(|s| s.child.as_ref().map(|c| (s.spec.name, c.id())))
+            .filter_map(|s| s.child.as_ref().map(|c| (s.spec.daemon, c.id())))
             .collect()
     }
 
-    pub fn pid(&self, name: &str) -> Option<u32> {
+    pub fn pid(&self, daemon: Daemon) -> Option<u32> {
         self.pids()
             .into_iter()
-            .find(|(n, _)| *n == name)
+            .find(|(d, _)| *d == daemon)
             .map(|(_, p)| p)
     }
 
-    /// Is `name` running and ready?
-    pub fn is_ready(&self, name: &str) -> bool {
+    /// Is `daemon` running and ready?
+    pub fn is_ready(&self, daemon: Daemon) -> bool {
         self.slots
             .iter()
-            .any(|s| s.spec.name == name && matches!(s.phase, Phase::Running))
+            .any(|s| s.spec.daemon == daemon && matches!(s.phase, Phase::Running))
     }
 
-    pub fn restarts(&self, name: &str) -> u32 {
+    /// Are all of `daemons` running and ready?
+    pub fn all_ready(&self, daemons: &[Daemon]) -> bool {
+        daemons.iter().all(|d| self.is_ready(*d))
+    }
+
+    pub fn restarts(&self, daemon: Daemon) -> u32 {
         self.slots
             .iter()
-            .find(|s| s.spec.name == name)
+            .find(|s| s.spec.daemon == daemon)
             .map_or(0, |s| s.restarts)
     }
 
     /// Schedules a restart of a slot that went away, or gives up past the limit.
     fn schedule(&mut self, i: usize, now: Instant) -> Result<Duration, usize> {
-        let p = self.params;
-        let window = Duration::from_secs_f64(p.restart_window_s);
         let slot = &mut self.slots[i];
-        while slot
-            .recent
-            .front()
-            .is_some_and(|t| now.duration_since(*t) > window)
-        {
-            slot.recent.pop_front();
-        }
-        if slot.recent.len() >= p.restart_limit as usize {
-            return Err(slot.recent.len());
-        }
-        let delay_ms =
-            (p.restart_delay_ms * 2f64.powi(slot.recent.len() as i32)).min(p.restart_delay_max_ms);
-        let delay = Duration::from_secs_f64(delay_ms / 1e3);
-        slot.recent.push_back(now);
+        let delay = slot.schedule.next(now)?;
         slot.phase = Phase::Waiting { until: now + delay };
         slot.down_since.get_or_insert(now);
         Ok(delay)
@@ -245,7 +245,7 @@ impl Supervisor {
 
     /// A slot's daemon is gone (`how`): schedule its restart and record it.
     fn went_away(&mut self, i: usize, now: Instant, hung: Option<Duration>, how: String) -> Poll {
-        let name = self.slots[i].spec.name;
+        let daemon = self.slots[i].spec.daemon;
         match self.schedule(i, now) {
             Ok(restart_in) => {
                 let kind = match hung {
@@ -256,7 +256,7 @@ impl Supervisor {
                     },
                 };
                 tracing::warn!(
-                    "{name} {}; restarting in {:.0} ms",
+                    "{daemon} {}; restarting in {:.0} ms",
                     if hung.is_some() {
                         "hung and was killed"
                     } else {
@@ -264,10 +264,10 @@ impl Supervisor {
                     },
                     restart_in.as_secs_f64() * 1e3
                 );
-                tracing::warn!("{name}: {how}");
+                tracing::warn!("{daemon}: {how}");
                 self.events.push(Event {
                     at: now,
-                    daemon: name,
+                    daemon,
                     kind,
                 });
                 Poll::Ok
@@ -275,11 +275,11 @@ impl Supervisor {
             Err(restarts) => {
                 self.events.push(Event {
                     at: now,
-                    daemon: name,
+                    daemon,
                     kind: EventKind::GaveUp { restarts },
                 });
                 Poll::Failed(format!(
-                    "{name}: {how}; it was restarted {restarts} times within {} s, so it is not \
+                    "{daemon}: {how}; it was restarted {restarts} times within {} s, so it is not \
                      restarted again (supervisor.restart_limit). The device zeroes force once \
                      commands expire and the servo holds zero force without device states",
                     self.params.restart_window_s
@@ -291,111 +291,117 @@ impl Supervisor {
     /// One supervision step: notifications, exits, watchdogs and due restarts.
     pub fn poll(&mut self) -> Poll {
         let now = Instant::now();
-        let watchdog = self.watchdog();
-        let ready_timeout = Duration::from_secs_f64(self.params.ready_timeout_s);
         for i in 0..self.slots.len() {
-            let slot = &mut self.slots[i];
-            let name = slot.spec.name;
-            let ready = poll_notify(slot);
-            match slot.phase {
-                Phase::Done(_) => continue,
-                Phase::Waiting { until } => {
-                    if now < until {
-                        continue;
-                    }
-                    let spec = slot.spec.clone();
-                    match self.spawn(&spec, true) {
-                        Ok((child, socket)) => {
-                            let slot = &mut self.slots[i];
-                            slot.child = Some(child);
-                            slot.socket = Some(socket);
-                            slot.phase = Phase::Starting { since: now };
-                            slot.last_ping = now;
-                            slot.restarts += 1;
-                            tracing::info!("{name}: restarted");
-                        }
-                        Err(e) => {
-                            let p = self.went_away(i, now, None, format!("{e:#}"));
-                            if let Poll::Failed(_) = p {
-                                return p;
-                            }
-                        }
-                    }
-                    continue;
-                }
-                Phase::Starting { .. } | Phase::Running => {}
-            }
-            let slot = &mut self.slots[i];
-            let exited = slot
-                .child
-                .as_mut()
-                .and_then(|c| c.try_wait().ok().flatten());
-            if let Some(s) = exited {
-                slot.child = None;
-                slot.socket = None;
-                if name == "task" && s.success() {
-                    slot.phase = Phase::Done(s);
-                    return Poll::SessionComplete;
-                }
-                let how = format!("exited with {}", describe_exit(s));
-                if let Poll::Failed(f) = self.went_away(i, now, None, how) {
-                    return Poll::Failed(f);
-                }
-                continue;
-            }
-            match slot.phase {
-                Phase::Starting { since } => {
-                    if ready {
-                        slot.phase = Phase::Running;
-                        // A planned start (`restart_fresh`) has nothing to report.
-                        if let Some(t) = slot.down_since.take() {
-                            let down = now - t;
-                            tracing::info!(
-                                "{name} ready again, {:.0} ms after it went away",
-                                down.as_secs_f64() * 1e3
-                            );
-                            self.events.push(Event {
-                                at: now,
-                                daemon: name,
-                                kind: EventKind::Ready { down },
-                            });
-                        }
-                    } else if now.duration_since(since) > ready_timeout {
-                        kill_and_reap(slot);
-                        let how = format!("did not become ready within {ready_timeout:?}");
-                        if let Poll::Failed(f) = self.went_away(i, now, None, how) {
-                            return Poll::Failed(f);
-                        }
-                    }
-                }
-                Phase::Running => {
-                    let silent = now.duration_since(slot.last_ping);
-                    if silent > 2 * watchdog {
-                        kill_and_reap(slot);
-                        let how = format!(
-                            "no watchdog ping for {:.1} s (stopped or stuck)",
-                            silent.as_secs_f64()
-                        );
-                        if let Poll::Failed(f) = self.went_away(i, now, Some(silent), how) {
-                            return Poll::Failed(f);
-                        }
-                    }
-                }
-                _ => {}
+            let ready = poll_notify(&mut self.slots[i]);
+            let step = match self.slots[i].phase {
+                Phase::Done(_) => None,
+                Phase::Waiting { until } if now < until => None,
+                Phase::Waiting { .. } => self.restart_due(i, now),
+                Phase::Starting { .. } | Phase::Running => self.check(i, now, ready),
+            };
+            if let Some(p) = step {
+                return p;
             }
         }
         Poll::Ok
     }
 
-    /// Starts the task afresh (a new session) after it completed one.
-    pub fn restart_fresh(&mut self, name: &str) -> anyhow::Result<()> {
+    /// Starts the daemon of a slot whose restart delay is over; `Some` ends the poll.
+    fn restart_due(&mut self, i: usize, now: Instant) -> Option<Poll> {
+        let spec = self.slots[i].spec.clone();
+        match self.spawn(&spec, true) {
+            Ok((child, socket)) => {
+                let slot = &mut self.slots[i];
+                slot.child = Some(child);
+                slot.socket = Some(socket);
+                slot.phase = Phase::Starting { since: now };
+                slot.last_ping = now;
+                slot.restarts += 1;
+                tracing::info!("{}: restarted", spec.daemon);
+                None
+            }
+            Err(e) => self.failed(i, now, None, format!("{e:#}")),
+        }
+    }
+
+    /// `went_away`, as the answer of a poll step: `Some` only when supervision gives up.
+    fn failed(
+        &mut self,
+        i: usize,
+        now: Instant,
+        hung: Option<Duration>,
+        how: String,
+    ) -> Option<Poll> {
+        match self.went_away(i, now, hung, how) {
+            Poll::Failed(f) => Some(Poll::Failed(f)),
+            _ => None,
+        }
+    }
+
+    /// A starting or running slot: its exit, its readiness, its watchdog.
+    fn check(&mut self, i: usize, now: Instant, ready: bool) -> Option<Poll> {
+        let watchdog = self.watchdog();
+        let ready_timeout = self.ready_timeout();
+        let slot = &mut self.slots[i];
+        let daemon = slot.spec.daemon;
+        let exited = slot
+            .child
+            .as_mut()
+            .and_then(|c| c.try_wait().ok().flatten());
+        if let Some(s) = exited {
+            slot.child = None;
+            slot.socket = None;
+            if daemon == Daemon::Task && s.success() {
+                slot.phase = Phase::Done(s);
+                return Some(Poll::SessionComplete);
+            }
+            return self.failed(i, now, None, format!("exited with {}", describe_exit(s)));
+        }
+        match slot.phase {
+            Phase::Starting { .. } if ready => {
+                slot.phase = Phase::Running;
+                // A planned start (`restart_fresh`) has nothing to report.
+                if let Some(t) = slot.down_since.take() {
+                    let down = now - t;
+                    tracing::info!(
+                        "{daemon} ready again, {:.0} ms after it went away",
+                        down.as_secs_f64() * 1e3
+                    );
+                    self.events.push(Event {
+                        at: now,
+                        daemon,
+                        kind: EventKind::Ready { down },
+                    });
+                }
+                None
+            }
+            Phase::Starting { since } if now.duration_since(since) > ready_timeout => {
+                kill_and_reap(slot);
+                let how = format!("did not become ready within {ready_timeout:?}");
+                self.failed(i, now, None, how)
+            }
+            Phase::Running if now.duration_since(slot.last_ping) > 2 * watchdog => {
+                let silent = now.duration_since(slot.last_ping);
+                kill_and_reap(slot);
+                let how = format!(
+                    "no watchdog ping for {:.1} s (stopped or stuck)",
+                    silent.as_secs_f64()
+                );
+                self.failed(i, now, Some(silent), how)
+            }
+            _ => None,
+        }
+    }
+
+    /// Starts the daemon afresh (the task: a new session) after it completed.
+    pub fn restart_fresh(&mut self, daemon: Daemon) -> anyhow::Result<()> {
         let i = self
             .slots
             .iter()
-            .position(|s| s.spec.name == name)
-            .with_context(|| format!("no daemon {name}"))?;
+            .position(|s| s.spec.daemon == daemon)
+            .with_context(|| format!("no daemon {daemon}"))?;
         if let Some(c) = self.slots[i].child.as_mut() {
-            stop_child(name, c);
+            stop_child(daemon, c);
         }
         let spec = self.slots[i].spec.clone();
         let (child, socket) = self.spawn(&spec, false)?;
@@ -412,11 +418,11 @@ impl Supervisor {
     /// Stops every daemon in reverse start order (SIGTERM, then SIGKILL after 5 s): the task
     /// marks an unfinished trial interrupted, the servo stops commanding, the device stops
     /// last. Returns how each ended.
-    pub fn stop_all(&mut self) -> Vec<(&'static str, Option<ExitStatus>)> {
+    pub fn stop_all(&mut self) -> Vec<(Daemon, Option<ExitStatus>)> {
         let mut out = Vec::new();
         for slot in self.slots.iter_mut().rev() {
             let status = match (slot.child.as_mut(), &slot.phase) {
-                (Some(c), _) => stop_child(slot.spec.name, c),
+                (Some(c), _) => stop_child(slot.spec.daemon, c),
                 (None, Phase::Done(s)) => Some(*s),
                 (None, _) => None,
             };
@@ -424,7 +430,7 @@ impl Supervisor {
             if let Some(s) = status {
                 slot.phase = Phase::Done(s);
             }
-            out.push((slot.spec.name, status));
+            out.push((slot.spec.daemon, status));
         }
         out
     }
@@ -461,7 +467,7 @@ fn kill_and_reap(slot: &mut Slot) {
     slot.socket = None;
 }
 
-fn stop_child(name: &str, c: &mut Child) -> Option<ExitStatus> {
+fn stop_child(daemon: Daemon, c: &mut Child) -> Option<ExitStatus> {
     if let Ok(Some(s)) = c.try_wait() {
         return Some(s);
     }
@@ -477,7 +483,7 @@ fn stop_child(name: &str, c: &mut Child) -> Option<ExitStatus> {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    tracing::warn!("{name} did not stop within 5 s; killing it");
+    tracing::warn!("{daemon} did not stop within 5 s; killing it");
     let _ = c.kill();
     c.wait().ok()
 }

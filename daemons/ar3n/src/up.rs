@@ -5,7 +5,7 @@
 use crate::supervise::{Poll, Spec, Supervisor, describe_exit};
 use anyhow::{Context, bail};
 use ar3n_config::SystemConfig;
-use ar3n_msg::Instance;
+use ar3n_msg::{Daemon, Instance};
 use ar3n_session::Session;
 use ar3n_session::TrialSummary;
 use std::os::unix::process::ExitStatusExt;
@@ -121,7 +121,7 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
         .with_context(|| format!("cannot write {}", summaries.display()))?;
     let _ = std::fs::remove_file(ar3n_session::partial_file(&summaries));
     let _ = std::fs::remove_file(run_dir.join(ar3n_msg::ACTIVE_POLICY_FILE));
-    for d in ar3n_msg::Daemon::ALL.map(ar3n_msg::Daemon::name) {
+    for d in Daemon::ALL {
         let _ = std::fs::remove_file(run_dir.join(format!("{d}-stats.json")));
     }
     let bin_dir = crate::supervise::bin_dir(plan.bin_dir)?;
@@ -145,17 +145,17 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
         std::fs::write(&file, ar3n_session::default_session_with_policy())?;
         task_args.extend(["--session".into(), file.display().to_string()]);
     }
-    let spec = |name, binary, args: &Vec<String>, restart: &[&str]| Spec {
-        name,
+    let spec = |daemon, binary, args: &Vec<String>, restart: &[&str]| Spec {
+        daemon,
         binary,
         args: args.clone(),
         restart_args: restart.iter().map(|s| s.to_string()).collect(),
     };
     let specs = vec![
-        spec("device", "ar3n-device-sim", &common, &[]),
-        spec("servo", "ar3n-servo", &common, &[]),
-        spec("policy", "ar3n-policy", &policy_args, &[]),
-        spec("task", "ar3n-task", &task_args, &["--resume"]),
+        spec(Daemon::Device, "ar3n-device-sim", &common, &[]),
+        spec(Daemon::Servo, "ar3n-servo", &common, &[]),
+        spec(Daemon::Policy, "ar3n-policy", &policy_args, &[]),
+        spec(Daemon::Task, "ar3n-task", &task_args, &["--resume"]),
     ];
     Ok(Prepared {
         cfg,
@@ -176,9 +176,9 @@ pub fn start_all(p: &Prepared, stop: &AtomicBool) -> (Supervisor, Option<String>
         p.instance.run_dir().to_path_buf(),
     );
     for spec in p.specs.iter().cloned() {
-        let name = spec.name;
+        let daemon = spec.daemon;
         match sup.start(spec, stop) {
-            Ok(()) => tracing::info!("{name} ready"),
+            Ok(()) => tracing::info!("{daemon} ready"),
             Err(e) => return (sup, Some(format!("{e:#}"))),
         }
     }
@@ -263,11 +263,10 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
             tracing::warn!("{name} stopped with {}", describe_exit(s));
         }
     }
-    let restarts: Vec<String> = ar3n_msg::Daemon::ALL
-        .map(ar3n_msg::Daemon::name)
+    let restarts: Vec<String> = Daemon::ALL
         .iter()
-        .filter(|d| sup.restarts(d) > 0)
-        .map(|d| format!("{d} {}", sup.restarts(d)))
+        .filter(|d| sup.restarts(**d) > 0)
+        .map(|d| format!("{d} {}", sup.restarts(*d)))
         .collect();
     print_report(&prepared.summaries, &run_dir);
     if !restarts.is_empty() {
@@ -327,7 +326,7 @@ fn print_report(summaries: &Path, run_dir: &Path) {
         println!("    (no trial finished)");
     }
     println!("\nLoop timing (µs: p50 / p99 / p99.9 / max):");
-    for d in ar3n_msg::Daemon::ALL.map(ar3n_msg::Daemon::name) {
+    for d in Daemon::ALL {
         let file = run_dir.join(format!("{d}-stats.json"));
         let Ok(text) = std::fs::read_to_string(&file) else {
             continue;
@@ -357,7 +356,7 @@ fn print_report(summaries: &Path, run_dir: &Path) {
             },
             s.memory_locked == 1
         );
-        if d == "policy" {
+        if d == Daemon::Policy {
             // Event-driven, not periodic: no period jitter; its latency is history to gain.
             println!(
                 "          wake latency {}; inference {}",
