@@ -10,9 +10,9 @@
 //!
 //! Writes `bench.md` (tables ready for docs/PERFORMANCE.md) and `bench.json`.
 
-use crate::up::{Plan, prepare, start_all};
+use crate::up::{SystemArgs, prepare, read_stats, start_system};
 use anyhow::{Context, bail};
-use ar3n_msg::{Daemon, LoopStatus, Percentiles, monotonic_ns, services};
+use ar3n_msg::{Daemon, Percentiles, monotonic_ns, services};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -20,8 +20,14 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
+/// `--policy` as this command uses it.
+const POLICY_HELP: &str = "The policy to run and time; default: the shipped one";
+
 #[derive(clap::Args)]
+#[command(mut_arg("policy", |a| a.help(POLICY_HELP)))]
 pub struct Args {
+    #[command(flatten)]
+    system: SystemArgs,
     /// How long the system runs beside cyclictest.
     #[arg(long, value_parser = humantime::parse_duration, default_value = "60s")]
     rt_for: Duration,
@@ -40,17 +46,9 @@ pub struct Args {
     /// Where to write `bench.md` and `bench.json`.
     #[arg(long, default_value = "bench-report")]
     out: PathBuf,
-    /// The policy to run and time; default: the shipped one.
-    #[arg(long)]
-    policy: Option<PathBuf>,
-    /// System configuration file (TOML).
-    #[arg(long)]
-    config: Option<PathBuf>,
+    /// The instance name.
     #[arg(long, default_value = "bench")]
     instance: String,
-    /// Where the daemon binaries are; default: beside this `ar3n`.
-    #[arg(long)]
-    bin_dir: Option<PathBuf>,
 }
 
 const BENCH_SESSION: &str = r#"
@@ -178,11 +176,6 @@ fn parse_cyclictest(text: &str) -> Result<Vec<Row>, String> {
         .collect())
 }
 
-fn read_stats(run_dir: &Path, d: Daemon) -> Option<LoopStatus> {
-    let text = std::fs::read_to_string(run_dir.join(format!("{d}-stats.json"))).ok()?;
-    serde_json::from_str(&text).ok()
-}
-
 /// Hot-swaps: renames each file into the watched directory and waits for the first gain
 /// computed by it.
 fn swaps(
@@ -225,13 +218,11 @@ fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult> {
     instance.create_dirs()?;
     let session = out.join("bench-session.toml");
     std::fs::write(&session, BENCH_SESSION)?;
-    let prepared = prepare(&Plan {
-        config: args.config.as_deref(),
-        session: Some(&session),
-        policy: Some(policy),
-        instance: &args.instance,
-        bin_dir: args.bin_dir.as_deref(),
-    })?;
+    let prepared = prepare(
+        &args
+            .system
+            .plan(&args.instance, Some(&session), Some(policy)),
+    )?;
     let cfg = prepared.cfg.clone();
     let priority = cfg.servo.rt.fifo_priority;
     let interval_us = 1_000_000 / cfg.env.physics_hz.max(1);
@@ -252,11 +243,7 @@ fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult> {
         .stderr(std::process::Stdio::null())
         .spawn();
     let stop = AtomicBool::new(false);
-    let (mut sup, failure) = start_all(&prepared, &stop);
-    if let Some(f) = failure {
-        sup.stop_all();
-        bail!("the system did not start: {f}");
-    }
+    let mut sup = start_system(&prepared, &stop)?;
     let started = Instant::now();
     let good = std::fs::read(policy)?;
     let example =
@@ -350,17 +337,7 @@ fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult> {
 pub fn run(args: Args) -> anyhow::Result<()> {
     // Training speed as `ar3n train` runs it.
     crate::train::one_rayon_thread();
-    let policy = args
-        .policy
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(crate::DEFAULT_POLICY));
-    if !policy.is_file() {
-        bail!(
-            "no policy at {}; run from the repository (it ships {}) or pass --policy",
-            policy.display(),
-            crate::DEFAULT_POLICY
-        );
-    }
+    let policy = args.system.policy_or_shipped()?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let out = std::fs::canonicalize(&args.out)?;
@@ -373,7 +350,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let rt = rt_run(&args, &policy, &out)?;
 
     eprintln!("2/4 policy inference, {} calls", args.inferences);
-    let cfg = crate::load_config(args.config.as_deref())?;
+    let cfg = crate::load_config(args.system.config.as_deref())?;
     let t = Instant::now();
     let mut p = ar3n_policy::Policy::load_file(&policy, &ar3n_policy::Limits::default())?;
     let load_validate_ms = t.elapsed().as_secs_f64() * 1e3;

@@ -8,7 +8,7 @@
 //! The exit status is non-zero when any invariant broke.
 
 use crate::supervise::{EventKind, Poll};
-use crate::up::{Plan, prepare, start_all};
+use crate::up::{SystemArgs, prepare, start_system, stop_on_signals};
 use anyhow::{Context, bail};
 use ar3n_msg::{
     Assistance, Daemon, DeviceState, Instance, Phase, PolicyState, ServoFlags, ServoTelemetry,
@@ -23,8 +23,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// `--policy` as this command uses it.
+const POLICY_HELP: &str =
+    "The policy to start with (a copy of it is the swap partner); default: the shipped one";
+
 #[derive(clap::Args)]
+#[command(mut_arg("policy", |a| a.help(POLICY_HELP)))]
 pub struct Args {
+    #[command(flatten)]
+    system: SystemArgs,
     /// How long to run (e.g. `10m`, `1h`).
     #[arg(long, value_parser = humantime::parse_duration, default_value = "10m")]
     duration: Duration,
@@ -50,21 +57,12 @@ pub struct Args {
     /// Where to write `soak.json`, `summary.txt` and the sessions' summaries.
     #[arg(long, default_value = "soak-report")]
     out: PathBuf,
-    /// System configuration file (TOML), given to every daemon.
-    #[arg(long)]
-    config: Option<PathBuf>,
     /// Session file run in a loop; default: policy, ER and constant-gain trials.
     #[arg(long)]
     session: Option<PathBuf>,
-    /// The policy to start with (a copy of it is the swap partner); default: the shipped one.
-    #[arg(long)]
-    policy: Option<PathBuf>,
     /// The instance name.
     #[arg(long, default_value = "soak")]
     instance: String,
-    /// Where the daemon binaries are; default: beside this `ar3n`.
-    #[arg(long)]
-    bin_dir: Option<PathBuf>,
 }
 
 const SOAK_SESSION: &str = r#"
@@ -737,17 +735,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.window < Duration::from_secs(1) {
         bail!("--window must be at least 1 s");
     }
-    let policy = args
-        .policy
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(crate::DEFAULT_POLICY));
-    let good = std::fs::read(&policy).with_context(|| {
-        format!(
-            "cannot read the policy {}; run from the repository (it ships {}) or pass --policy",
-            policy.display(),
-            crate::DEFAULT_POLICY
-        )
-    })?;
+    let policy = args.system.policy_or_shipped()?;
+    let good = std::fs::read(&policy)
+        .with_context(|| format!("cannot read the policy {}", policy.display()))?;
     std::fs::create_dir_all(args.out.join("sessions"))
         .with_context(|| format!("cannot create the report directory {}", args.out.display()))?;
     let machine = crate::machine::Machine::describe();
@@ -771,20 +761,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             f
         }
     };
-    let prepared = prepare(&Plan {
-        config: args.config.as_deref(),
-        session: Some(&session_file),
-        policy: Some(&pa),
-        instance: &args.instance,
-        bin_dir: args.bin_dir.as_deref(),
-    })?;
+    let prepared = prepare(
+        &args
+            .system
+            .plan(&args.instance, Some(&session_file), Some(&pa)),
+    )?;
     let cfg = prepared.cfg.clone();
     let runs = prepared.session.runs.len();
     let summaries = prepared.summaries.clone();
 
-    let stop = Arc::new(AtomicBool::new(false));
-    signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
-    signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    let stop = stop_on_signals()?;
     tracing::info!(
         "soak on instance `{}` for {:?}: faults {}, policy swap every {:?}; {}",
         instance.name(),
@@ -797,11 +783,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.swap_every,
         machine.line()
     );
-    let (mut sup, failure) = start_all(&prepared, &stop);
-    if let Some(f) = failure {
-        sup.stop_all();
-        bail!("the system did not start: {f}");
-    }
+    let mut sup = start_system(&prepared, &stop)?;
 
     // The device caps a command's life at its own limit; allow one device period more.
     let expiry_ns = (cfg

@@ -5,7 +5,7 @@
 use crate::supervise::{Poll, Spec, Supervisor, describe_exit};
 use anyhow::{Context, bail};
 use ar3n_config::SystemConfig;
-use ar3n_msg::{Daemon, Instance};
+use ar3n_msg::{Daemon, Instance, LoopStatus};
 use ar3n_session::Session;
 use ar3n_session::TrialSummary;
 use std::os::unix::process::ExitStatusExt;
@@ -14,14 +14,70 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+/// What `ar3n up`, `ar3n soak` and `ar3n bench` all take: the configuration, the policy
+/// the policy daemon starts with, and where the daemons are.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct SystemArgs {
+    /// System configuration file (TOML), given to every daemon.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The policy file the policy daemon starts with; default: the shipped
+    /// `policies/ar3n-default.onnx` under the working directory.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Where the daemon binaries are; default: beside this `ar3n`.
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+}
+
+impl SystemArgs {
+    /// What to start on `instance`: this configuration and these binaries, with `session`
+    /// and `policy` (each command chooses its own).
+    pub fn plan<'a>(
+        &'a self,
+        instance: &'a str,
+        session: Option<&'a Path>,
+        policy: Option<&'a Path>,
+    ) -> Plan<'a> {
+        Plan {
+            config: self.config.as_deref(),
+            session,
+            policy,
+            instance,
+            bin_dir: self.bin_dir.as_deref(),
+        }
+    }
+
+    /// `--policy`, or the shipped policy; an error naming both when it is not a file.
+    pub fn policy_or_shipped(&self) -> anyhow::Result<PathBuf> {
+        let policy = self
+            .policy
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(crate::DEFAULT_POLICY));
+        if !policy.is_file() {
+            bail!(
+                "no policy at {}; run from the repository (it ships {}) or pass --policy",
+                policy.display(),
+                crate::DEFAULT_POLICY
+            );
+        }
+        Ok(policy)
+    }
+}
+
+/// `--policy` as `ar3n up` uses it.
+const POLICY_HELP: &str = "A policy file for the policy daemon to start with; without `--session`, \
+    a trial with `assistance = \"policy\"` is added to the default session. Default: the shipped \
+    `policies/ar3n-default.onnx` when it exists under the working directory";
+
 #[derive(clap::Args)]
+#[command(mut_arg("policy", |a| a.help(POLICY_HELP)))]
 pub struct Args {
+    #[command(flatten)]
+    system: SystemArgs,
     /// Session file (TOML); a short built-in session when absent.
     #[arg(long)]
     session: Option<PathBuf>,
-    /// System configuration file (TOML), given to every daemon.
-    #[arg(long)]
-    config: Option<PathBuf>,
     /// Stop after this long even if the session has not finished (e.g. `30s`, `10m`).
     #[arg(long, value_parser = humantime::parse_duration)]
     duration: Option<Duration>,
@@ -31,17 +87,9 @@ pub struct Args {
     /// The instance name: its iceoryx2 services and run directory are its own.
     #[arg(long, default_value = "main")]
     instance: String,
-    /// A policy file for the policy daemon to start with; without `--session`, a trial with
-    /// `assistance = "policy"` is added to the default session. Default: the shipped
-    /// `policies/ar3n-default.onnx` when it exists under the working directory.
-    #[arg(long)]
-    policy: Option<PathBuf>,
     /// Start the policy daemon without a policy (κ stays at zero in policy trials).
     #[arg(long, conflicts_with = "policy")]
     no_policy: bool,
-    /// Where the daemon binaries are; default: beside this `ar3n`.
-    #[arg(long)]
-    bin_dir: Option<PathBuf>,
 }
 
 /// Holds an exclusive lock on the instance's run directory for as long as it lives.
@@ -87,10 +135,50 @@ pub struct Plan<'a> {
     pub bin_dir: Option<&'a Path>,
 }
 
+/// The statistics file a daemon writes at exit into the run directory.
+pub fn stats_file(run_dir: &Path, daemon: Daemon) -> PathBuf {
+    run_dir.join(format!("{daemon}-stats.json"))
+}
+
+/// A daemon's loop statistics as it wrote them at exit, if it did.
+pub fn read_stats(run_dir: &Path, daemon: Daemon) -> Option<LoopStatus> {
+    let text = std::fs::read_to_string(stats_file(run_dir, daemon)).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
 /// Validates everything before anything starts, so a bad file costs nothing; locks the
 /// instance and clears what a previous run of it left in its run directory.
 pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
     let cfg = SystemConfig::load_or_default(plan.config)?;
+    let session = load_session(plan, &cfg)?;
+    let instance = Instance::new(plan.instance)?;
+    instance.create_dirs()?;
+    let lock = lock_instance(&instance)?;
+    let run_dir = instance.run_dir().to_path_buf();
+    let summaries = run_dir.join("summaries.jsonl");
+    std::fs::write(&summaries, "")
+        .with_context(|| format!("cannot write {}", summaries.display()))?;
+    let _ = std::fs::remove_file(ar3n_session::partial_file(&summaries));
+    let _ = std::fs::remove_file(run_dir.join(ar3n_msg::ACTIVE_POLICY_FILE));
+    for d in Daemon::ALL {
+        let _ = std::fs::remove_file(stats_file(&run_dir, d));
+    }
+    let bin_dir = crate::supervise::bin_dir(plan.bin_dir)?;
+    let specs = specs(plan, instance.name(), &run_dir, &summaries)?;
+    Ok(Prepared {
+        cfg,
+        session,
+        instance,
+        _lock: lock,
+        summaries,
+        specs,
+        bin_dir,
+    })
+}
+
+/// The session to run, checked; and the start-up policy, refused with the daemon's own
+/// checks if it is bad.
+fn load_session(plan: &Plan, cfg: &SystemConfig) -> anyhow::Result<Session> {
     let model = cfg.model();
     let session = match (plan.session, plan.policy) {
         (Some(f), _) => Session::load(f, &model)?,
@@ -103,7 +191,6 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
         )?,
     };
     if let Some(p) = plan.policy {
-        // Refuse a bad policy before anything starts, with the daemon's own checks.
         ar3n_policy::Policy::load_file(
             p,
             &ar3n_policy::Limits {
@@ -112,21 +199,18 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
             },
         )?;
     }
-    let instance = Instance::new(plan.instance)?;
-    instance.create_dirs()?;
-    let lock = lock_instance(&instance)?;
-    let run_dir = instance.run_dir().to_path_buf();
-    let summaries = run_dir.join("summaries.jsonl");
-    std::fs::write(&summaries, "")
-        .with_context(|| format!("cannot write {}", summaries.display()))?;
-    let _ = std::fs::remove_file(ar3n_session::partial_file(&summaries));
-    let _ = std::fs::remove_file(run_dir.join(ar3n_msg::ACTIVE_POLICY_FILE));
-    for d in Daemon::ALL {
-        let _ = std::fs::remove_file(run_dir.join(format!("{d}-stats.json")));
-    }
-    let bin_dir = crate::supervise::bin_dir(plan.bin_dir)?;
+    Ok(session)
+}
+
+/// How to start each daemon, in start order.
+fn specs(
+    plan: &Plan,
+    instance: &str,
+    run_dir: &Path,
+    summaries: &Path,
+) -> anyhow::Result<Vec<Spec>> {
     let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
-    let mut common = vec!["--instance".to_string(), instance.name().to_string()];
+    let mut common = vec!["--instance".to_string(), instance.to_string()];
     if let Some(c) = plan.config {
         common.extend(["--config".into(), abs(c).display().to_string()]);
     }
@@ -151,21 +235,12 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
         args: args.clone(),
         restart_args: restart.iter().map(|s| s.to_string()).collect(),
     };
-    let specs = vec![
+    Ok(vec![
         spec(Daemon::Device, "ar3n-device-sim", &common, &[]),
         spec(Daemon::Servo, "ar3n-servo", &common, &[]),
         spec(Daemon::Policy, "ar3n-policy", &policy_args, &[]),
         spec(Daemon::Task, "ar3n-task", &task_args, &["--resume"]),
-    ];
-    Ok(Prepared {
-        cfg,
-        session,
-        instance,
-        _lock: lock,
-        summaries,
-        specs,
-        bin_dir,
-    })
+    ])
 }
 
 /// Starts the daemons in order, each ready before the next.
@@ -185,32 +260,51 @@ pub fn start_all(p: &Prepared, stop: &AtomicBool) -> (Supervisor, Option<String>
     (sup, None)
 }
 
-pub fn run(mut args: Args) -> anyhow::Result<()> {
-    if args.policy.is_none() && !args.no_policy {
-        let shipped = Path::new(crate::DEFAULT_POLICY);
-        if shipped.is_file() {
-            tracing::info!("using the shipped policy {}", shipped.display());
-            args.policy = Some(shipped.to_path_buf());
-        } else {
-            tracing::info!(
-                "no --policy and no {} here: running without a policy",
-                crate::DEFAULT_POLICY
-            );
-        }
+/// `start_all`, or an error after stopping what did start.
+pub fn start_system(p: &Prepared, stop: &AtomicBool) -> anyhow::Result<Supervisor> {
+    let (mut sup, failure) = start_all(p, stop);
+    if let Some(f) = failure {
+        sup.stop_all();
+        bail!("the system did not start: {f}");
     }
-    let prepared = prepare(&Plan {
-        config: args.config.as_deref(),
-        session: args.session.as_deref(),
-        policy: args.policy.as_deref(),
-        instance: &args.instance,
-        bin_dir: args.bin_dir.as_deref(),
-    })?;
-    let run_dir = prepared.instance.run_dir().to_path_buf();
+    Ok(sup)
+}
 
+/// A flag that SIGINT and SIGTERM set: the run stops cleanly at its next step.
+pub fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
     signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;
+    Ok(stop)
+}
 
+/// `--policy`, or the shipped policy when it is here, unless `--no-policy`.
+fn startup_policy(args: &Args) -> Option<PathBuf> {
+    if args.system.policy.is_some() || args.no_policy {
+        return args.system.policy.clone();
+    }
+    let shipped = Path::new(crate::DEFAULT_POLICY);
+    if shipped.is_file() {
+        tracing::info!("using the shipped policy {}", shipped.display());
+        Some(shipped.to_path_buf())
+    } else {
+        tracing::info!(
+            "no --policy and no {} here: running without a policy",
+            crate::DEFAULT_POLICY
+        );
+        None
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let policy = startup_policy(&args);
+    let prepared = prepare(&args.system.plan(
+        &args.instance,
+        args.session.as_deref(),
+        policy.as_deref(),
+    ))?;
+    let run_dir = prepared.instance.run_dir().to_path_buf();
+    let stop = stop_on_signals()?;
     tracing::info!(
         "starting instance `{}` ({}), session {} with {} trials",
         prepared.instance.name(),
@@ -218,49 +312,21 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         prepared.session.origin,
         prepared.session.runs.len()
     );
-    let (mut sup, mut failure) = start_all(&prepared, &stop);
-
-    let started = Instant::now();
-    let mut live = (!args.headless && failure.is_none())
-        .then(|| crate::status::Watcher::new(&prepared.instance).ok())
-        .flatten();
-    let mut last_line = Instant::now();
-    while failure.is_none() {
-        if stop.load(Ordering::Relaxed) {
-            tracing::info!("stopping on request");
-            break;
-        }
-        if args.duration.is_some_and(|d| started.elapsed() >= d) {
-            tracing::info!("duration reached; stopping");
-            break;
-        }
-        match sup.poll() {
-            Poll::Ok => {}
-            Poll::SessionComplete => {
-                tracing::info!("session complete");
-                break;
-            }
-            Poll::Failed(f) => failure = Some(f),
-        }
-        if let Some(w) = live.as_mut()
-            && last_line.elapsed() >= Duration::from_secs(1)
-        {
-            eprintln!("{}", w.line());
-            last_line = Instant::now();
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (mut sup, failure) = start_all(&prepared, &stop);
+    let failure = match failure {
+        Some(f) => Some(f),
+        None => supervise_until_done(&args, &prepared, &mut sup, &stop),
+    };
     if let Some(f) = &failure {
         tracing::error!("{f}");
     }
-    drop(live);
-    for (name, s) in sup.stop_all() {
+    for (daemon, s) in sup.stop_all() {
         if let Some(s) = s
             && !s.success()
             && failure.is_none()
             && s.signal() != Some(libc::SIGTERM)
         {
-            tracing::warn!("{name} stopped with {}", describe_exit(s));
+            tracing::warn!("{daemon} stopped with {}", describe_exit(s));
         }
     }
     let restarts: Vec<String> = Daemon::ALL
@@ -268,7 +334,8 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
         .filter(|d| sup.restarts(**d) > 0)
         .map(|d| format!("{d} {}", sup.restarts(*d)))
         .collect();
-    print_report(&prepared.summaries, &run_dir);
+    print_summaries(&prepared.summaries);
+    print_timing(&run_dir);
     if !restarts.is_empty() {
         println!("\nRestarts: {}", restarts.join(", "));
     }
@@ -278,7 +345,47 @@ pub fn run(mut args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn print_report(summaries: &Path, run_dir: &Path) {
+/// Supervises until the session completes, `--duration` passes or a signal comes (with a
+/// live status line unless headless); the failure, if supervision gave up.
+fn supervise_until_done(
+    args: &Args,
+    prepared: &Prepared,
+    sup: &mut Supervisor,
+    stop: &AtomicBool,
+) -> Option<String> {
+    let started = Instant::now();
+    let mut live = (!args.headless)
+        .then(|| crate::status::Watcher::new(&prepared.instance).ok())
+        .flatten();
+    let mut last_line = Instant::now();
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            tracing::info!("stopping on request");
+            return None;
+        }
+        if args.duration.is_some_and(|d| started.elapsed() >= d) {
+            tracing::info!("duration reached; stopping");
+            return None;
+        }
+        match sup.poll() {
+            Poll::Ok => {}
+            Poll::SessionComplete => {
+                tracing::info!("session complete");
+                return None;
+            }
+            Poll::Failed(f) => return Some(f),
+        }
+        if let Some(w) = live.as_mut()
+            && last_line.elapsed() >= Duration::from_secs(1)
+        {
+            eprintln!("{}", w.line());
+            last_line = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn print_summaries(summaries: &Path) {
     let text = std::fs::read_to_string(summaries).unwrap_or_default();
     let rows: Vec<TrialSummary> = text
         .lines()
@@ -325,55 +432,57 @@ fn print_report(summaries: &Path, run_dir: &Path) {
     if rows.is_empty() {
         println!("    (no trial finished)");
     }
+}
+
+fn print_timing(run_dir: &Path) {
     println!("\nLoop timing (µs: p50 / p99 / p99.9 / max):");
     for d in Daemon::ALL {
-        let file = run_dir.join(format!("{d}-stats.json"));
-        let Ok(text) = std::fs::read_to_string(&file) else {
-            continue;
-        };
-        let Ok(s) = serde_json::from_str::<ar3n_msg::LoopStatus>(&text) else {
-            continue;
-        };
-        let p = |x: &ar3n_msg::Percentiles| {
-            format!(
-                "{:.0} / {:.0} / {:.0} / {:.0}",
-                x.p50 as f64 / 1e3,
-                x.p99 as f64 / 1e3,
-                x.p999 as f64 / 1e3,
-                x.max as f64 / 1e3
-            )
-        };
-        println!(
-            "  {d:<7} {} cycles, {} overruns, {} faults, fifo {}, cpu {}, memory locked {}",
-            s.cycles,
-            s.overruns,
-            s.faults,
-            s.fifo_priority,
-            if s.cpu_plus_one == 0 {
-                "any".to_string()
-            } else {
-                (s.cpu_plus_one - 1).to_string()
-            },
-            s.memory_locked == 1
-        );
-        if d == Daemon::Policy {
-            // Event-driven, not periodic: no period jitter; its latency is history to gain.
-            println!(
-                "          wake latency {}; inference {}",
-                p(&s.wake_latency),
-                p(&s.compute)
-            );
-            println!("          history-to-gain {}", p(&s.latency));
-            continue;
+        if let Some(s) = read_stats(run_dir, d) {
+            print_loop(d, &s);
         }
+    }
+}
+
+fn print_loop(d: Daemon, s: &LoopStatus) {
+    let p = |x: &ar3n_msg::Percentiles| {
+        format!(
+            "{:.0} / {:.0} / {:.0} / {:.0}",
+            x.p50 as f64 / 1e3,
+            x.p99 as f64 / 1e3,
+            x.p999 as f64 / 1e3,
+            x.max as f64 / 1e3
+        )
+    };
+    println!(
+        "  {d:<7} {} cycles, {} overruns, {} faults, fifo {}, cpu {}, memory locked {}",
+        s.cycles,
+        s.overruns,
+        s.faults,
+        s.fifo_priority,
+        if s.cpu_plus_one == 0 {
+            "any".to_string()
+        } else {
+            (s.cpu_plus_one - 1).to_string()
+        },
+        s.memory_locked == 1
+    );
+    if d == Daemon::Policy {
+        // Event-driven, not periodic: no period jitter; its latency is history to gain.
         println!(
-            "          wake latency {}; period jitter {}; compute {}",
+            "          wake latency {}; inference {}",
             p(&s.wake_latency),
-            p(&s.period_jitter),
             p(&s.compute)
         );
-        if s.latency.count > 0 {
-            println!("          state-to-command {}", p(&s.latency));
-        }
+        println!("          history-to-gain {}", p(&s.latency));
+        return;
+    }
+    println!(
+        "          wake latency {}; period jitter {}; compute {}",
+        p(&s.wake_latency),
+        p(&s.period_jitter),
+        p(&s.compute)
+    );
+    if s.latency.count > 0 {
+        println!("          state-to-command {}", p(&s.latency));
     }
 }
