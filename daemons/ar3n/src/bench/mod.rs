@@ -1,0 +1,221 @@
+//! `ar3n bench`: the performance figures of `docs/PERFORMANCE.md`, side by side in one run.
+//!
+//! 1. The whole system on the simulated device (policy trials) for `--rt-for`, with
+//!    `cyclictest` at the servo's priority and the device's interval on every CPU at the
+//!    same time: device and servo loop timing, state-to-command and history-to-gain
+//!    latency from the daemons' own statistics, and hot-swaps (a file renamed into the
+//!    watched directory, to the first gain computed by it) during the run ([`rt`]).
+//! 2. Policy inference alone, environment throughput and training speed, in this process,
+//!    one after another on an otherwise quiet system.
+//!
+//! Writes `bench.md` (tables ready for docs/PERFORMANCE.md, [`markdown`]) and `bench.json`.
+
+mod markdown;
+mod rt;
+
+use crate::up::SystemArgs;
+use anyhow::Context;
+use ar3n_msg::{Percentiles, monotonic_ns};
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// `--policy` as this command uses it.
+const POLICY_HELP: &str = "The policy to run and time; default: the shipped one";
+
+#[derive(clap::Args)]
+#[command(mut_arg("policy", |a| a.help(POLICY_HELP)))]
+pub struct Args {
+    #[command(flatten)]
+    system: SystemArgs,
+    /// How long the system runs beside cyclictest.
+    #[arg(long, value_parser = humantime::parse_duration, default_value = "60s")]
+    rt_for: Duration,
+    /// Hot-swaps during the system run.
+    #[arg(long, default_value_t = 10)]
+    swaps: usize,
+    /// Single inferences timed for the inference percentiles.
+    #[arg(long, default_value_t = 100_000)]
+    inferences: usize,
+    /// How long the environment-throughput loop runs.
+    #[arg(long, value_parser = humantime::parse_duration, default_value = "5s")]
+    env_for: Duration,
+    /// Environment steps of the training-speed run (the paper's settings otherwise).
+    #[arg(long, default_value_t = 10_000)]
+    train_steps: u64,
+    /// Where to write `bench.md` and `bench.json`.
+    #[arg(long, default_value = "bench-report")]
+    out: PathBuf,
+    /// The instance name.
+    #[arg(long, default_value = "bench")]
+    instance: String,
+}
+
+/// p50, p99, p99.9 and max of a distribution in one unit (µs or ms), and its sample count:
+/// a row of the bench's tables and of the soak's windows.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Quantiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+    pub count: u64,
+}
+
+impl Quantiles {
+    /// A daemon's percentiles (ns), in µs.
+    pub fn from_percentiles(p: &Percentiles) -> Quantiles {
+        Quantiles {
+            p50: p.p50 as f64 / 1e3,
+            p99: p.p99 as f64 / 1e3,
+            p999: p.p999 as f64 / 1e3,
+            max: p.max as f64 / 1e3,
+            count: p.count,
+        }
+    }
+
+    /// A histogram's quantiles, each divided by `scale`; all zero when it is empty.
+    pub fn from_histogram(h: &Histogram<u64>, scale: f64) -> Quantiles {
+        if h.is_empty() {
+            return Quantiles::default();
+        }
+        Quantiles {
+            p50: h.value_at_quantile(0.5) as f64 / scale,
+            p99: h.value_at_quantile(0.99) as f64 / scale,
+            p999: h.value_at_quantile(0.999) as f64 / scale,
+            max: h.max() as f64 / scale,
+            count: h.len(),
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    machine: crate::machine::Machine,
+    rt: rt::RtResult,
+    inference_us: Quantiles,
+    inference_mean_us: f64,
+    load_validate_ms: f64,
+    env_steps_per_s: f64,
+    physics_ticks_per_s: f64,
+    train_steps: u64,
+    train_updates: u64,
+    train_wall_s: f64,
+}
+
+/// Policy inference alone, in this process.
+struct Inference {
+    us: Quantiles,
+    mean_us: f64,
+    load_validate_ms: f64,
+}
+
+fn inference(policy: &Path, calls: usize) -> anyhow::Result<Inference> {
+    let t = Instant::now();
+    let mut p = ar3n_policy::Policy::load_file(policy, &ar3n_policy::Limits::default())?;
+    let load_validate_ms = t.elapsed().as_secs_f64() * 1e3;
+    let probes = ar3n_policy::probes();
+    let mut h = Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3).expect("bounds");
+    let t = Instant::now();
+    for i in 0..calls {
+        let x = &probes[i % probes.len()].1;
+        let t0 = monotonic_ns();
+        std::hint::black_box(p.gain(x)?);
+        let _ = h.record((monotonic_ns() - t0).max(1));
+    }
+    Ok(Inference {
+        us: Quantiles::from_histogram(&h, 1e3),
+        mean_us: t.elapsed().as_secs_f64() * 1e6 / calls.max(1) as f64,
+        load_validate_ms,
+    })
+}
+
+/// Environment steps per second for `d` (proportional law, κ 0.5, Lissajous), and the
+/// physics ticks per step.
+fn env_throughput(cfg: &ar3n_core::Config, d: Duration) -> anyhow::Result<(f64, f64)> {
+    let shape = ar3n_core::Shape::builtin("lissajous", cfg)?;
+    let mut env = ar3n_core::Env::new(
+        cfg,
+        ar3n_core::AssistLaw::proportional(&cfg.assist),
+        &shape,
+        1,
+    );
+    let mut steps = 0u64;
+    let mut episode = 1u64;
+    let t = Instant::now();
+    while t.elapsed() < d {
+        for _ in 0..100 {
+            let o = env.step(0.5);
+            steps += 1;
+            if o.completed || o.truncated {
+                episode += 1;
+                env.reset(&shape, episode);
+            }
+        }
+    }
+    let steps_per_s = steps as f64 / t.elapsed().as_secs_f64();
+    let ticks_per_step = (cfg.env.physics_hz / cfg.env.control_hz.max(1)) as f64;
+    Ok((steps_per_s, ticks_per_step))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    // Training speed as `ar3n train` runs it.
+    crate::train::one_rayon_thread();
+    let policy = args.system.policy_or_shipped()?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let out = std::fs::canonicalize(&args.out)?;
+    let machine = crate::machine::Machine::describe();
+    eprintln!("machine: {}", machine.line());
+    eprintln!(
+        "1/4 the system beside cyclictest for {:?}, with {} hot-swaps",
+        args.rt_for, args.swaps
+    );
+    let rt = rt::rt_run(&args, &policy, &out)?;
+
+    eprintln!("2/4 policy inference, {} calls", args.inferences);
+    let cfg = crate::load_config(args.system.config.as_deref())?;
+    let inf = inference(&policy, args.inferences)?;
+
+    eprintln!("3/4 environment throughput for {:?}", args.env_for);
+    let (env_steps_per_s, ticks_per_step) = env_throughput(&cfg, args.env_for)?;
+
+    eprintln!("4/4 training speed, {} steps", args.train_steps);
+    let shapes = ar3n_core::Shape::split(ar3n_core::shapes::Split::Train, &cfg)?;
+    let params = ar3n_trainer::SacParams {
+        steps: args.train_steps,
+        ..Default::default()
+    };
+    let trained = ar3n_trainer::train(&cfg, &params, &shapes, 1, |_| {})?;
+
+    let report = Report {
+        machine,
+        rt,
+        inference_us: inf.us,
+        inference_mean_us: inf.mean_us,
+        load_validate_ms: inf.load_validate_ms,
+        env_steps_per_s,
+        physics_ticks_per_s: env_steps_per_s * ticks_per_step,
+        train_steps: trained.steps,
+        train_updates: trained.updates,
+        train_wall_s: trained.wall_s,
+    };
+    write_report(&out, &report)
+}
+
+fn write_report(out: &Path, report: &Report) -> anyhow::Result<()> {
+    let md = markdown::markdown(report);
+    std::fs::write(out.join("bench.md"), &md)?;
+    std::fs::write(
+        out.join("bench.json"),
+        serde_json::to_string_pretty(report)?,
+    )?;
+    println!("{md}");
+    println!(
+        "report: {} and {}",
+        out.join("bench.md").display(),
+        out.join("bench.json").display()
+    );
+    Ok(())
+}
