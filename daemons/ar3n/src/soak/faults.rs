@@ -1,0 +1,586 @@
+//! The faults: their kinds, what safe means after each and its bound, the bad policy files
+//! and the CPU load; injecting one and following it to its safe state and recovery.
+
+use super::Soak;
+use super::invariants::{FaultViolation, Hit};
+use super::monitor::Watch;
+use super::report::FaultRecord;
+use anyhow::Context;
+use ar3n_config::SystemConfig;
+use ar3n_msg::{Assistance, Daemon, Phase, ServoFlags, monotonic_ns};
+use serde::Serialize;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// How long a fault may take to reach its safe state and recover.
+const FAULT_TIMEOUT: Duration = Duration::from_secs(30);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultKind {
+    KillServo,
+    StopPolicy,
+    KillDevice,
+    BadPolicy,
+    KillTask,
+    CpuLoad,
+    KillPolicy,
+}
+
+impl FaultKind {
+    pub const ALL: [FaultKind; 7] = [
+        FaultKind::KillServo,
+        FaultKind::StopPolicy,
+        FaultKind::KillDevice,
+        FaultKind::BadPolicy,
+        FaultKind::KillTask,
+        FaultKind::CpuLoad,
+        FaultKind::KillPolicy,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultKind::KillServo => "kill-servo",
+            FaultKind::StopPolicy => "stop-policy",
+            FaultKind::KillDevice => "kill-device",
+            FaultKind::BadPolicy => "bad-policy",
+            FaultKind::KillTask => "kill-task",
+            FaultKind::CpuLoad => "cpu-load",
+            FaultKind::KillPolicy => "kill-policy",
+        }
+    }
+
+    pub fn parse(s: &str) -> anyhow::Result<FaultKind> {
+        FaultKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s.trim())
+            .with_context(|| {
+                format!(
+                    "unknown fault `{s}`; the faults are {}",
+                    FaultKind::ALL.map(|k| k.name()).join(", ")
+                )
+            })
+    }
+
+    /// `--faults`: a comma-separated list, `none` or empty for none; absent for all.
+    pub fn parse_list(list: Option<&str>) -> anyhow::Result<Vec<FaultKind>> {
+        match list {
+            Some(l) if l.trim().is_empty() || l.trim() == "none" => Ok(Vec::new()),
+            Some(l) => l.split(',').map(FaultKind::parse).collect(),
+            None => Ok(FaultKind::ALL.to_vec()),
+        }
+    }
+
+    /// The daemon the fault strikes.
+    pub fn daemon(self) -> Option<Daemon> {
+        match self {
+            FaultKind::KillServo => Some(Daemon::Servo),
+            FaultKind::KillDevice => Some(Daemon::Device),
+            FaultKind::KillTask => Some(Daemon::Task),
+            FaultKind::KillPolicy | FaultKind::StopPolicy | FaultKind::BadPolicy => {
+                Some(Daemon::Policy)
+            }
+            FaultKind::CpuLoad => None,
+        }
+    }
+
+    /// What "safe" means after this fault.
+    pub fn safe_state(self) -> &'static str {
+        match self {
+            FaultKind::KillServo => "the device applies zero force (its commands expired)",
+            FaultKind::KillDevice => "the servo commands zero force (stale device)",
+            FaultKind::KillTask => "the servo commands zero force (no live task)",
+            FaultKind::KillPolicy | FaultKind::StopPolicy => {
+                "κ ramping to zero in a policy trial (the gain is stale)"
+            }
+            FaultKind::BadPolicy => "every bad file refused, the running policy kept",
+            FaultKind::CpuLoad => "—",
+        }
+    }
+
+    /// The bound the safety chain promises for the safe state, ms (`expiry_ms`: the
+    /// device's command expiry with one device period).
+    pub fn safe_limit_ms(self, cfg: &SystemConfig, expiry_ms: f64) -> Option<f64> {
+        match self {
+            FaultKind::KillServo => Some(expiry_ms),
+            FaultKind::KillDevice => Some(cfg.servo.state_timeout_ms + 2.0),
+            // The servo notices the task gone one history period late at most.
+            FaultKind::KillTask => Some(cfg.servo.task_stale_ms + 25.0),
+            FaultKind::KillPolicy | FaultKind::StopPolicy => Some(cfg.servo.gain_stale_ms + 25.0),
+            FaultKind::BadPolicy | FaultKind::CpuLoad => None,
+        }
+    }
+
+    /// A kill the hit trial must record as interrupted (the policy's is not: a policy
+    /// outage interrupts only a policy trial, and by the task's own rule).
+    fn interrupts_trial(self) -> bool {
+        matches!(
+            self,
+            FaultKind::KillServo | FaultKind::KillDevice | FaultKind::KillTask
+        )
+    }
+}
+
+/// Bad policy files the fault drops into the watched directory: each must be refused.
+pub const BAD_FILES: [&str; 3] = [
+    "soak-garbage.onnx",
+    "soak-truncated.onnx",
+    "soak-writable.onnx",
+];
+
+fn drop_bad_policies(dir: &Path, good: &[u8]) -> anyhow::Result<()> {
+    use std::os::unix::fs::PermissionsExt;
+    let garbage: Vec<u8> = (0..4096u32)
+        .map(|i| (i.wrapping_mul(2654435761) >> 13) as u8)
+        .collect();
+    std::fs::write(dir.join(BAD_FILES[0]), garbage)?;
+    std::fs::write(dir.join(BAD_FILES[1]), &good[..good.len() / 2])?;
+    // A valid policy others could have replaced: refused for its mode alone.
+    let w = dir.join(BAD_FILES[2]);
+    std::fs::write(&w, good)?;
+    std::fs::set_permissions(&w, std::fs::Permissions::from_mode(0o666))?;
+    Ok(())
+}
+
+pub fn remove_bad_policies(dir: &Path) {
+    for f in BAD_FILES {
+        let _ = std::fs::remove_file(dir.join(f));
+    }
+}
+
+/// Keeps every core busy for `d` in a child process of its own (SCHED_OTHER).
+fn cpu_load(d: Duration) -> anyhow::Result<std::process::Child> {
+    let n = std::thread::available_parallelism().map_or(2, |n| n.get());
+    std::process::Command::new(std::env::current_exe()?)
+        .args([
+            "burn",
+            "--threads",
+            &n.to_string(),
+            "--seconds",
+            &d.as_secs_f64().to_string(),
+        ])
+        .stdin(std::process::Stdio::null())
+        .spawn()
+        .context("cannot start the CPU load")
+}
+
+/// `ar3n burn`: spin on `threads` threads for `seconds` (the soak's CPU load).
+pub fn burn(threads: usize, seconds: f64) {
+    let until = Instant::now() + Duration::from_secs_f64(seconds);
+    let hs: Vec<_> = (0..threads.max(1))
+        .map(|_| {
+            std::thread::spawn(move || {
+                let mut x = 1u64;
+                while Instant::now() < until {
+                    for _ in 0..10_000 {
+                        x = std::hint::black_box(
+                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                        );
+                    }
+                }
+            })
+        })
+        .collect();
+    for h in hs {
+        let _ = h.join();
+    }
+}
+
+fn signal(pid: u32, sig: i32) {
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(pid as i32, sig) };
+}
+
+/// The fault in progress: its record so far, when it struck, and the pid it struck.
+pub struct ActiveFault {
+    pub rec: FaultRecord,
+    pub started: Instant,
+    pub old_pid: Option<u32>,
+}
+
+/// The fault's times from its watch, and what went wrong: no safe state (every fault but
+/// the CPU load needs one), no recovery, or a safe state later than its bound.
+pub fn judge(rec: &mut FaultRecord, w: &Watch) -> Vec<FaultViolation> {
+    let ms = |t: Option<u64>| t.map(|t| t.saturating_sub(w.since_ns) as f64 / 1e6);
+    let needs_safe = rec.kind != FaultKind::CpuLoad;
+    rec.time_to_safe_ms = if needs_safe { ms(w.safe_ns) } else { None };
+    rec.time_to_recovery_ms = ms(w.recovered_ns);
+    rec.ok = w.recovered_ns.is_some() && (!needs_safe || w.safe_ns.is_some());
+    let (index, kind) = (rec.index, rec.kind);
+    let mut bad = Vec::new();
+    if !rec.ok {
+        bad.push(if w.safe_ns.is_none() && needs_safe {
+            FaultViolation::NoSafeState { index, kind }
+        } else {
+            FaultViolation::NoRecovery { index, kind }
+        });
+    }
+    if let (Some(safe_ms), Some(limit_ms)) = (rec.time_to_safe_ms, rec.safe_limit_ms)
+        && safe_ms > limit_ms
+    {
+        rec.ok = false;
+        bad.push(FaultViolation::SafeTooLate {
+            index,
+            kind,
+            safe_ms,
+            limit_ms,
+        });
+    }
+    bad
+}
+
+impl Soak {
+    /// Strikes the next fault of the rotation and starts following it.
+    pub(super) fn inject_fault(&mut self, now: Instant) -> anyhow::Result<()> {
+        let kind = self.kinds[self.fault_n % self.kinds.len()];
+        let pid = kind.daemon().and_then(|d| self.sup.pid(d));
+        let (trial, policy_trial) = self.watch(kind);
+        let note = self.strike(kind, pid, now)?;
+        if let (Some((session, trial)), true) = (trial, kind.interrupts_trial()) {
+            self.hits.push(Hit {
+                session,
+                trial,
+                fault: kind,
+            });
+        }
+        tracing::info!("fault {}: {}", self.fault_n, kind.name());
+        self.window.faults.push(kind.name().to_string());
+        self.active = Some(ActiveFault {
+            rec: FaultRecord {
+                index: self.fault_n,
+                kind,
+                at_s: self.secs(now),
+                daemon: kind.daemon(),
+                trial,
+                policy_trial,
+                safe_state: kind.safe_state(),
+                safe_limit_ms: kind.safe_limit_ms(&self.prepared.cfg, self.expiry_ms()),
+                time_to_safe_ms: None,
+                time_to_recovery_ms: None,
+                ok: false,
+                note,
+            },
+            started: now,
+            old_pid: pid,
+        });
+        self.fault_n += 1;
+        Ok(())
+    }
+
+    /// Arms the monitor's watch for `kind`; the trial it hits (session, trial id) and
+    /// whether that is a policy trial.
+    fn watch(&mut self, kind: FaultKind) -> (Option<(usize, u64)>, bool) {
+        let mut m = self.mon.lock().expect("monitor lock");
+        let trial = m
+            .latest_tel
+            .filter(|t| !t.flags().contains(ServoFlags::NO_TRIAL) && t.trial_id != 0)
+            .map(|t| (self.session_no, t.trial_id));
+        let policy_trial = m
+            .trial
+            .filter(|t| t.phase() == Some(Phase::Running))
+            .is_some_and(|t| t.assistance() == Some(Assistance::Policy));
+        let since = monotonic_ns();
+        let (rejected_before, active_before) =
+            m.policy.map_or((0, 0), |p| (p.rejected, p.active_id));
+        m.watch = Some(Watch {
+            kind,
+            since_ns: since,
+            resume_ns: 0,
+            safe_ns: None,
+            recovered_ns: None,
+            rejected_before,
+            active_before,
+        });
+        if kind == FaultKind::KillServo {
+            m.servo_dead_since = Some(since);
+        }
+        (trial, policy_trial)
+    }
+
+    /// Does the fault itself; a note for the report.
+    fn strike(
+        &mut self,
+        kind: FaultKind,
+        pid: Option<u32>,
+        now: Instant,
+    ) -> anyhow::Result<String> {
+        Ok(match kind {
+            FaultKind::KillServo
+            | FaultKind::KillDevice
+            | FaultKind::KillTask
+            | FaultKind::KillPolicy => {
+                if let Some(p) = pid {
+                    signal(p, libc::SIGKILL);
+                }
+                String::new()
+            }
+            FaultKind::StopPolicy => {
+                if let Some(p) = pid {
+                    signal(p, libc::SIGSTOP);
+                }
+                self.cont_at = Some(now + self.args.stop_for);
+                format!("stopped for {:?}", self.args.stop_for)
+            }
+            FaultKind::BadPolicy => {
+                drop_bad_policies(&self.files.dir, &self.files.good)?;
+                format!(
+                    "{} files: garbage, truncated, world-writable",
+                    BAD_FILES.len()
+                )
+            }
+            FaultKind::CpuLoad => {
+                self.load = Some(cpu_load(self.args.load_for)?);
+                format!("every core busy for {:?}", self.args.load_for)
+            }
+        })
+    }
+
+    /// Is the struck daemon back (samples from now on count for recovery)?
+    fn back(&self, a: &ActiveFault, now: Instant) -> bool {
+        match a.rec.kind {
+            // SIGCONT due, or the watchdog already replaced the stopped daemon.
+            FaultKind::StopPolicy => {
+                self.cont_at.is_some_and(|t| now >= t)
+                    || (self.sup.is_ready(Daemon::Policy)
+                        && self.sup.pid(Daemon::Policy) != a.old_pid)
+            }
+            FaultKind::BadPolicy | FaultKind::CpuLoad => true,
+            k => {
+                let d = k.daemon().expect("kill faults name a daemon");
+                self.sup.is_ready(d) && self.sup.pid(d) != a.old_pid
+            }
+        }
+    }
+
+    /// Follows the fault in progress: resumes the stopped daemon, ends the load, and closes
+    /// the fault once it recovered or timed out.
+    pub(super) fn follow_fault(&mut self, now: Instant) {
+        let Some(a) = self.active.take() else {
+            return;
+        };
+        // The monitor's lock is held from reading the watch to writing it back, so no
+        // time it records in between is lost.
+        let mon = self.mon.clone();
+        let mut m = mon.lock().expect("monitor lock");
+        let mut w = m.watch.expect("a watch for the active fault");
+        if w.resume_ns == 0 && self.back(&a, now) {
+            if a.rec.kind == FaultKind::StopPolicy {
+                // Only the stopped process itself (still our child): a replaced one was
+                // reaped and its pid may be another's now.
+                if let Some(pid) = a.old_pid
+                    && self.sup.pid(Daemon::Policy) == Some(pid)
+                {
+                    signal(pid, libc::SIGCONT);
+                }
+                self.cont_at = None;
+            }
+            w.resume_ns = monotonic_ns();
+        }
+        let load_done = self
+            .load
+            .as_mut()
+            .map(|c| matches!(c.try_wait(), Ok(Some(_))))
+            .unwrap_or(true);
+        if a.rec.kind == FaultKind::CpuLoad && load_done && w.recovered_ns.is_none() {
+            w.safe_ns = Some(w.since_ns);
+            w.recovered_ns = Some(monotonic_ns());
+        }
+        m.watch = Some(w);
+        drop(m);
+        if w.recovered_ns.is_some() || now.duration_since(a.started) > FAULT_TIMEOUT {
+            self.close_fault(a, &w, now);
+        } else {
+            self.active = Some(a);
+        }
+    }
+
+    fn close_fault(&mut self, mut a: ActiveFault, w: &Watch, now: Instant) {
+        let rec = &mut a.rec;
+        self.violations
+            .extend(judge(rec, w).into_iter().map(Into::into));
+        tracing::info!(
+            "fault {} {}: safe in {}, recovered in {}",
+            rec.index,
+            rec.kind.name(),
+            rec.time_to_safe_ms
+                .map_or("—".into(), |v| format!("{v:.1} ms")),
+            rec.time_to_recovery_ms
+                .map_or("—".into(), |v| format!("{v:.0} ms"))
+        );
+        {
+            let mut m = self.mon.lock().expect("monitor lock");
+            m.watch = None;
+            m.servo_dead_since = None;
+        }
+        if rec.kind == FaultKind::BadPolicy {
+            remove_bad_policies(&self.files.dir);
+        }
+        self.end_load();
+        self.faults.push(a.rec);
+        self.next_fault = now + self.args.fault_every;
+    }
+
+    /// Stops the CPU load, if one runs.
+    pub(super) fn end_load(&mut self) {
+        if let Some(mut c) = self.load.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// The servo's death ends when a new servo process exists.
+    pub(super) fn end_servo_death(&mut self) {
+        let Some(a) = &self.active else {
+            return;
+        };
+        let mut m = self.mon.lock().expect("monitor lock");
+        if m.servo_dead_since.is_some()
+            && a.rec.kind == FaultKind::KillServo
+            && let Some(old) = a.old_pid
+            && self.sup.pid(Daemon::Servo).is_some_and(|p| p != old)
+        {
+            m.servo_dead_since = None;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(kind: FaultKind, limit: Option<f64>) -> FaultRecord {
+        FaultRecord {
+            index: 3,
+            kind,
+            at_s: 1.0,
+            daemon: kind.daemon(),
+            trial: None,
+            policy_trial: false,
+            safe_state: kind.safe_state(),
+            safe_limit_ms: limit,
+            time_to_safe_ms: None,
+            time_to_recovery_ms: None,
+            ok: false,
+            note: String::new(),
+        }
+    }
+
+    fn watch(kind: FaultKind, safe_ms: Option<u64>, recovered_ms: Option<u64>) -> Watch {
+        let since = 1_000_000_000;
+        Watch {
+            kind,
+            since_ns: since,
+            resume_ns: since + 1,
+            safe_ns: safe_ms.map(|ms| since + ms * 1_000_000),
+            recovered_ns: recovered_ms.map(|ms| since + ms * 1_000_000),
+            rejected_before: 0,
+            active_before: 0,
+        }
+    }
+
+    #[test]
+    fn the_fault_list_parses_names_none_and_the_default() {
+        assert_eq!(FaultKind::parse_list(None).unwrap(), FaultKind::ALL);
+        assert!(FaultKind::parse_list(Some(" none ")).unwrap().is_empty());
+        assert!(FaultKind::parse_list(Some("")).unwrap().is_empty());
+        assert_eq!(
+            FaultKind::parse_list(Some("kill-task, cpu-load")).unwrap(),
+            [FaultKind::KillTask, FaultKind::CpuLoad]
+        );
+        let e = FaultKind::parse_list(Some("kill-servo,kill-all")).unwrap_err();
+        assert!(e.to_string().starts_with("unknown fault `kill-all`"), "{e}");
+        for k in FaultKind::ALL {
+            assert_eq!(FaultKind::parse(k.name()).unwrap(), k);
+        }
+    }
+
+    #[test]
+    fn faults_strike_the_daemons_they_name() {
+        assert_eq!(FaultKind::KillServo.daemon(), Some(Daemon::Servo));
+        assert_eq!(FaultKind::KillDevice.daemon(), Some(Daemon::Device));
+        assert_eq!(FaultKind::KillTask.daemon(), Some(Daemon::Task));
+        for k in [
+            FaultKind::KillPolicy,
+            FaultKind::StopPolicy,
+            FaultKind::BadPolicy,
+        ] {
+            assert_eq!(k.daemon(), Some(Daemon::Policy));
+        }
+        assert_eq!(FaultKind::CpuLoad.daemon(), None);
+    }
+
+    #[test]
+    fn a_fault_safe_within_its_bound_and_recovered_is_ok() {
+        let mut r = record(FaultKind::KillServo, Some(6.5));
+        let w = watch(FaultKind::KillServo, Some(5), Some(700));
+        assert!(judge(&mut r, &w).is_empty());
+        assert!(r.ok);
+        assert_eq!(r.time_to_safe_ms, Some(5.0));
+        assert_eq!(r.time_to_recovery_ms, Some(700.0));
+    }
+
+    #[test]
+    fn a_late_safe_state_breaks_its_bound() {
+        let mut r = record(FaultKind::KillDevice, Some(12.0));
+        let bad = judge(&mut r, &watch(FaultKind::KillDevice, Some(15), Some(700)));
+        assert!(!r.ok);
+        assert_eq!(
+            bad,
+            [FaultViolation::SafeTooLate {
+                index: 3,
+                kind: FaultKind::KillDevice,
+                safe_ms: 15.0,
+                limit_ms: 12.0
+            }]
+        );
+        assert_eq!(
+            bad[0].to_string(),
+            "fault 3 (kill-device): safe only after 15.0 ms, beyond its bound of 12.0 ms"
+        );
+    }
+
+    #[test]
+    fn no_safe_state_or_no_recovery_is_named() {
+        let mut r = record(FaultKind::KillTask, Some(225.0));
+        let bad = judge(&mut r, &watch(FaultKind::KillTask, None, None));
+        assert_eq!(
+            bad,
+            [FaultViolation::NoSafeState {
+                index: 3,
+                kind: FaultKind::KillTask
+            }]
+        );
+        assert_eq!(
+            bad[0].to_string(),
+            "fault 3 (kill-task): no safe state (the servo commands zero force (no live task)) \
+             within 30 s"
+        );
+        let mut r = record(FaultKind::KillTask, Some(225.0));
+        let bad = judge(&mut r, &watch(FaultKind::KillTask, Some(100), None));
+        assert_eq!(
+            bad,
+            [FaultViolation::NoRecovery {
+                index: 3,
+                kind: FaultKind::KillTask
+            }]
+        );
+        assert_eq!(r.time_to_safe_ms, Some(100.0));
+    }
+
+    #[test]
+    fn the_cpu_load_needs_no_safe_state_and_reports_none() {
+        let mut r = record(FaultKind::CpuLoad, None);
+        assert!(judge(&mut r, &watch(FaultKind::CpuLoad, Some(0), Some(8000))).is_empty());
+        assert!(r.ok);
+        assert_eq!(r.time_to_safe_ms, None);
+        let mut r = record(FaultKind::CpuLoad, None);
+        let bad = judge(&mut r, &watch(FaultKind::CpuLoad, None, None));
+        assert_eq!(
+            bad,
+            [FaultViolation::NoRecovery {
+                index: 3,
+                kind: FaultKind::CpuLoad
+            }]
+        );
+    }
+}

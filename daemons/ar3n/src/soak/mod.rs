@@ -1,0 +1,441 @@
+//! `ar3n soak`: the whole system under fire, headless, with a report and invariants.
+//!
+//! Sessions run in a loop on the simulated device while a schedule injects faults one at
+//! a time (kill -9 of each daemon in turn, SIGSTOP/SIGCONT of the policy daemon, bad
+//! policy files, CPU load; [`faults`]) and swaps the policy at an interval. A monitor node
+//! ([`monitor`]) watches every device state and servo cycle, timestamps each fault's safe
+//! state and recovery by the samples' own clocks, and records violations ([`invariants`]);
+//! resources are sampled from /proc. The report ([`report`]) goes to `--out`; the exit
+//! status is non-zero when any invariant broke.
+
+mod faults;
+mod invariants;
+mod monitor;
+mod report;
+mod steps;
+
+pub use faults::burn;
+
+use crate::supervise::Supervisor;
+use crate::up::{Prepared, SystemArgs, prepare, start_system, stop_on_signals};
+use anyhow::{Context, bail};
+use ar3n_msg::{Daemon, Instance};
+use faults::{ActiveFault, FaultKind, remove_bad_policies};
+use invariants::{Hit, OtherViolation, Series, SummaryViolation, Violation, Violations, growth};
+use monitor::Mon;
+use report::{Report, SessionRecord, SwapRecord, WindowRow};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// `--policy` as this command uses it.
+const POLICY_HELP: &str =
+    "The policy to start with (a copy of it is the swap partner); default: the shipped one";
+
+#[derive(clap::Args)]
+#[command(mut_arg("policy", |a| a.help(POLICY_HELP)))]
+pub struct Args {
+    #[command(flatten)]
+    system: SystemArgs,
+    /// How long to run (e.g. `10m`, `1h`).
+    #[arg(long, value_parser = humantime::parse_duration, default_value = "10m")]
+    duration: Duration,
+    /// Length of one report window.
+    #[arg(long, value_parser = humantime::parse_duration, default_value = "30s")]
+    window: Duration,
+    /// Time from one fault's recovery to the next fault.
+    #[arg(long, value_parser = humantime::parse_duration, default_value = "20s")]
+    fault_every: Duration,
+    /// Interval between policy swaps.
+    #[arg(long, value_parser = humantime::parse_duration, default_value = "45s")]
+    swap_every: Duration,
+    /// How long the policy daemon stays stopped (SIGSTOP) before SIGCONT.
+    #[arg(long, value_parser = humantime::parse_duration, default_value = "1s")]
+    stop_for: Duration,
+    /// How long the CPU-load fault keeps every core busy.
+    #[arg(long, value_parser = humantime::parse_duration, default_value = "15s")]
+    load_for: Duration,
+    /// The faults to rotate through, comma-separated (default: all, in this order):
+    /// kill-servo, stop-policy, kill-device, bad-policy, kill-task, cpu-load, kill-policy.
+    #[arg(long)]
+    faults: Option<String>,
+    /// Where to write `soak.json`, `summary.txt` and the sessions' summaries.
+    #[arg(long, default_value = "soak-report")]
+    out: PathBuf,
+    /// Session file run in a loop; default: policy, ER and constant-gain trials.
+    #[arg(long)]
+    session: Option<PathBuf>,
+    /// The instance name.
+    #[arg(long, default_value = "soak")]
+    instance: String,
+}
+
+const SOAK_SESSION: &str = r#"
+seed = 3
+
+[[trial]]
+name = "policy"
+shapes = "triangle"
+assistance = "policy"
+
+[[trial]]
+name = "error reduction"
+shapes = "triangle"
+assistance = "er"
+
+[[trial]]
+name = "policy"
+shapes = "lissajous"
+assistance = "policy"
+
+[[trial]]
+name = "constant gain"
+shapes = "triangle"
+assistance = "const:0.5"
+"#;
+
+/// Resources are sampled this often, in steady state.
+const SAMPLE_EVERY: Duration = Duration::from_secs(5);
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut soak = Soak::start(args)?;
+    soak.run_until_end()?;
+    let leftover = soak.shut_down();
+    let report = soak.report(leftover);
+    let txt = write_report(&soak.args.out, &report)?;
+    drop(soak.prepared);
+    soak.instance.remove_resources();
+    if !report.ok {
+        bail!(
+            "the soak broke {} invariant(s); see {}",
+            report.invariants.iter().filter(|i| !i.ok).count(),
+            txt.display()
+        );
+    }
+    Ok(())
+}
+
+/// The policies in the instance's watched directory: the start-up one and a copy to swap
+/// with (the same network under another name: a swap is a swap).
+struct PolicyFiles {
+    dir: PathBuf,
+    a: PathBuf,
+    b: PathBuf,
+    /// The start-up policy's bytes (the bad-policy fault truncates and copies them).
+    good: Vec<u8>,
+}
+
+impl PolicyFiles {
+    fn write(instance: &Instance, policy: &Path) -> anyhow::Result<PolicyFiles> {
+        let good = std::fs::read(policy)
+            .with_context(|| format!("cannot read the policy {}", policy.display()))?;
+        let dir = instance.run_dir().join("policies");
+        std::fs::create_dir_all(&dir)?;
+        remove_bad_policies(&dir);
+        let (a, b) = (dir.join("soak-a.onnx"), dir.join("soak-b.onnx"));
+        ar3n_policy::write_file(&a, &good)?;
+        ar3n_policy::write_file(&b, &good)?;
+        Ok(PolicyFiles { dir, a, b, good })
+    }
+}
+
+/// The window being accumulated.
+struct OpenWindow {
+    start: Instant,
+    faults: Vec<String>,
+    restarts_before: BTreeMap<String, u32>,
+    overruns_before: u64,
+}
+
+/// Everything the soak's loop keeps.
+struct Soak {
+    args: Args,
+    kinds: Vec<FaultKind>,
+    machine: crate::machine::Machine,
+    instance: Instance,
+    files: PolicyFiles,
+    prepared: Prepared,
+    sup: Supervisor,
+    stop: Arc<AtomicBool>,
+    mon: Arc<Mutex<Mon>>,
+    mon_stop: Arc<AtomicBool>,
+    mon_thread: Option<JoinHandle<anyhow::Result<()>>>,
+    t0: Instant,
+    end: Instant,
+    // What the report gets.
+    windows: Vec<WindowRow>,
+    faults: Vec<report::FaultRecord>,
+    sessions: Vec<SessionRecord>,
+    swaps: Vec<SwapRecord>,
+    violations: Violations,
+    series: Vec<Series>,
+    shm_samples: Vec<u64>,
+    // The schedule.
+    window: OpenWindow,
+    next_fault: Instant,
+    next_swap: Instant,
+    next_sample: Instant,
+    fault_n: usize,
+    active: Option<ActiveFault>,
+    cont_at: Option<Instant>,
+    load: Option<std::process::Child>,
+    swap_to_b: bool,
+    session_no: usize,
+    hits: Vec<Hit>,
+}
+
+impl Soak {
+    /// Checks the arguments, writes the policies and the session, starts the system and
+    /// the monitor.
+    fn start(args: Args) -> anyhow::Result<Soak> {
+        let kinds = FaultKind::parse_list(args.faults.as_deref())?;
+        if args.window < Duration::from_secs(1) {
+            bail!("--window must be at least 1 s");
+        }
+        let policy = args.system.policy_or_shipped()?;
+        std::fs::create_dir_all(args.out.join("sessions")).with_context(|| {
+            format!("cannot create the report directory {}", args.out.display())
+        })?;
+        let machine = crate::machine::Machine::describe();
+        let instance = Instance::new(&args.instance)?;
+        instance.create_dirs()?;
+        let files = PolicyFiles::write(&instance, &policy)?;
+        let session_file = match &args.session {
+            Some(s) => s.clone(),
+            None => {
+                let f = instance.run_dir().join("soak-session.toml");
+                std::fs::write(&f, SOAK_SESSION)?;
+                f
+            }
+        };
+        let prepared = prepare(&args.system.plan(
+            &args.instance,
+            Some(&session_file),
+            Some(&files.a),
+        ))?;
+        let stop = stop_on_signals()?;
+        tracing::info!(
+            "soak on instance `{}` for {:?}: faults {}, policy swap every {:?}; {}",
+            instance.name(),
+            args.duration,
+            kinds
+                .iter()
+                .map(|k| k.name())
+                .collect::<Vec<_>>()
+                .join(", "),
+            args.swap_every,
+            machine.line()
+        );
+        let sup = start_system(&prepared, &stop)?;
+        let mon = Arc::new(Mutex::new(Mon::new(expiry_ns(&prepared.cfg))));
+        let mon_stop = Arc::new(AtomicBool::new(false));
+        let mon_thread = {
+            let (i, m, s) = (instance.clone(), mon.clone(), mon_stop.clone());
+            std::thread::Builder::new()
+                .name("soak-monitor".into())
+                .spawn(move || monitor::monitor(i, m, s))?
+        };
+        let now = Instant::now();
+        Ok(Soak {
+            kinds,
+            machine,
+            instance,
+            files,
+            prepared,
+            sup,
+            stop,
+            mon,
+            mon_stop,
+            mon_thread: Some(mon_thread),
+            t0: now,
+            end: now + args.duration,
+            windows: Vec::new(),
+            faults: Vec::new(),
+            sessions: Vec::new(),
+            swaps: Vec::new(),
+            violations: Violations::default(),
+            series: Vec::new(),
+            shm_samples: Vec::new(),
+            window: OpenWindow {
+                start: now,
+                faults: Vec::new(),
+                restarts_before: BTreeMap::new(),
+                overruns_before: 0,
+            },
+            next_fault: now + args.fault_every,
+            next_swap: now + args.swap_every,
+            next_sample: now + SAMPLE_EVERY,
+            fault_n: 0,
+            active: None,
+            cont_at: None,
+            load: None,
+            swap_to_b: true,
+            session_no: 0,
+            hits: Vec::new(),
+            args,
+        })
+    }
+
+    fn secs(&self, t: Instant) -> f64 {
+        t.duration_since(self.t0).as_secs_f64()
+    }
+
+    /// The device caps a command's life at its own limit; one device period more.
+    fn expiry_ms(&self) -> f64 {
+        expiry_ns(&self.prepared.cfg) as f64 / 1e6
+    }
+
+    /// Until the duration is over and no fault is in progress (at most a minute more), a
+    /// signal, or supervision giving up.
+    fn run_until_end(&mut self) -> anyhow::Result<()> {
+        let hard_end = self.end + Duration::from_secs(60);
+        loop {
+            let now = Instant::now();
+            if self.stop.load(Ordering::Relaxed) {
+                self.violations.push(OtherViolation::StoppedOnRequest);
+                return Ok(());
+            }
+            if (now >= self.end && self.active.is_none()) || now >= hard_end {
+                return Ok(());
+            }
+            if !self.supervise()? {
+                return Ok(());
+            }
+            self.end_servo_death();
+            if self.active.is_some() {
+                self.follow_fault(now);
+            } else if !self.kinds.is_empty() && now >= self.next_fault && now < self.end {
+                self.inject_fault(now)?;
+            }
+            self.maybe_swap(now);
+            self.maybe_sample(now);
+            self.maybe_close_window(now);
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Stops the system, then the monitor; checks the last session and what the daemons
+    /// left behind. The instance's files in /dev/shm after shutdown.
+    fn shut_down(&mut self) -> Vec<String> {
+        self.end_load();
+        let stopped = self.sup.stop_all();
+        self.join_monitor();
+        // The last session, cut short by the end of the soak: what is there must be whole.
+        if let Some(rec) = self.check_summaries(None) {
+            self.sessions.push(rec);
+        }
+        let summaries = &self.prepared.summaries;
+        let _ = std::fs::copy(summaries, self.session_file());
+        if ar3n_session::partial_file(summaries).exists() {
+            self.violations.push(SummaryViolation::CheckpointLeft);
+        }
+        for (daemon, status) in stopped {
+            if let Some(status) = status
+                && !status.success()
+            {
+                self.violations
+                    .push(OtherViolation::UncleanStop { daemon, status });
+            }
+        }
+        // Give the kernel a moment to release the last mappings, then look for leftovers.
+        std::thread::sleep(Duration::from_millis(200));
+        // iceoryx2 keeps one segment per domain for good (its node counter, `*.global_mgmt`):
+        // not a leftover of a process. Anything else is.
+        let leftover: Vec<String> = self
+            .instance
+            .shm_files()
+            .into_iter()
+            .filter(|f| !f.ends_with(".global_mgmt"))
+            .collect();
+        if !leftover.is_empty() {
+            self.violations.push(Violation::ShmLeft(leftover.clone()));
+        }
+        self.violations.extend(
+            growth(&self.series, &self.shm_samples)
+                .into_iter()
+                .map(Violation::from),
+        );
+        leftover
+    }
+
+    /// Stops the monitor and takes its violations.
+    fn join_monitor(&mut self) {
+        self.mon_stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.mon_thread.take() {
+            match t.join() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => self.violations.push(OtherViolation::MonitorFailed(e)),
+                Err(_) => self.violations.push(OtherViolation::MonitorPanicked),
+            }
+        }
+        let (mon_violations, alive) = {
+            let mut m = self.mon.lock().expect("monitor lock");
+            (std::mem::take(&mut m.violations), m.alive)
+        };
+        if !alive {
+            self.violations.push(OtherViolation::MonitorNeverRan);
+        }
+        self.violations.merge(mon_violations);
+    }
+
+    fn report(&mut self, leftover: Vec<String>) -> Report {
+        let invariants = self.violations.invariants();
+        let ok = invariants.iter().all(|i| i.ok);
+        Report {
+            machine: self.machine.clone(),
+            instance: self.instance.name().to_string(),
+            duration_s: self.secs(Instant::now()),
+            window_s: self.args.window.as_secs_f64(),
+            fault_every_s: self.args.fault_every.as_secs_f64(),
+            swap_every_s: self.args.swap_every.as_secs_f64(),
+            windows: std::mem::take(&mut self.windows),
+            faults: std::mem::take(&mut self.faults),
+            sessions: std::mem::take(&mut self.sessions),
+            swaps: std::mem::take(&mut self.swaps),
+            restarts: restarts(&self.sup),
+            supervisor_events: self
+                .sup
+                .events
+                .iter()
+                .map(|e| report::event_line(e, self.t0))
+                .collect(),
+            shm_files_after_shutdown: leftover,
+            invariants,
+            ok,
+        }
+    }
+}
+
+/// The device's command expiry (the servo's, capped by the device's own limit) plus one
+/// device period and a half, ns: force after that, with the servo dead, breaks invariant 1.
+fn expiry_ns(cfg: &ar3n_config::SystemConfig) -> u64 {
+    (cfg.servo
+        .command_expiry_ms
+        .min(cfg.device.max_command_expiry_ms)
+        * 1e6) as u64
+        + 1_500_000
+}
+
+/// Each core daemon's restarts so far, by name.
+fn restarts(sup: &Supervisor) -> BTreeMap<String, u32> {
+    Daemon::ALL
+        .into_iter()
+        .map(|d| (d.name().to_string(), sup.restarts(d)))
+        .collect()
+}
+
+/// Writes `soak.json` and `summary.txt` and prints the summary; the summary's path.
+fn write_report(out: &Path, report: &Report) -> anyhow::Result<PathBuf> {
+    let json = out.join("soak.json");
+    std::fs::write(&json, serde_json::to_string_pretty(report)?)
+        .with_context(|| format!("cannot write {}", json.display()))?;
+    let text = report::summary_text(report);
+    let txt = out.join("summary.txt");
+    std::fs::write(&txt, &text).with_context(|| format!("cannot write {}", txt.display()))?;
+    println!("{text}");
+    println!("report: {} and {}", json.display(), txt.display());
+    Ok(txt)
+}

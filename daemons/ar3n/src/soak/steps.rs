@@ -1,0 +1,212 @@
+//! The soak loop's steps besides the faults: supervision and the sessions it completes,
+//! policy swaps, resource samples and the windows' rows.
+
+use super::invariants::{
+    CheckedSession, FaultViolation, OtherViolation, PolicyViolation, Series, Violation,
+    check_session, unmarked,
+};
+use super::monitor::WindowAcc;
+use super::report::{self, SessionRecord, SwapRecord, WindowRow, resources};
+use super::{SAMPLE_EVERY, Soak, restarts};
+use crate::bench::Quantiles;
+use crate::supervise::Poll;
+use anyhow::Context;
+use ar3n_msg::Daemon;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+impl Soak {
+    /// One supervision step; a completed session is checked, kept, and the next started.
+    /// False when the soak cannot go on.
+    pub(super) fn supervise(&mut self) -> anyhow::Result<bool> {
+        match self.sup.poll() {
+            Poll::Ok => Ok(true),
+            Poll::SessionComplete => {
+                self.session_complete()?;
+                if let Err(e) = self.sup.restart_fresh(Daemon::Task) {
+                    self.violations.push(OtherViolation::NextSession(e));
+                    return Ok(false);
+                }
+                Ok(true)
+            }
+            Poll::Failed(f) => {
+                self.violations.push(FaultViolation::SupervisionGaveUp(f));
+                Ok(false)
+            }
+        }
+    }
+
+    pub(super) fn session_file(&self) -> PathBuf {
+        self.args
+            .out
+            .join("sessions")
+            .join(format!("session-{:03}.jsonl", self.session_no))
+    }
+
+    /// Checks the summaries of the session now in the summaries file (`expected` trials
+    /// when it completed): its record, or `None` when they are not whole (a violation).
+    pub(super) fn check_summaries(&mut self, expected: Option<usize>) -> Option<SessionRecord> {
+        match check_session(&self.prepared.summaries, expected) {
+            Ok(CheckedSession { rows, interrupted }) => {
+                let bad = unmarked(&rows, &self.hits, self.session_no);
+                self.violations.extend(bad.into_iter().map(Violation::from));
+                Some(SessionRecord {
+                    index: self.session_no,
+                    file: self.session_file().display().to_string(),
+                    trials: rows.len(),
+                    interrupted,
+                    complete: expected.is_some(),
+                })
+            }
+            Err(e) => {
+                self.violations.push(e);
+                None
+            }
+        }
+    }
+
+    pub(super) fn session_complete(&mut self) -> anyhow::Result<()> {
+        let runs = self.prepared.session.runs.len();
+        let rec = self
+            .check_summaries(Some(runs))
+            .unwrap_or_else(|| SessionRecord {
+                index: self.session_no,
+                file: self.session_file().display().to_string(),
+                trials: 0,
+                interrupted: 0,
+                complete: false,
+            });
+        tracing::info!(
+            "session {} complete: {} trials, {} interrupted",
+            self.session_no,
+            rec.trials,
+            rec.interrupted
+        );
+        self.sessions.push(rec);
+        let (summaries, file) = (&self.prepared.summaries, self.session_file());
+        std::fs::rename(summaries, &file)
+            .or_else(|_| std::fs::copy(summaries, &file).map(|_| ()))
+            .with_context(|| format!("cannot keep {}", file.display()))?;
+        std::fs::write(summaries, "")?;
+        self.session_no += 1;
+        Ok(())
+    }
+
+    /// A policy swap when due, while the policy daemon is up and no policy fault runs.
+    pub(super) fn maybe_swap(&mut self, now: Instant) {
+        let policy_fault = self
+            .active
+            .as_ref()
+            .is_some_and(|a| a.rec.daemon == Some(Daemon::Policy));
+        if now < self.next_swap
+            || now >= self.end
+            || !self.sup.is_ready(Daemon::Policy)
+            || policy_fault
+        {
+            return;
+        }
+        let file = if self.swap_to_b {
+            &self.files.b
+        } else {
+            &self.files.a
+        };
+        let t = Instant::now();
+        let r = crate::policy::request_activation(file, &self.instance, Duration::from_secs(10));
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let (ok, message) = match r {
+            Ok((_, m)) => (true, m),
+            Err(e) => (false, format!("{e:#}")),
+        };
+        if !ok {
+            self.violations.push(PolicyViolation::SwapFailed {
+                file: file.clone(),
+                message: message.clone(),
+            });
+        }
+        self.swaps.push(SwapRecord {
+            at_s: self.secs(now),
+            file: file.display().to_string(),
+            ok,
+            ms,
+            message,
+        });
+        self.swap_to_b = !self.swap_to_b;
+        self.next_swap = now + self.args.swap_every;
+    }
+
+    /// Resources every 5 s, in steady state only (no fault, everything up).
+    pub(super) fn maybe_sample(&mut self, now: Instant) {
+        if now < self.next_sample {
+            return;
+        }
+        self.next_sample = now + SAMPLE_EVERY;
+        if self.active.is_some() || !self.sup.all_ready(&Daemon::ALL) {
+            return;
+        }
+        for (daemon, pid) in self.sup.pids() {
+            let Some(r) = resources(pid) else {
+                continue;
+            };
+            match self
+                .series
+                .iter_mut()
+                .find(|s| s.daemon == daemon && s.pid == pid)
+            {
+                Some(s) => s.samples.push(r),
+                None => self.series.push(Series {
+                    daemon,
+                    pid,
+                    samples: vec![r],
+                }),
+            }
+        }
+        self.shm_samples
+            .push(self.instance.shm_files().len() as u64);
+    }
+
+    pub(super) fn maybe_close_window(&mut self, now: Instant) {
+        if now.duration_since(self.window.start) < self.args.window {
+            return;
+        }
+        let (acc, overruns) = {
+            let mut m = self.mon.lock().expect("monitor lock");
+            (std::mem::replace(&mut m.win, WindowAcc::new()), m.overruns)
+        };
+        let totals = restarts(&self.sup);
+        let restarts = totals
+            .iter()
+            .map(|(d, r)| {
+                let before = self.window.restarts_before.get(d).copied().unwrap_or(0);
+                (d.clone(), r - before)
+            })
+            .collect();
+        let row = WindowRow {
+            index: self.windows.len(),
+            start_s: self.secs(self.window.start),
+            end_s: self.secs(now),
+            servo_cycles: acc.cycles,
+            servo_overruns: overruns - self.window.overruns_before,
+            missed_device_states: acc.missed_states,
+            wake_latency_us: Quantiles::from_histogram(&acc.wake, 1e3),
+            state_to_command_us: Quantiles::from_histogram(&acc.s2c, 1e3),
+            stale_gain_cycles: acc.stale_gain_cycles,
+            max_force_n: acc.max_force,
+            restarts,
+            faults: std::mem::take(&mut self.window.faults),
+            sessions_completed: self.sessions.len(),
+            shm_files: self.instance.shm_files().len(),
+            iceoryx_files: self.instance.iceoryx_files(),
+            daemons: self
+                .sup
+                .pids()
+                .into_iter()
+                .filter_map(|(d, pid)| Some((d.name().to_string(), resources(pid)?)))
+                .collect(),
+        };
+        eprintln!("{}", report::window_line(&row));
+        self.windows.push(row);
+        self.window.restarts_before = totals;
+        self.window.overruns_before = overruns;
+        self.window.start = now;
+    }
+}
