@@ -252,7 +252,11 @@ fn bad_policy_files_are_each_refused_with_their_own_reason_while_the_policy_keep
             "not a readable ONNX model",
         ),
         ("wrong-shape.onnx", wrong.to_onnx().unwrap(), "[1, 24]"),
-        ("nan.onnx", ar3n_policy::writer::nan_bias_model(), "not a finite number"),
+        (
+            "nan.onnx",
+            ar3n_policy::writer::nan_bias_model(),
+            "not a finite number",
+        ),
         ("out-of-range.onnx", range_bytes, "outside [0, 1]"),
         ("large.onnx", vec![7u8; 150_000], "larger than the limit"),
     ];

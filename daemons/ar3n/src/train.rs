@@ -126,7 +126,11 @@ fn check_export(t: &Trained, bytes: &[u8], seed: u64) -> anyhow::Result<ExportCh
     let inputs: Vec<f32> = (0..CHECK_INPUTS * INPUT_LEN)
         .map(|i| {
             // Mostly realistic errors (0–2 cm), some far outside training (up to 10 cm).
-            let hi = if (i / INPUT_LEN) % 10 == 0 { 10.0 } else { 2.0 };
+            let hi = if (i / INPUT_LEN).is_multiple_of(10) {
+                10.0
+            } else {
+                2.0
+            };
             rng.random_range(0.0..hi)
         })
         .collect();

@@ -56,7 +56,11 @@ fn the_device_loop_allocates_only_iceoryx2s_per_sample_state() {
     let mut tick = |device: &mut DeviceLoop<SimDevice>, i: u64, counter: Option<&Counter>| {
         // A command most ticks, sometimes far over the limit; none for a while (expiry).
         if !(1500..1520).contains(&i) {
-            let force = if i.is_multiple_of(10) { [9.0, 0.0] } else { [0.5, -0.2] };
+            let force = if i.is_multiple_of(10) {
+                [9.0, 0.0]
+            } else {
+                [0.5, -0.2]
+            };
             cmd_pub
                 .send_copy(DeviceCommand {
                     seq: i,

@@ -53,7 +53,12 @@ fn steady_state_cycle_allocates_only_iceoryx2s_per_sample_state() {
     let mut cycle = |servo: &mut Servo, seq: u64, counter: Option<&Counter>| {
         // Around the circle, alternately inside and outside ER's zone: the law switches.
         let a = seq as f64 * 1e-3;
-        let r = 5.0 + if (seq / 50).is_multiple_of(2) { 0.5 } else { 0.1 };
+        let r = 5.0
+            + if (seq / 50).is_multiple_of(2) {
+                0.5
+            } else {
+                0.1
+            };
         let mut s = DeviceState::zeroed();
         s.seq = seq;
         s.t_ns = monotonic_ns();

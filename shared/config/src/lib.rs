@@ -425,7 +425,10 @@ mod tests {
         );
         // At a slower device rate the default 5 ms command life is too short.
         let m = e("[env]\nphysics_hz = 200\n");
-        assert!(m.contains("servo.command_expiry_ms") && m.contains("5 ms"), "{m}");
+        assert!(
+            m.contains("servo.command_expiry_ms") && m.contains("5 ms"),
+            "{m}"
+        );
         SystemConfig::from_toml_str("[servo]\nstate_timeout_ms = 2\ngain_stale_ms = 25\n", "t")
             .unwrap();
     }

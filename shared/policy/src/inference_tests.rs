@@ -1,7 +1,7 @@
 use super::*;
+use crate::policy_id;
 use crate::testing::*;
 use crate::writer::{Head, seeded_mlp};
-use crate::policy_id;
 
 #[test]
 fn a_written_policy_loads_and_matches_its_forward_pass() {

@@ -118,7 +118,6 @@ struct EpisodeLosses {
     entropy_n: u64,
 }
 
-
 /// Everything a run keeps between two environment steps.
 struct Run<'a> {
     cfg: &'a Config,
@@ -213,10 +212,10 @@ impl<'a> Run<'a> {
             return self.rng.random::<f64>();
         }
         normals(&mut self.rng, &mut self.eps1, 1);
-        let (kappa, log_prob) = self
-            .up
-            .actor
-            .act(&self.obs, self.eps1[0] as f64, &mut self.scratch);
+        let (kappa, log_prob) =
+            self.up
+                .actor
+                .act(&self.obs, self.eps1[0] as f64, &mut self.scratch);
         self.ep.entropy -= log_prob;
         self.ep.entropy_n += 1;
         kappa
