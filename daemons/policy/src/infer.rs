@@ -113,6 +113,18 @@ impl Inference {
         let Some(p) = self.active.as_mut() else {
             return;
         };
+        if !usable(h) {
+            // tract's tanh and sigmoid turn NaN and ±∞ into finite values, so the network
+            // would answer a broken history with a plausible κ: answer nothing instead, and the
+            // servo ramps κ to zero as for a silent policy.
+            self.stats.faults += 1;
+            tracing::error!(
+                "error history {} of trial {} holds a non-finite or negative error; no gain for it",
+                h.seq,
+                h.trial_id
+            );
+            return;
+        }
         let t0 = monotonic_ns();
         let kappa = match p.gain(&h.errors) {
             Ok(k) => k as f64,
@@ -139,5 +151,32 @@ impl Inference {
         t.wake_latency.record(woke.saturating_sub(h.t_ns));
         t.compute.record(t1 - t0);
         t.latency.record(monotonic_ns().saturating_sub(h.t_ns));
+    }
+}
+
+/// A history the policy may answer: every error a finite distance (≥ 0 cm).
+fn usable(h: &ErrorHistory) -> bool {
+    h.errors.iter().all(|e| e.is_finite() && *e >= 0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_finite_distances_are_answered() {
+        let mut h = ErrorHistory {
+            seq: 1,
+            t_ns: 0,
+            trial_id: 1,
+            block: 1,
+            errors: [0.3; ar3n_msg::HISTORY_LEN],
+            _reserved: 0,
+        };
+        assert!(usable(&h));
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.1] {
+            h.errors[7] = bad;
+            assert!(!usable(&h), "{bad}");
+        }
     }
 }
