@@ -154,6 +154,49 @@ impl System {
         cmd
     }
 
+    /// `ar3n up` with `session` until every trial ran whole, at most `attempts` times.
+    ///
+    /// On this 2-vCPU VM the host stalls a pinned SCHED_FIFO loop for over 10 ms now and then
+    /// (docs/realtime.md); the task then rightly interrupts the trial (a stale device, or a
+    /// telemetry gap), and a live-against-offline comparison needs whole trials. Only those
+    /// interruptions are retried, each attempt said on stderr; any other interruption, or a
+    /// failed `ar3n up`, is returned as it is for the test to fail on.
+    pub fn up_whole(
+        &self,
+        session: &str,
+        extra: &[&str],
+        attempts: usize,
+    ) -> (std::process::Output, Vec<serde_json::Value>) {
+        const STALLS: [&str; 3] = [
+            "no fresh device state",
+            "no telemetry from the servo",
+            "have not run this trial",
+        ];
+        let mut attempt = 1;
+        loop {
+            let out = self.up(session, extra).output().expect("ar3n up starts");
+            let lines = if out.status.success() {
+                self.summaries()
+            } else {
+                Vec::new()
+            };
+            let stalled: Vec<String> = lines
+                .iter()
+                .filter_map(|l| l["interruption"].as_str())
+                .filter(|why| STALLS.iter().any(|s| why.contains(s)))
+                .map(str::to_owned)
+                .collect();
+            let others = lines.iter().filter(|l| l["interrupted"] == true).count() > stalled.len();
+            if !out.status.success() || stalled.is_empty() || others || attempt == attempts {
+                return (out, lines);
+            }
+            eprintln!(
+                "attempt {attempt} of {attempts}: a trial was interrupted by a host stall ({stalled:?}); running the session again"
+            );
+            attempt += 1;
+        }
+    }
+
     /// The path of this instance's summaries file (as `ar3n up` writes it).
     pub fn summaries_file(&self) -> PathBuf {
         self.instance.run_dir().join("summaries.jsonl")

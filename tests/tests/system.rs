@@ -39,16 +39,14 @@ fn up_runs_a_session_that_matches_the_offline_simulator() {
     // Whole, uninterrupted trials: no other test's daemons on the same cores.
     let _alone = ar3n_system_tests::machine_alone();
     let sys = System::new("up");
-    let out = sys
-        .up(
-            "seed = 4\n\
-             [[trial]]\nname = \"baseline\"\nshapes = \"wave\"\nassistance = \"none\"\n\
-             [[trial]]\nname = \"er\"\nshapes = \"wave\"\nassistance = \"er\"\n\
-             [[trial]]\nname = \"constant\"\nshapes = \"wave\"\nassistance = \"const:0.5\"\n",
-            &[],
-        )
-        .output()
-        .unwrap();
+    let (out, lines) = sys.up_whole(
+        "seed = 4\n\
+         [[trial]]\nname = \"baseline\"\nshapes = \"wave\"\nassistance = \"none\"\n\
+         [[trial]]\nname = \"er\"\nshapes = \"wave\"\nassistance = \"er\"\n\
+         [[trial]]\nname = \"constant\"\nshapes = \"wave\"\nassistance = \"const:0.5\"\n",
+        &[],
+        3,
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "ar3n up failed:\n{stderr}\n{stdout}");
@@ -57,7 +55,6 @@ fn up_runs_a_session_that_matches_the_offline_simulator() {
         "{stdout}"
     );
 
-    let lines = sys.summaries();
     assert_eq!(lines.len(), 3, "{lines:?}");
     for (i, (line, controller)) in lines.iter().zip(["none", "er", "const:0.5"]).enumerate() {
         assert_eq!(line["interrupted"], false, "{line}");

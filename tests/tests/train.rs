@@ -204,16 +204,12 @@ fn shipped_policy_live_matches_offline() {
             "[[trial]]\nname = \"{s}\"\nshapes = \"{s}\"\nassistance = \"policy\"\n"
         ));
     }
-    let out = sys
-        .up(&text, &["--policy", policy.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let (out, live) = sys.up_whole(&text, &["--policy", policy.to_str().unwrap()], 3);
     assert!(
         out.status.success(),
         "ar3n up failed:\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let live = sys.summaries();
     assert_eq!(live.len(), shapes.len());
 
     let json = sys.dir.path().join("offline.json");
