@@ -7,39 +7,42 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Distinct allocation sizes recorded; more distinct sizes count in `other_sizes`.
 const SIZES: usize = 16;
 
-static SIZE: [AtomicU64; SIZES] = [const { AtomicU64::new(0) }; SIZES];
-static COUNT: [AtomicU64; SIZES] = [const { AtomicU64::new(0) }; SIZES];
-static OTHER_SIZES: AtomicU64 = AtomicU64::new(0);
-static REALLOCS: AtomicU64 = AtomicU64::new(0);
-
+// Per thread, so that counting on one thread never sees another's allocations (tests of
+// one binary run in parallel threads). Const-initialised: reading them never allocates.
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static SIZE: [Cell<usize>; SIZES] = const { [const { Cell::new(0) }; SIZES] };
+    static COUNT: [Cell<u64>; SIZES] = const { [const { Cell::new(0) }; SIZES] };
+    static OTHER_SIZES: Cell<u64> = const { Cell::new(0) };
+    static REALLOCS: Cell<u64> = const { Cell::new(0) };
 }
 
 /// The system allocator, counting what the thread inside [`count_allocations`] allocates.
 pub struct CountingAllocator;
 
 fn record(size: usize) {
-    let size = size as u64 + 1; // 0 marks a free slot
-    for (s, c) in SIZE.iter().zip(&COUNT) {
-        match s.compare_exchange(0, size, Ordering::Relaxed, Ordering::Relaxed) {
-            Ok(_) => {
-                c.fetch_add(1, Ordering::Relaxed);
-                return;
+    let size = size + 1; // 0 marks a free slot
+    let placed = SIZE.with(|sizes| {
+        COUNT.with(|counts| {
+            for (s, c) in sizes.iter().zip(counts) {
+                if s.get() == 0 {
+                    s.set(size);
+                }
+                if s.get() == size {
+                    c.set(c.get() + 1);
+                    return true;
+                }
             }
-            Err(v) if v == size => {
-                c.fetch_add(1, Ordering::Relaxed);
-                return;
-            }
-            Err(_) => {}
-        }
+            false
+        })
+    });
+    if !placed {
+        OTHER_SIZES.with(|o| o.set(o.get() + 1));
     }
-    OTHER_SIZES.fetch_add(1, Ordering::Relaxed);
 }
 
 // SAFETY: every call is forwarded to the system allocator unchanged; counting only reads
@@ -56,7 +59,7 @@ unsafe impl GlobalAlloc for CountingAllocator {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         if COUNTING.with(Cell::get) {
-            REALLOCS.fetch_add(1, Ordering::Relaxed);
+            REALLOCS.with(|r| r.set(r.get() + 1));
         }
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -91,18 +94,16 @@ impl Allocations {
 }
 
 /// Counts allocations across several calls on this thread: [`Counter::run`] counts,
-/// [`Counter::finish`] reports. Only one counter may be live in a process at a time.
+/// [`Counter::finish`] reports. Counts are the calling thread's own.
 pub struct Counter(());
 
 impl Counter {
-    /// Starts from zero.
+    /// Starts this thread's count from zero.
     pub fn start() -> Counter {
-        for (s, c) in SIZE.iter().zip(&COUNT) {
-            s.store(0, Ordering::Relaxed);
-            c.store(0, Ordering::Relaxed);
-        }
-        OTHER_SIZES.store(0, Ordering::Relaxed);
-        REALLOCS.store(0, Ordering::Relaxed);
+        SIZE.with(|s| s.iter().for_each(|c| c.set(0)));
+        COUNT.with(|s| s.iter().for_each(|c| c.set(0)));
+        OTHER_SIZES.with(|c| c.set(0));
+        REALLOCS.with(|c| c.set(0));
         Counter(())
     }
 
@@ -114,19 +115,22 @@ impl Counter {
         r
     }
 
+    /// What this thread allocated inside [`Counter::run`] since [`Counter::start`].
     pub fn finish(self) -> Allocations {
-        let by_size = SIZE
-            .iter()
-            .zip(&COUNT)
-            .filter_map(|(s, c)| {
-                let s = s.load(Ordering::Relaxed);
-                (s != 0).then(|| (s as usize - 1, c.load(Ordering::Relaxed)))
+        let by_size = SIZE.with(|sizes| {
+            COUNT.with(|counts| {
+                sizes
+                    .iter()
+                    .zip(counts)
+                    .filter(|(s, _)| s.get() != 0)
+                    .map(|(s, c)| (s.get() - 1, c.get()))
+                    .collect()
             })
-            .collect();
+        });
         Allocations {
             by_size,
-            other_sizes: OTHER_SIZES.load(Ordering::Relaxed),
-            reallocations: REALLOCS.load(Ordering::Relaxed),
+            other_sizes: OTHER_SIZES.with(Cell::get),
+            reallocations: REALLOCS.with(Cell::get),
         }
     }
 }
