@@ -3,7 +3,7 @@
 use crate::core::ServoCore;
 use crate::safety::Transition;
 use ar3n_config::SystemConfig;
-use ar3n_daemon::{StatusError, StatusReporter};
+use ar3n_daemon::StatusReporter;
 use ar3n_msg::iceoryx2::port::listener::Listener;
 use ar3n_msg::{
     Daemon, DeviceCommand, DeviceState, ErrorHistory, Instance, LoopStatus, PolicyGain, Pub,
@@ -13,17 +13,7 @@ use ar3n_rt::{EventLogger, EventTx, LoopStats, RtEvent, RtGranted};
 use std::time::Duration;
 
 /// Starting the servo failed.
-#[derive(Debug, thiserror::Error)]
-pub enum ServoError {
-    #[error(transparent)]
-    Node(#[from] ar3n_msg::NodeError),
-    #[error(transparent)]
-    Port(#[from] ar3n_msg::PortError),
-    #[error(transparent)]
-    Status(#[from] StatusError),
-    #[error("cannot start the servo's log thread")]
-    Log(#[source] std::io::Error),
-}
+pub type ServoError = ar3n_daemon::StartError;
 
 /// A fault transition, logged by the log thread, never by the servo's.
 struct FaultEvent(Transition);
@@ -81,7 +71,8 @@ impl Servo {
                     services::TELEMETRY.publisher(&node)?,
                 ))
             })?;
-        let (events, logger) = ar3n_rt::event_channel("servo", 64).map_err(ServoError::Log)?;
+        let (events, logger) = ar3n_rt::event_channel("servo", 64)
+            .map_err(|e| ar3n_daemon::StartError::Log("servo", e))?;
         Ok(Servo {
             core: ServoCore::new(cfg),
             listener,

@@ -12,6 +12,19 @@ mod status;
 
 pub use status::{StatusError, StatusReporter};
 
+/// Opening a realtime loop's ports, status thread and log thread failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(transparent)]
+    Node(#[from] ar3n_msg::NodeError),
+    #[error(transparent)]
+    Port(#[from] ar3n_msg::PortError),
+    #[error(transparent)]
+    Status(#[from] StatusError),
+    #[error("cannot start the {0} log thread")]
+    Log(&'static str, #[source] std::io::Error),
+}
+
 use anyhow::Context;
 use ar3n_config::{RtParams, SystemConfig};
 use ar3n_msg::Instance;

@@ -2,7 +2,7 @@
 //! [`DeviceCore`], publishing each state and waking the servo.
 
 use crate::{CommandLimits, Device, DeviceCore, DeviceEvent, FaultPlan};
-use ar3n_daemon::{StatusError, StatusReporter};
+use ar3n_daemon::StatusReporter;
 use ar3n_msg::iceoryx2::port::notifier::Notifier;
 use ar3n_msg::{
     Daemon, DeviceCommand, DeviceState, Instance, LoopStatus, Pub, Sub, Svc, Trial, monotonic_ns,
@@ -11,18 +11,8 @@ use ar3n_msg::{
 use ar3n_rt::{EventLogger, EventTx, Heartbeat, LoopStats, Periodic, RtGranted, Signals};
 use std::time::Duration;
 
-/// Starting the device loop failed.
-#[derive(Debug, thiserror::Error)]
-pub enum LoopError {
-    #[error(transparent)]
-    Node(#[from] ar3n_msg::NodeError),
-    #[error(transparent)]
-    Port(#[from] ar3n_msg::PortError),
-    #[error(transparent)]
-    Status(#[from] StatusError),
-    #[error("cannot start the device's log thread")]
-    Log(#[source] std::io::Error),
-}
+/// Starting the device failed.
+pub type LoopError = ar3n_daemon::StartError;
 
 /// Events the realtime thread may queue before the log thread drains them (every 5 ms).
 const EVENTS: usize = 64;
@@ -70,7 +60,8 @@ where
                 ))
             })?;
         let status = StatusReporter::spawn(instance, Daemon::Device, RtGranted::default())?;
-        let (events, logger) = ar3n_rt::event_channel("device", EVENTS).map_err(LoopError::Log)?;
+        let (events, logger) = ar3n_rt::event_channel("device", EVENTS)
+            .map_err(|e| ar3n_daemon::StartError::Log("device", e))?;
         Ok(DeviceLoop {
             core: DeviceCore::new(device, limits),
             state_pub,

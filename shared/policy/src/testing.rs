@@ -1,6 +1,7 @@
 //! Hand-built ONNX graphs for the tests: `errors` [1, 25] f32 in, `kappa` [1, 1] out,
 //! IR 8, opset 17.
 
+use crate::writer::value_info;
 use tract_onnx::pb;
 
 pub(crate) fn node(op: &str, inputs: &[&str], outputs: &[&str]) -> pb::NodeProto {
@@ -68,29 +69,6 @@ pub(crate) fn ints(name: &str, dims: &[i64], v: &[i64]) -> pb::TensorProto {
 /// A `Constant` node holding `t`.
 pub(crate) fn constant(out: &str, t: pb::TensorProto) -> pb::NodeProto {
     with_tensor(node("Constant", &[], &[out]), "value", t)
-}
-
-fn value_info(name: &str, dims: &[i64]) -> pb::ValueInfoProto {
-    use pb::tensor_shape_proto::{Dimension, dimension};
-    pb::ValueInfoProto {
-        name: name.into(),
-        r#type: Some(pb::TypeProto {
-            value: Some(pb::type_proto::Value::TensorType(pb::type_proto::Tensor {
-                elem_type: pb::tensor_proto::DataType::Float as i32,
-                shape: Some(pb::TensorShapeProto {
-                    dim: dims
-                        .iter()
-                        .map(|d| Dimension {
-                            value: Some(dimension::Value::DimValue(*d)),
-                            ..Default::default()
-                        })
-                        .collect(),
-                }),
-            })),
-            ..Default::default()
-        }),
-        ..Default::default()
-    }
 }
 
 /// The graph of `nodes` and `inits` from `errors` to `out` (shape `out_dims`).

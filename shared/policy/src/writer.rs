@@ -210,7 +210,8 @@ fn int_attr(name: &str, v: i64) -> pb::AttributeProto {
     }
 }
 
-fn value_info(name: &str, dims: &[i64]) -> pb::ValueInfoProto {
+/// A float tensor's name and fixed shape, as graph inputs and outputs declare them.
+pub(crate) fn value_info(name: &str, dims: &[i64]) -> pb::ValueInfoProto {
     use pb::tensor_shape_proto::{Dimension, dimension};
     pb::ValueInfoProto {
         name: name.into(),
