@@ -2,6 +2,9 @@
 //! directories that are removed afterwards, systems of real daemons on isolated instances,
 //! `ar3n up` runs and their summaries, and the machine lock.
 
+use ar3n_core::rng::derive_seed;
+use ar3n_core::{Config, Shape};
+use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -128,6 +131,8 @@ pub struct System {
     pub instance: ar3n_msg::Instance,
     pub dir: Scratch,
     children: Vec<(String, std::process::Child)>,
+    /// Environment for every process this system starts (`up`, `start`).
+    pub env: Vec<(String, String)>,
     _machine: Option<MachineLock>,
 }
 
@@ -138,6 +143,7 @@ impl System {
             instance: ar3n_msg::Instance::isolated(tag).expect("an isolated instance"),
             dir: Scratch::new(tag),
             children: Vec::new(),
+            env: Vec::new(),
         }
     }
 
@@ -150,7 +156,8 @@ impl System {
         cmd.args(["up", "--headless", "--instance", self.instance.name()])
             .arg("--session")
             .arg(&file)
-            .args(extra);
+            .args(extra)
+            .envs(self.env.iter().cloned());
         cmd
     }
 
@@ -180,18 +187,26 @@ impl System {
             } else {
                 Vec::new()
             };
-            let stalled: Vec<String> = lines
+            let mut stalled: Vec<String> = lines
                 .iter()
                 .filter_map(|l| l["interruption"].as_str())
                 .filter(|why| STALLS.iter().any(|s| why.contains(s)))
                 .map(str::to_owned)
                 .collect();
             let others = lines.iter().filter(|l| l["interrupted"] == true).count() > stalled.len();
+            // A stall of the task alone: its telemetry subscriber overflowed for a whole
+            // decision step (20 ticks) or more.
+            stalled.extend(
+                lines
+                    .iter()
+                    .filter(|l| l["lost_ticks"].as_u64().unwrap_or(0) >= 20)
+                    .map(|l| format!("the task lost {} telemetry ticks", l["lost_ticks"])),
+            );
             if !out.status.success() || stalled.is_empty() || others || attempt == attempts {
                 return (out, lines);
             }
             eprintln!(
-                "attempt {attempt} of {attempts}: a trial was interrupted by a host stall ({stalled:?}); running the session again"
+                "attempt {attempt} of {attempts}: a host stall hit a trial ({stalled:?}); running the session again"
             );
             attempt += 1;
         }
@@ -218,6 +233,7 @@ impl System {
         let child = Command::new(bin(binary))
             .args(["--instance", self.instance.name()])
             .args(args)
+            .envs(self.env.iter().cloned())
             .env(
                 "IOX2_LOG_LEVEL",
                 std::env::var("IOX2_LOG_LEVEL").unwrap_or_else(|_| "warn".into()),
@@ -323,5 +339,68 @@ pub fn wait_for<T>(secs: f64, what: &str, mut f: impl FnMut() -> Option<T>) -> T
             "timed out after {secs} s waiting for {what}"
         );
         std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+}
+
+/// Live and offline runs of the same seed differ only where the live system loses ticks
+/// (a late servo answers a state one tick late, a VM stall skips a state): on the mean
+/// tracking error and mean force we accept 10 %, and the same outcome.
+const TOLERANCE: f64 = 0.10;
+
+pub fn offline(shape: &str, controller: &str, seed: u64) -> ar3n_core::EpisodeMetrics {
+    let cfg = Config::default();
+    let shape = Shape::builtin(shape, &cfg).unwrap();
+    let spec: ar3n_sim::ControllerSpec = controller.parse().unwrap();
+    let mut c = spec.build().expect("not a policy");
+    let run = ar3n_sim::run_controller(&cfg, controller, c.as_mut(), &[shape], &[(0, seed)]);
+    run.episodes.into_iter().next().unwrap()
+}
+
+fn close(live: f64, off: f64, what: &str) {
+    let scale = off.abs().max(1e-3);
+    assert!(
+        (live - off).abs() / scale <= TOLERANCE,
+        "{what}: live {live} vs offline {off} (more than {:.0} % apart)",
+        TOLERANCE * 100.0
+    );
+}
+
+/// Each summary line of a live session (one trial of `shape` per controller, session seed
+/// `seed`) against the offline simulator: whole trials, the same outcome, mean error and
+/// mean force within [`TOLERANCE`], and the steps within 3 %.
+pub fn assert_matches_offline(lines: &[Value], shape: &str, controllers: &[&str], seed: u64) {
+    assert_eq!(lines.len(), controllers.len(), "{lines:?}");
+    for (i, (line, &controller)) in lines.iter().zip(controllers).enumerate() {
+        assert_eq!(line["interrupted"], false, "{line}");
+        assert_eq!(line["assistance"], controller);
+        let m = &line["metrics"];
+        assert_eq!(m["completed"], true, "{line}");
+        let off = offline(shape, controller, derive_seed(seed, i as u64));
+        assert_eq!(line["seed"].as_u64().unwrap(), derive_seed(seed, i as u64));
+        close(
+            m["mean_error_cm"].as_f64().unwrap(),
+            off.mean_error_cm,
+            &format!("{controller} mean error"),
+        );
+        if controller != "none" {
+            close(
+                m["mean_force_n"].as_f64().unwrap(),
+                off.mean_force_n,
+                &format!("{controller} mean force"),
+            );
+        } else {
+            assert_eq!(m["mean_force_n"].as_f64().unwrap(), 0.0);
+        }
+        // A stall of the task alone overflows its telemetry subscriber: the ticks it
+        // lost (counted in the summary) are missing from its decision steps, 20 ticks
+        // each. A CI run lost 160 ticks that way (167 steps against 175 offline).
+        let lost = line["lost_ticks"].as_u64().unwrap();
+        let substeps = Config::default().env.substeps() as f64;
+        let steps = m["steps"].as_f64().unwrap() + lost as f64 / substeps;
+        assert!(
+            (steps - off.steps as f64).abs() <= 0.03 * off.steps as f64,
+            "{controller}: {steps} steps (with {lost} lost ticks) vs {}",
+            off.steps
+        );
     }
 }

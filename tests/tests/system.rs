@@ -1,7 +1,6 @@
 //! The realtime system end to end: real daemon binaries over real iceoryx2, each test on
 //! its own isolated instance so they run in parallel.
 
-use ar3n_core::rng::derive_seed;
 use ar3n_core::{Config, Shape};
 use ar3n_msg::{
     Assistance, DeviceState, DeviceStatus, ErrorHistory, Fault, Phase, ServoFlags, ServoTelemetry,
@@ -10,29 +9,6 @@ use ar3n_msg::{
 use ar3n_system_tests::{System, bin, wait_for};
 use serde_json::Value;
 use std::process::Command;
-
-/// Live and offline runs of the same seed differ only where the live system loses ticks
-/// (a late servo answers a state one tick late, a VM stall skips a state): on the mean
-/// tracking error and mean force we accept 10 %, and the same outcome.
-const TOLERANCE: f64 = 0.10;
-
-fn offline(shape: &str, controller: &str, seed: u64) -> ar3n_core::EpisodeMetrics {
-    let cfg = Config::default();
-    let shape = Shape::builtin(shape, &cfg).unwrap();
-    let spec: ar3n_sim::ControllerSpec = controller.parse().unwrap();
-    let mut c = spec.build().expect("not a policy");
-    let run = ar3n_sim::run_controller(&cfg, controller, c.as_mut(), &[shape], &[(0, seed)]);
-    run.episodes.into_iter().next().unwrap()
-}
-
-fn close(live: f64, off: f64, what: &str) {
-    let scale = off.abs().max(1e-3);
-    assert!(
-        (live - off).abs() / scale <= TOLERANCE,
-        "{what}: live {live} vs offline {off} (more than {:.0} % apart)",
-        TOLERANCE * 100.0
-    );
-}
 
 #[test]
 fn up_runs_a_session_that_matches_the_offline_simulator() {
@@ -55,35 +31,7 @@ fn up_runs_a_session_that_matches_the_offline_simulator() {
         "{stdout}"
     );
 
-    assert_eq!(lines.len(), 3, "{lines:?}");
-    for (i, (line, controller)) in lines.iter().zip(["none", "er", "const:0.5"]).enumerate() {
-        assert_eq!(line["interrupted"], false, "{line}");
-        assert_eq!(line["assistance"], controller);
-        let m = &line["metrics"];
-        assert_eq!(m["completed"], true, "{line}");
-        let off = offline("wave", controller, derive_seed(4, i as u64));
-        assert_eq!(line["seed"].as_u64().unwrap(), derive_seed(4, i as u64));
-        close(
-            m["mean_error_cm"].as_f64().unwrap(),
-            off.mean_error_cm,
-            &format!("{controller} mean error"),
-        );
-        if controller != "none" {
-            close(
-                m["mean_force_n"].as_f64().unwrap(),
-                off.mean_force_n,
-                &format!("{controller} mean force"),
-            );
-        } else {
-            assert_eq!(m["mean_force_n"].as_f64().unwrap(), 0.0);
-        }
-        let steps = m["steps"].as_f64().unwrap();
-        assert!(
-            (steps - off.steps as f64).abs() <= 0.03 * off.steps as f64,
-            "{controller}: {steps} steps vs {}",
-            off.steps
-        );
-    }
+    ar3n_system_tests::assert_matches_offline(&lines, "wave", &["none", "er", "const:0.5"], 4);
     // The servo reported its rate, overruns and latencies.
     let servo: Value = serde_json::from_str(
         &std::fs::read_to_string(sys.instance.run_dir().join("servo-stats.json")).unwrap(),

@@ -1,6 +1,7 @@
 //! `ar3n`: the AR3n-rt command line.
 
 mod bench;
+mod device;
 mod eval;
 mod machine;
 mod offline;
@@ -40,7 +41,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Start the whole system (simulated device, servo, task) and run a session.
+    /// Start the whole system (device, servo, policy, task) and run a session.
     Up(up::Args),
     /// Measure loop timing beside cyclictest, hot-swap, inference, environment and training speed.
     Bench(bench::Args),
@@ -54,6 +55,9 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
     },
+    /// Bring-up of a hardware device (`ar3n device check`).
+    #[command(subcommand)]
+    Device(device::Command),
     /// Show what a running instance is doing.
     Status(status::Args),
     /// Activate or list policy files; write an example policy.
@@ -97,6 +101,7 @@ fn main() -> ExitCode {
         Command::Simulate(args) => simulate::run(args),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Device(cmd) => device::run(cmd),
         Command::Config { config } => ar3n_config::SystemConfig::load_or_default(config.as_deref())
             .context("the configuration is not usable")
             .map(|c| print!("{}", c.to_toml())),

@@ -161,6 +161,7 @@ impl Watcher {
                 let ph = match t.phase() {
                     Some(Phase::Running) => "running",
                     Some(Phase::Done) => "done",
+                    Some(Phase::Ready) => "ready",
                     _ => "idle",
                 };
                 out += &format!(

@@ -28,6 +28,10 @@ pub struct SystemArgs {
     /// Where the daemon binaries are; default: beside this `ar3n`.
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
+    /// The device to drive: `sim` (the simulated device) or `touch` (a Geomagic Touch
+    /// through OpenHaptics); default: the configuration's `device.kind`.
+    #[arg(long)]
+    pub device: Option<ar3n_config::DeviceKind>,
 }
 
 impl SystemArgs {
@@ -45,6 +49,7 @@ impl SystemArgs {
             policy,
             instance,
             bin_dir: self.bin_dir.as_deref(),
+            device: self.device,
         }
     }
 
@@ -133,6 +138,7 @@ pub struct Plan<'a> {
     pub policy: Option<&'a Path>,
     pub instance: &'a str,
     pub bin_dir: Option<&'a Path>,
+    pub device: Option<ar3n_config::DeviceKind>,
 }
 
 /// The statistics file a daemon writes at exit into the run directory.
@@ -164,7 +170,8 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
         let _ = std::fs::remove_file(stats_file(&run_dir, d));
     }
     let bin_dir = crate::supervise::bin_dir(plan.bin_dir)?;
-    let specs = specs(plan, instance.name(), &run_dir, &summaries)?;
+    let device = plan.device.unwrap_or(cfg.device.kind);
+    let specs = specs(plan, device, instance.name(), &run_dir, &summaries)?;
     Ok(Prepared {
         cfg,
         session,
@@ -205,6 +212,7 @@ fn load_session(plan: &Plan, cfg: &SystemConfig) -> anyhow::Result<Session> {
 /// How to start each daemon, in start order.
 fn specs(
     plan: &Plan,
+    device: ar3n_config::DeviceKind,
     instance: &str,
     run_dir: &Path,
     summaries: &Path,
@@ -236,7 +244,7 @@ fn specs(
         restart_args: restart.iter().map(|s| s.to_string()).collect(),
     };
     Ok(vec![
-        spec(Daemon::Device, "ar3n-device-sim", &common, &[]),
+        spec(Daemon::Device, device.binary(), &common, &[]),
         spec(Daemon::Servo, "ar3n-servo", &common, &[]),
         spec(Daemon::Policy, "ar3n-policy", &policy_args, &[]),
         spec(Daemon::Task, "ar3n-task", &task_args, &["--resume"]),

@@ -3,7 +3,6 @@
 //! device loop (`ar3n-device`) around it is the system's 1 kHz clock master and enforces
 //! the device side of the safety chain, exactly as it does for a hardware driver.
 
-use ar3n_config::SystemConfig;
 use ar3n_core::{Config, Path, PathError, Plant, Tracker, Vec2};
 use ar3n_daemon::{CommonArgs, Started};
 use ar3n_device::{CommandLimits, Device, DeviceLoop, FaultPlan, InjectedFault, Reading};
@@ -77,8 +76,9 @@ impl Device for SimDevice {
         self.active = false;
     }
 
-    fn write(&mut self, force: [f64; 2]) {
-        self.force = Vec2::new(force[0], force[1]);
+    fn write(&mut self, force: Option<[f64; 2]>) {
+        let [x, y] = force.unwrap_or_default();
+        self.force = Vec2::new(x, y);
     }
 
     /// Integrates one physics tick under the written force (and the patient's, in a trial).
@@ -96,16 +96,11 @@ impl Device for SimDevice {
         Reading {
             position: [b.position.x, b.position.y],
             velocity: [b.velocity.x, b.velocity.y],
+            force: [self.force.x, self.force.y],
+            depth_cm: 0.0,
+            buttons: 0,
             status,
         }
-    }
-}
-
-/// The device side of the safety chain from the configuration's `[device]` section.
-pub fn limits(cfg: &SystemConfig) -> CommandLimits {
-    CommandLimits {
-        force_limit_n: cfg.device.force_limit_n,
-        max_expiry_ns: (cfg.device.max_command_expiry_ms * 1e6) as u64,
     }
 }
 
@@ -115,7 +110,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut device = DeviceLoop::new(
         &s.instance,
         SimDevice::new(s.cfg.model()),
-        limits(&s.cfg),
+        CommandLimits::from_config(&s.cfg.device),
         period,
         FaultPlan::new(args.fault),
     )?;
@@ -140,6 +135,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ar3n_config::SystemConfig;
     use ar3n_device::DeviceCore;
     use ar3n_msg::Phase;
 
@@ -154,7 +150,10 @@ mod tests {
         t.trial_id = 3;
         t.patient_seed = 11;
         t.phase = Phase::Running as u32;
-        let mut d = DeviceCore::new(SimDevice::new(model), limits(&cfg));
+        let mut d = DeviceCore::new(
+            SimDevice::new(model),
+            CommandLimits::from_config(&cfg.device),
+        );
         assert!(d.on_trial(&t).is_none());
         let first = d.tick(0);
         assert_eq!(first.trial_id, 3);

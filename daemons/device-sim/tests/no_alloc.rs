@@ -8,8 +8,8 @@
 
 use ar3n_config::SystemConfig;
 use ar3n_core::Shape;
-use ar3n_device::{DeviceLoop, FaultPlan};
-use ar3n_device_sim::{SimDevice, limits};
+use ar3n_device::{CommandLimits, DeviceLoop, FaultPlan};
+use ar3n_device_sim::SimDevice;
 use ar3n_msg::{
     CommandMode, DeviceCommand, DeviceStatus, Instance, Phase, Trial, monotonic_ns, services,
 };
@@ -39,7 +39,7 @@ fn the_device_loop_allocates_only_iceoryx2s_per_sample_state() {
     let mut device = DeviceLoop::new(
         &inst,
         SimDevice::new(cfg.model()),
-        limits(&cfg),
+        CommandLimits::from_config(&cfg.device),
         Duration::from_millis(1),
         FaultPlan::default(),
     )

@@ -51,7 +51,8 @@ impl TrialLaw {
     pub fn on_trial(&mut self, t: &Trial) -> bool {
         let running = t.phase() == Some(Phase::Running);
         self.trial.running = running;
-        if t.trial_id == self.trial.id {
+        // The same trial again, unless it was only shown before (ready) and now runs.
+        if t.trial_id == self.trial.id && (!running || self.trial.valid) {
             return false;
         }
         self.trial.id = t.trial_id;

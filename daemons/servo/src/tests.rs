@@ -23,8 +23,9 @@ fn state(seq: u64, x: [f64; 2], trial_id: u64) -> DeviceState {
         trial_start_seq: 1,
         command_seq: 0,
         command_t_ns: 0,
+        depth_cm: 0.0,
         status: DeviceStatus::ENABLED.bits(),
-        _reserved: 0,
+        buttons: 0,
     }
 }
 
@@ -208,4 +209,19 @@ fn fault_transitions_are_reported_once_each() {
         })
         .collect();
     assert_eq!(cleared, [Transition::Cleared]);
+}
+
+#[test]
+fn a_trial_shown_before_it_runs_is_assisted_once_it_runs() {
+    let mut s = servo();
+    let mut ready = trial(Assistance::Constant(1.0));
+    ready.phase = Phase::Ready as u32;
+    s.on_trial(&ready, 0);
+    let (cmd, tel) = step(&mut s, &state(1, [5.4, 0.0], 7), 1_000_000);
+    assert_eq!(cmd.force, [0.0, 0.0], "not running yet: no force");
+    assert!(tel.fault().unwrap().is_none());
+    s.on_trial(&trial(Assistance::Constant(1.0)), 2_000_000);
+    let (cmd, tel) = step(&mut s, &state(2, [5.4, 0.0], 7), 3_000_000);
+    assert!(tel.fault().unwrap().is_none(), "{:?}", tel.fault());
+    assert_ne!(cmd.force, [0.0, 0.0]);
 }

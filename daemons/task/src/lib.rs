@@ -319,6 +319,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let wait = Duration::from_secs_f64(s.cfg.task.startup_timeout_s);
     for run in session.runs.iter().skip(first) {
+        // The next trial shown while the system settles (at least 100 ms): a patient at a
+        // real device moves the pen to its start.
+        let mut ready = trial_message(0, run.index as u64 + 1, run, &s.cfg.model())?;
+        ready.phase = Phase::Ready as u32;
+        task.publish(ready);
         match task.wait_healthy(&s, wait) {
             Healthy::Yes => {}
             Healthy::Stop => return Ok(()),

@@ -12,6 +12,9 @@ use ar3n_core::reward::RewardParams;
 use ar3n_core::shapes::ShapeParams;
 use serde::{Deserialize, Serialize};
 
+mod touch;
+pub use touch::{Axis, DeviceKind, TouchParams};
+
 /// What a daemon's realtime thread asks for (`ar3n_daemon::make_realtime` applies it).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -34,10 +37,12 @@ impl Default for RtParams {
     }
 }
 
-/// The simulated device's own parameters.
+/// The device process's own parameters, whichever device it drives.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DeviceParams {
+    /// Which device process runs: `sim` or `touch` (the `[touch]` section configures it).
+    pub kind: DeviceKind,
     pub rt: RtParams,
     /// The device's own force clamp, N, enforced whatever the servo sends (Touch: 3.3).
     pub force_limit_n: f64,
@@ -48,6 +53,7 @@ pub struct DeviceParams {
 impl Default for DeviceParams {
     fn default() -> Self {
         DeviceParams {
+            kind: DeviceKind::Sim,
             rt: RtParams {
                 cpu: 0,
                 ..RtParams::default()
@@ -201,6 +207,7 @@ pub struct SystemConfig {
     pub tracking: TrackingParams,
     pub shapes: ShapeParams,
     pub device: DeviceParams,
+    pub touch: TouchParams,
     pub servo: ServoParams,
     pub task: TaskParams,
     pub policy: PolicyParams,
@@ -305,6 +312,7 @@ impl SystemConfig {
             return bad("servo.max_consecutive_overruns", 0.0, "must be at least 1");
         }
         self.validate_timing(origin)?;
+        self.touch.validate(origin)?;
         for (key, rt) in [
             ("device.rt.fifo_priority", d.rt),
             ("servo.rt.fifo_priority", s.rt),

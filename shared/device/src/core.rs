@@ -34,6 +34,10 @@ impl<D: Device> DeviceCore<D> {
         &self.device
     }
 
+    pub fn device_mut(&mut self) -> &mut D {
+        &mut self.device
+    }
+
     pub fn limits(&self) -> &CommandLimits {
         &self.limits
     }
@@ -79,7 +83,7 @@ impl<D: Device> DeviceCore<D> {
     /// One tick: the force through the limits, written, then the state read.
     pub fn tick(&mut self, now_ns: u64) -> DeviceState {
         let f = self.limits.force(self.last_command.as_ref(), now_ns);
-        self.device.write(f.force);
+        self.device.write(f.applied.map(|_| f.force));
         let r = self.device.read(now_ns);
         self.seq += 1;
         DeviceState {
@@ -87,13 +91,14 @@ impl<D: Device> DeviceCore<D> {
             t_ns: now_ns,
             position: r.position,
             velocity: r.velocity,
-            force: f.force,
+            force: r.force,
             trial_id: if self.active { self.trial_id } else { 0 },
             trial_start_seq: self.trial_start_seq,
             command_seq: f.applied.map_or(0, |c| c.seq),
             command_t_ns: f.applied.map_or(0, |c| c.t_ns),
+            depth_cm: r.depth_cm,
             status: (r.status | f.status).bits(),
-            _reserved: 0,
+            buttons: r.buttons,
         }
     }
 }
@@ -129,14 +134,17 @@ mod tests {
         fn end_trial(&mut self) {
             self.ended += 1;
         }
-        fn write(&mut self, force: [f64; 2]) {
-            self.force = force;
+        fn write(&mut self, force: Option<[f64; 2]>) {
+            self.force = force.unwrap_or_default();
         }
         fn read(&mut self, _: u64) -> Reading {
             self.x[0] += self.force[0];
             Reading {
                 position: self.x,
                 velocity: [0.0; 2],
+                force: self.force,
+                depth_cm: 0.0,
+                buttons: 0,
                 status: DeviceStatus::ENABLED,
             }
         }

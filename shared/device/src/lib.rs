@@ -32,6 +32,13 @@ use ar3n_msg::Trial;
 pub struct Reading {
     pub position: [f64; 2],
     pub velocity: [f64; 2],
+    /// The force the device applied in the plane, N: the one written, unless the device
+    /// withheld it (a hardware fault, the dead-man rule) or limited it further.
+    pub force: [f64; 2],
+    /// Distance from the writing plane, cm (0 on a planar device).
+    pub depth_cm: f64,
+    /// Stylus buttons held (bit 0: button 1).
+    pub buttons: u32,
     /// The device's own [`ar3n_msg::DeviceStatus`] bits: enabled, fault, calibrated, and
     /// (simulated) patient active. The loop adds the command bits (expired, clamped).
     pub status: ar3n_msg::DeviceStatus,
@@ -63,8 +70,10 @@ pub trait Device {
     /// The trial ended, or another is about to start.
     fn end_trial(&mut self) {}
 
-    /// The force to apply over the coming tick, N.
-    fn write(&mut self, force: [f64; 2]);
+    /// The force to apply over the coming tick, N; `None` when there is no usable command
+    /// (expired, refused, none yet): then the device applies no force at all, not even
+    /// forces of its own (a hardware device's virtual plane).
+    fn write(&mut self, force: Option<[f64; 2]>);
 
     /// The state at this tick (`now_ns` on CLOCK_MONOTONIC).
     fn read(&mut self, now_ns: u64) -> Reading;

@@ -25,6 +25,14 @@ pub struct Force {
 }
 
 impl CommandLimits {
+    /// The device side of the safety chain from the configuration's `[device]` section.
+    pub fn from_config(d: &ar3n_config::DeviceParams) -> CommandLimits {
+        CommandLimits {
+            force_limit_n: d.force_limit_n,
+            max_expiry_ns: (d.max_command_expiry_ms * 1e6) as u64,
+        }
+    }
+
     /// The force for `newest` at `now_ns`: the command's if fresh, finite and in force mode,
     /// clamped to the limit along its own direction; otherwise zero.
     pub fn force(&self, newest: Option<&DeviceCommand>, now_ns: u64) -> Force {

@@ -82,6 +82,24 @@ where
         &self.core
     }
 
+    pub fn core_mut(&mut self) -> &mut DeviceCore<D> {
+        &mut self.core
+    }
+
+    /// One tick called by a clock that is not the loop's own (a vendor library's haptic
+    /// scheduler): the wake is accounted against the period, then [`DeviceLoop::tick`].
+    pub fn tick_unclocked(&mut self, now_ns: u64, since_start_ns: u64) -> DeviceState {
+        self.stats
+            .wake_unclocked(now_ns, self.period.as_nanos() as u64);
+        self.tick(now_ns, since_start_ns)
+    }
+
+    /// The final status after a run driven by [`DeviceLoop::tick_unclocked`].
+    pub fn finish(mut self) -> LoopStatus {
+        let stats = std::mem::take(&mut self.stats);
+        self.status.finish(stats)
+    }
+
     /// Records what the realtime set-up granted, for the status reports.
     pub fn set_granted(&mut self, granted: RtGranted) {
         self.status.set_granted(granted);

@@ -19,6 +19,16 @@ bitflags::bitflags! {
         const CLAMPED = 16;
         /// A (simulated) patient is tracing a trial.
         const PATIENT_ACTIVE = 32;
+        /// Force withheld: the dead-man rule wants a stylus button held and none is.
+        const DEAD_MAN = 64;
+        /// Hardware faults the vendor library reported (each also sets `FAULT`): the
+        /// motors are too warm, the force or velocity exceeded the device's limits, the
+        /// device stopped answering, or another device error.
+        const WARM_MOTORS = 128;
+        const EXCEEDED_FORCE = 256;
+        const EXCEEDED_VELOCITY = 512;
+        const COMM_ERROR = 1024;
+        const DEVICE_ERROR = 2048;
     }
 }
 
@@ -139,11 +149,13 @@ pub enum Phase {
     Idle = 0,
     Running = 1,
     Done = 2,
+    /// The next trial is shown and not yet running: the patient goes to its start.
+    Ready = 3,
 }
 
 impl Phase {
     pub fn from_code(code: u32) -> Option<Phase> {
-        [Phase::Idle, Phase::Running, Phase::Done]
+        [Phase::Idle, Phase::Running, Phase::Done, Phase::Ready]
             .into_iter()
             .find(|p| *p as u32 == code)
     }

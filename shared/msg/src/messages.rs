@@ -38,8 +38,11 @@ pub struct DeviceState {
     /// The command applied during this tick (0: none), and when the servo sent it.
     pub command_seq: u64,
     pub command_t_ns: u64,
+    /// Distance from the writing plane, cm (0 on a planar device such as the simulated one).
+    pub depth_cm: f64,
     pub status: u32,
-    pub _reserved: u32,
+    /// The stylus buttons held, as the device reports them (bit 0: button 1).
+    pub buttons: u32,
 }
 
 impl DeviceState {
@@ -55,8 +58,9 @@ impl DeviceState {
             trial_start_seq: 0,
             command_seq: 0,
             command_t_ns: 0,
+            depth_cm: 0.0,
             status: 0,
-            _reserved: 0,
+            buttons: 0,
         }
     }
 

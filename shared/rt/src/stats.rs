@@ -124,6 +124,17 @@ impl LoopStats {
         self.last_wake_ns = Some(woke_ns);
     }
 
+    /// A wake-up by a clock that is not ours (a vendor's scheduler calls each period):
+    /// the lateness is how much longer than a period it has been since the previous one.
+    #[inline]
+    pub fn wake_unclocked(&mut self, woke_ns: u64, period_ns: u64) {
+        let late = self.last_wake_ns.map_or(0, |prev| {
+            woke_ns.saturating_sub(prev).saturating_sub(period_ns)
+        });
+        self.overruns += late / period_ns.max(1);
+        self.wake(late, woke_ns, period_ns);
+    }
+
     /// Hands the timing recorded so far out in exchange for `empty`. Allocation-free.
     #[inline]
     pub fn swap_timing(&mut self, empty: Timing) -> Timing {

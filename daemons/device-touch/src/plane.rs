@@ -1,0 +1,282 @@
+//! From the Touch's 3D frame (mm, N) to the task's writing plane (cm) and back, the virtual
+//! plane that holds the pen on it, and the force limits of the device. Port-free and
+//! allocation-free; the fake HDAPI library uses the same mapping to place its stylus.
+
+use ar3n_config::TouchParams;
+
+/// Where the stylus is, in the task's terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanePoint {
+    /// In the writing plane, cm (and cm/s).
+    pub position: [f64; 2],
+    pub velocity: [f64; 2],
+    /// Off the plane, cm (and cm/s), positive away from the plane on the mapped side.
+    pub depth: f64,
+    pub depth_velocity: f64,
+}
+
+/// The configured mapping: which device axes make the plane's x and y and its depth, the
+/// scale, the device point at the plane's origin, and the mirrored axes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlaneMap {
+    axes: [usize; 3],
+    sign: [f64; 3],
+    scale: f64,
+    origin_mm: [f64; 3],
+}
+
+impl PlaneMap {
+    pub fn new(p: &TouchParams) -> PlaneMap {
+        PlaneMap {
+            axes: [
+                p.plane_axes[0].index(),
+                p.plane_axes[1].index(),
+                p.depth_axis().index(),
+            ],
+            sign: [
+                if p.mirror_x { -1.0 } else { 1.0 },
+                1.0,
+                if p.mirror_depth { -1.0 } else { 1.0 },
+            ],
+            scale: p.scale_cm_per_mm,
+            origin_mm: p.origin_mm,
+        }
+    }
+
+    /// A device position (mm) and velocity (mm/s) in the plane's terms.
+    pub fn to_plane(&self, pos_mm: [f64; 3], vel_mm_s: [f64; 3]) -> PlanePoint {
+        let p = |i: usize| self.sign[i] * (pos_mm[self.axes[i]] - self.origin_mm[self.axes[i]]);
+        let v = |i: usize| self.sign[i] * vel_mm_s[self.axes[i]];
+        PlanePoint {
+            position: [p(0) * self.scale, p(1) * self.scale],
+            velocity: [v(0) * self.scale, v(1) * self.scale],
+            depth: p(2) * self.scale,
+            depth_velocity: v(2) * self.scale,
+        }
+    }
+
+    /// The device position (mm) of a plane point at `depth_cm` (the fake device's stylus).
+    pub fn to_device(&self, position_cm: [f64; 2], depth_cm: f64) -> [f64; 3] {
+        let mut out = self.origin_mm;
+        for (i, v) in [position_cm[0], position_cm[1], depth_cm]
+            .into_iter()
+            .enumerate()
+        {
+            out[self.axes[i]] += self.sign[i] * v / self.scale;
+        }
+        out
+    }
+
+    /// A device velocity (mm/s) of a plane velocity (cm/s).
+    pub fn velocity_to_device(&self, velocity_cm_s: [f64; 2], depth_cm_s: f64) -> [f64; 3] {
+        let mut out = [0.0; 3];
+        for (i, v) in [velocity_cm_s[0], velocity_cm_s[1], depth_cm_s]
+            .into_iter()
+            .enumerate()
+        {
+            out[self.axes[i]] = self.sign[i] * v / self.scale;
+        }
+        out
+    }
+
+    /// A force in the plane (N, with `depth_n` along the depth axis) on the device's axes.
+    /// Forces are not scaled: a newton is a newton in both frames.
+    pub fn force_to_device(&self, plane_n: [f64; 2], depth_n: f64) -> [f64; 3] {
+        let mut out = [0.0; 3];
+        for (i, f) in [plane_n[0], plane_n[1], depth_n].into_iter().enumerate() {
+            out[self.axes[i]] = self.sign[i] * f;
+        }
+        out
+    }
+
+    /// A device force (N) in the plane's terms: (in-plane, along the depth axis).
+    pub fn force_to_plane(&self, device_n: [f64; 3]) -> ([f64; 2], f64) {
+        let f = |i: usize| self.sign[i] * device_n[self.axes[i]];
+        ([f(0), f(1)], f(2))
+    }
+}
+
+/// The virtual writing plane: a spring and damper along the depth axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlaneSpring {
+    pub stiffness_n_per_cm: f64,
+    pub damping_n_s_per_cm: f64,
+}
+
+impl PlaneSpring {
+    pub fn new(p: &TouchParams) -> PlaneSpring {
+        PlaneSpring {
+            stiffness_n_per_cm: p.plane_stiffness_n_per_cm,
+            damping_n_s_per_cm: p.plane_damping_n_s_per_cm,
+        }
+    }
+
+    /// The force back towards the plane, N along the depth axis.
+    #[inline]
+    pub fn force(&self, at: &PlanePoint) -> f64 {
+        -self.stiffness_n_per_cm * at.depth - self.damping_n_s_per_cm * at.depth_velocity
+    }
+}
+
+/// The device's force limits: the lowest of the configured limit and the nominal maximum
+/// at any instant, and the nominal continuous maximum while the force's running average
+/// (a first-order filter of its magnitude) is above it, so the motors are never driven
+/// above their rating for long.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceLimit {
+    peak_n: f64,
+    continuous_n: f64,
+    alpha: f64,
+    average_n: f64,
+}
+
+impl ForceLimit {
+    /// `window_s` is the average's time constant; `dt_s` the tick.
+    pub fn new(
+        configured_n: f64,
+        nominal_n: f64,
+        continuous_n: f64,
+        window_s: f64,
+        dt_s: f64,
+    ) -> ForceLimit {
+        let nominal = if nominal_n > 0.0 {
+            nominal_n
+        } else {
+            f64::INFINITY
+        };
+        let continuous = if continuous_n > 0.0 {
+            continuous_n
+        } else {
+            f64::INFINITY
+        };
+        ForceLimit {
+            peak_n: configured_n.min(nominal),
+            continuous_n: continuous.min(configured_n.min(nominal)),
+            alpha: 1.0 - (-dt_s / window_s).exp(),
+            average_n: 0.0,
+        }
+    }
+
+    /// The instantaneous limit, N.
+    pub fn peak_n(&self) -> f64 {
+        self.peak_n
+    }
+
+    /// The limit for this tick (from the forces applied so far).
+    #[inline]
+    pub fn now_n(&self) -> f64 {
+        if self.average_n > self.continuous_n {
+            self.continuous_n
+        } else {
+            self.peak_n
+        }
+    }
+
+    /// `force` limited to this tick's limit along its own direction; accounted in the
+    /// average. Returns the force and whether it was limited.
+    #[inline]
+    pub fn apply(&mut self, force: [f64; 3]) -> ([f64; 3], bool) {
+        let limit = self.now_n();
+        let norm = (force[0] * force[0] + force[1] * force[1] + force[2] * force[2]).sqrt();
+        let (out, limited) = if norm > limit && norm > 0.0 {
+            let k = limit / norm;
+            ([force[0] * k, force[1] * k, force[2] * k], true)
+        } else {
+            (force, false)
+        };
+        self.average_n += self.alpha * (norm.min(limit) - self.average_n);
+        (out, limited)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ar3n_config::Axis;
+
+    fn close(a: [f64; 3], b: [f64; 3]) {
+        for i in 0..3 {
+            assert!((a[i] - b[i]).abs() < 1e-12, "{a:?} vs {b:?}");
+        }
+    }
+
+    /// Known points, worked by hand: the writing plane on the Touch's x–z (a table top),
+    /// mirrored in x and in depth, 2 cm per 10 mm, origin at (10, -20, 30) mm.
+    #[test]
+    fn the_mapping_takes_known_points_to_known_places() {
+        let p = TouchParams {
+            plane_axes: [Axis::X, Axis::Z],
+            scale_cm_per_mm: 0.2,
+            origin_mm: [10.0, -20.0, 30.0],
+            mirror_x: true,
+            mirror_depth: true,
+            ..TouchParams::default()
+        };
+        let m = PlaneMap::new(&p);
+        // Device (20, -15, 40) mm: x is 10 mm right of the origin, mirrored: -2 cm; z is
+        // 10 mm towards the user: 2 cm; y (depth) 5 mm up, mirrored: -1 cm.
+        let at = m.to_plane([20.0, -15.0, 40.0], [100.0, 50.0, -25.0]);
+        assert!((at.position[0] + 2.0).abs() < 1e-12 && (at.position[1] - 2.0).abs() < 1e-12);
+        assert!((at.depth + 1.0).abs() < 1e-12);
+        assert!((at.velocity[0] + 20.0).abs() < 1e-12 && (at.velocity[1] + 5.0).abs() < 1e-12);
+        assert!((at.depth_velocity + 10.0).abs() < 1e-12);
+        // And back.
+        close(m.to_device(at.position, at.depth), [20.0, -15.0, 40.0]);
+        close(
+            m.velocity_to_device(at.velocity, at.depth_velocity),
+            [100.0, 50.0, -25.0],
+        );
+        // A plane force of +1 N in x pushes the stylus to the device's -x (mirrored); +1 N
+        // in the plane's y along +z; +0.5 N of depth along -y (mirrored).
+        close(m.force_to_device([1.0, 1.0], 0.5), [-1.0, -0.5, 1.0]);
+        let (f, d) = m.force_to_plane([-1.0, -0.5, 1.0]);
+        assert_eq!((f, d), ([1.0, 1.0], 0.5));
+        // The default: the vertical plane, one to one in cm, depth towards the user.
+        let d = PlaneMap::new(&TouchParams::default());
+        let at = d.to_plane([15.0, -30.0, 7.0], [0.0; 3]);
+        close([at.position[0], at.position[1], at.depth], [1.5, -3.0, 0.7]);
+    }
+
+    #[test]
+    fn the_plane_spring_pushes_back_and_damps() {
+        let s = PlaneSpring {
+            stiffness_n_per_cm: 2.0,
+            damping_n_s_per_cm: 0.1,
+        };
+        let at = PlanePoint {
+            position: [0.0; 2],
+            velocity: [0.0; 2],
+            depth: 0.5,
+            depth_velocity: 2.0,
+        };
+        assert!((s.force(&at) + 1.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_force_limit_is_the_lowest_and_the_continuous_rating_holds_for_sustained_force() {
+        // Touch: 3.3 N nominal, 0.88 N continuous; configured 3.0 N; 1 s window at 1 kHz.
+        let mut l = ForceLimit::new(3.0, 3.3, 0.88, 1.0, 1e-3);
+        assert_eq!(l.peak_n(), 3.0);
+        let (f, limited) = l.apply([4.0, 0.0, 3.0]);
+        assert!(limited);
+        close(f, [2.4, 0.0, 1.8]);
+        // 2 N held: allowed at first, limited to 0.88 N once the average passes 0.88 N
+        // (after about 0.6 s with a 1 s window), then released when it falls below.
+        let mut first_limited = None;
+        for i in 0..3000 {
+            let (f, limited) = l.apply([2.0, 0.0, 0.0]);
+            if limited && first_limited.is_none() {
+                first_limited = Some(i);
+                assert!((f[0] - 0.88).abs() < 1e-12);
+            }
+        }
+        let t = first_limited.expect("sustained force is limited");
+        assert!((400..900).contains(&t), "limited after {t} ms");
+        for _ in 0..3000 {
+            l.apply([0.0; 3]);
+        }
+        assert_eq!(l.now_n(), 3.0);
+        // An unknown rating (0 from a library that does not report it) limits nothing.
+        assert_eq!(ForceLimit::new(3.3, 0.0, 0.0, 1.0, 1e-3).now_n(), 3.3);
+    }
+}
