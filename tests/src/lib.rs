@@ -267,6 +267,16 @@ impl System {
         }
     }
 
+    /// The exit code of the daemon `name` (most recent), once it has exited.
+    pub fn exit_code(&mut self, name: &str) -> Option<i32> {
+        self.children
+            .iter_mut()
+            .rev()
+            .find(|(n, _)| n == name)
+            .and_then(|(_, c)| c.try_wait().ok().flatten())
+            .and_then(|s| s.code())
+    }
+
     /// True while the daemon `name` (most recent) runs.
     pub fn alive(&mut self, name: &str) -> bool {
         self.children

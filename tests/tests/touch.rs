@@ -57,7 +57,9 @@ impl Commands {
                     t_ns: monotonic_ns(),
                     state_seq: 0,
                     force,
-                    expiry_ns: 5_000_000,
+                    // The device's longest (device.max_command_expiry_ms): a late test
+                    // thread on a loaded machine does not expire the command.
+                    expiry_ns: 10_000_000,
                     mode: CommandMode::Force as u32,
                     _reserved: 0,
                 });
@@ -178,9 +180,13 @@ fn fault_zeroes_the_force(kind: &str, code: &str, bit: DeviceStatus) {
     }
     let daemon = sys.log("device");
     assert!(
-        daemon.contains(code) && daemon.contains("force was set to zero and disabled"),
+        daemon.contains(code)
+            && daemon.contains("force was set to zero and disabled")
+            && daemon.contains("not restarted automatically"),
         "{daemon}"
     );
+    // Exit code 3: ar3n up and systemd (RestartPreventExitStatus=3) do not restart it.
+    assert_eq!(sys.exit_code("device"), Some(3), "{daemon}");
     assert!(!daemon.contains("panicked"), "{daemon}");
 }
 
@@ -304,9 +310,9 @@ fn the_plane_spring_holds_the_pen_on_the_plane() {
     assert!(free > 5.0, "without the spring: depth {free} cm");
 }
 
-#[test]
-fn the_dead_man_rule_withholds_force_until_a_button_is_held() {
-    let mut sys = fake("touch-deadman", "buttons=0");
+/// The forces the device applied with `buttons` held and the dead-man rule on button 1.
+fn dead_man_forces(tag: &str, buttons: u32) -> Vec<DeviceState> {
+    let mut sys = fake(tag, &format!("buttons={buttons}"));
     let cfg = sys.dir.path().join("touch.toml");
     std::fs::write(&cfg, "[touch]\ndead_man_buttons = 1\n").unwrap();
     let _commands = Commands::start(&sys, [1.0, 0.0]);
@@ -316,11 +322,48 @@ fn the_dead_man_rule_withholds_force_until_a_button_is_held() {
         &["--config", cfg.to_str().unwrap()],
     );
     let states = states_until(&sys, 10.0, |v| v.len() > 200);
-    let last = &states[states.len() - 100..];
+    states[states.len() - 100..].to_vec()
+}
+
+#[test]
+fn the_dead_man_rule_withholds_force_until_a_button_is_held() {
+    let released = dead_man_forces("touch-deadman", 0);
     assert!(
-        last.iter()
+        released
+            .iter()
             .all(|s| s.status().contains(DeviceStatus::DEAD_MAN) && s.force == [0.0; 2])
     );
+    let held = dead_man_forces("touch-deadman-held", 1);
+    assert!(
+        held.iter().all(
+            |s| !s.status().contains(DeviceStatus::DEAD_MAN) && (s.force[0] - 1.0).abs() < 1e-9
+        )
+    );
+}
+
+#[test]
+fn ar3n_up_does_not_restart_a_driver_stopped_by_a_hardware_fault() {
+    let sys = fake("touch-up-fault", "comm-error@3");
+    let out = sys
+        .up(
+            "[[trial]]\nshapes = \"lissajous\"\nassistance = \"const:0.5\"\n",
+            &["--device", "touch"],
+        )
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("stopped on a fault that needs the operator"),
+        "{stderr}"
+    );
+    let log = fake_log(&sys);
+    assert_eq!(
+        log.matches("force output enabled").count(),
+        1,
+        "force came back:\n{log}"
+    );
+    assert!(log.contains("zero force 1 frames after the fault"), "{log}");
 }
 
 fn device_check(env: &[(&str, &str)]) -> (bool, String, String) {
@@ -371,8 +414,8 @@ fn device_check_on_the_fake_prints_the_device_and_live_positions_with_no_force()
 #[test]
 fn without_a_usable_library_device_check_says_what_to_install() {
     let hint = "install OpenHaptics for Linux";
-    // Nothing installed (this test machine has no OpenHaptics): the names searched.
-    if !std::path::Path::new("/usr/lib/libHD.so").exists() {
+    // Nothing installed (CI machines have no OpenHaptics): the names searched.
+    if ar3n_device_touch::hd::Hd::load(None).is_err() {
         let (ok, _, stderr) = device_check(&[]);
         assert!(!ok);
         assert!(

@@ -39,6 +39,10 @@ struct Counted {
     result: Arc<Mutex<Option<Allocations>>>,
 }
 
+// SAFETY: as the driver's own frame (ar3n_device_touch's LoopFrame): the node and all its
+// ports move to the scheduler's thread together and only the callback uses them.
+unsafe impl Send for Counted {}
+
 impl Frame for Counted {
     fn device(&mut self) -> &mut TouchDevice {
         self.device.core_mut().device_mut()
@@ -122,7 +126,8 @@ fn the_callback_allocates_only_iceoryx2s_per_sample_state() {
         frame.finish.clone(),
         frame.result.clone(),
     );
-    let sched = Scheduler::start(hd.clone(), frame, 1000, info.calibration_style(), true).unwrap();
+    let sched =
+        Scheduler::start(hd.clone(), frame, 1000, info.calibration_style(), true, 0).unwrap();
     trial_pub.send_copy(trial(&cfg, 1, "circle")).unwrap();
     let second = trial(&cfg, 2, "lissajous");
     let start = monotonic_ns();

@@ -30,6 +30,9 @@ pub struct Spec {
     pub args: Vec<String>,
     /// Added to `args` when the daemon is restarted after a failure.
     pub restart_args: Vec<String>,
+    /// How long it may take to become ready, when longer than `supervisor.ready_timeout_s`
+    /// (the Touch waits for calibration).
+    pub ready_timeout_s: Option<f64>,
 }
 
 pub fn describe_exit(s: ExitStatus) -> String {
@@ -160,6 +163,7 @@ impl Supervisor {
     /// Starts `spec` and waits until it is ready (start-up: no restarts yet).
     pub fn start(&mut self, spec: Spec, stop: &AtomicBool) -> anyhow::Result<()> {
         let (child, socket) = self.spawn(&spec, false)?;
+        let spec_timeout = spec.ready_timeout_s;
         self.slots.push(Slot {
             spec,
             child: Some(child),
@@ -172,7 +176,7 @@ impl Supervisor {
             schedule: RestartSchedule::new(RestartPolicy::from_params(&self.params)),
             restarts: 0,
         });
-        let timeout = self.ready_timeout();
+        let timeout = spec_timeout.map_or(self.ready_timeout(), Duration::from_secs_f64);
         let slot = self.slots.last_mut().expect("just pushed");
         let start = Instant::now();
         loop {
@@ -355,8 +359,20 @@ impl Supervisor {
                 slot.phase = Phase::Done(s);
                 return Some(Poll::SessionComplete);
             }
+            if s.code() == Some(i32::from(ar3n_daemon::EXIT_NEEDS_OPERATOR)) {
+                slot.phase = Phase::Done(s);
+                return Some(Poll::Failed(format!(
+                    "{daemon} stopped on a fault that needs the operator (exit code {}): not \
+                     restarted; its log says why",
+                    ar3n_daemon::EXIT_NEEDS_OPERATOR
+                )));
+            }
             return self.failed(i, now, None, format!("exited with {}", describe_exit(s)));
         }
+        let ready_timeout = slot
+            .spec
+            .ready_timeout_s
+            .map_or(ready_timeout, Duration::from_secs_f64);
         match slot.phase {
             Phase::Starting { .. } if ready => {
                 slot.phase = Phase::Running;

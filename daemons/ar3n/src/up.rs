@@ -171,7 +171,14 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
     }
     let bin_dir = crate::supervise::bin_dir(plan.bin_dir)?;
     let device = plan.device.unwrap_or(cfg.device.kind);
-    let specs = specs(plan, device, instance.name(), &run_dir, &summaries)?;
+    let specs = specs(
+        plan,
+        device,
+        cfg.touch.calibration_timeout_s,
+        instance.name(),
+        &run_dir,
+        &summaries,
+    )?;
     Ok(Prepared {
         cfg,
         session,
@@ -213,6 +220,7 @@ fn load_session(plan: &Plan, cfg: &SystemConfig) -> anyhow::Result<Session> {
 fn specs(
     plan: &Plan,
     device: ar3n_config::DeviceKind,
+    calibration_timeout_s: f64,
     instance: &str,
     run_dir: &Path,
     summaries: &Path,
@@ -242,9 +250,15 @@ fn specs(
         binary,
         args: args.clone(),
         restart_args: restart.iter().map(|s| s.to_string()).collect(),
+        ready_timeout_s: None,
     };
+    let mut device_spec = spec(Daemon::Device, device.binary(), &common, &[]);
+    if device == ar3n_config::DeviceKind::Touch {
+        // Calibration may wait for the operator at the inkwell.
+        device_spec.ready_timeout_s = Some(calibration_timeout_s + 10.0);
+    }
     Ok(vec![
-        spec(Daemon::Device, device.binary(), &common, &[]),
+        device_spec,
         spec(Daemon::Servo, "ar3n-servo", &common, &[]),
         spec(Daemon::Policy, "ar3n-policy", &policy_args, &[]),
         spec(Daemon::Task, "ar3n-task", &task_args, &["--resume"]),

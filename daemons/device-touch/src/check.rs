@@ -69,6 +69,7 @@ pub fn run(
         cfg.env.physics_hz,
         info.calibration_style(),
         false,
+        0,
     )?;
     let start = Instant::now();
     let mut result = Ok(());

@@ -119,7 +119,7 @@ impl TouchDevice {
             hd,
             handle,
             map: PlaneMap::new(t),
-            spring: PlaneSpring::new(t),
+            spring: PlaneSpring::new(t, cfg.env.physics_dt()),
             limit: ForceLimit::new(
                 cfg.device.force_limit_n,
                 info.nominal_max_force_n,
@@ -207,18 +207,19 @@ impl Device for TouchDevice {
         if dead {
             status |= DeviceStatus::DEAD_MAN;
         }
-        let (plane, device) =
-            if let (true, false, Some(force)) = (self.force_enabled, dead, self.force) {
-                let wanted = self.map.force_to_device(force, self.spring.force(&at));
-                let (f, limited) = self.limit.apply(wanted);
-                if limited {
-                    status |= DeviceStatus::CLAMPED;
-                }
-                (self.map.force_to_plane(f).0, f)
-            } else {
-                self.limit.apply([0.0; 3]);
-                ([0.0; 2], [0.0; 3])
-            };
+        let usable = self.force.filter(|_| self.force_enabled && !dead);
+        let (plane, device) = if let Some(force) = usable {
+            let wanted = self.map.force_to_device(force, self.spring.force(&at));
+            let (f, limited) = self.limit.apply(wanted);
+            if limited {
+                status |= DeviceStatus::CLAMPED;
+            }
+            (self.map.force_to_plane(f).0, f)
+        } else {
+            self.spring.release();
+            self.limit.apply([0.0; 3]);
+            ([0.0; 2], [0.0; 3])
+        };
         hd.set_doubles(consts::HD_CURRENT_FORCE, &device);
         Reading {
             position: at.position,

@@ -40,6 +40,9 @@ pub struct Args {
     pub fault: Vec<InjectedFault>,
 }
 
+/// No frame for this long: the scheduler has stopped calling the loop.
+const STALL: Duration = Duration::from_millis(50);
+
 /// How long states with a fault's bit go on after a scheduler error, before the stop.
 const FAULT_GRACE: Duration = Duration::from_millis(50);
 
@@ -70,6 +73,14 @@ struct LoopFrame {
     started_ns: u64,
 }
 
+// SAFETY: the device loop holds iceoryx2 ports, which are not `Send` because they share
+// reference-counted handles with their node. The node and all its ports are in this one
+// frame, created before the scheduler starts and used by nothing else: the whole frame
+// moves to the scheduler's thread, the callback alone uses it (one frame at a time), and
+// `Scheduler::stop` hands it back only after the callback has ended. The status reporter and
+// the event logger have nodes and threads of their own.
+unsafe impl Send for LoopFrame {}
+
 impl Frame for LoopFrame {
     fn device(&mut self) -> &mut TouchDevice {
         self.device.core_mut().device_mut()
@@ -91,12 +102,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let s = Started::new(&args.common)?;
     let (dev, info) = open(&s.cfg.touch)?;
     tracing::info!(
-        "{} (serial {}) through {}: nominal force {:.2} N, continuous {:.2} N",
+        "{} (serial {}) through {}: nominal force {}, continuous {}",
         info.model,
         info.serial,
         dev.hd().path(),
-        info.nominal_max_force_n,
-        info.nominal_continuous_force_n
+        newtons(info.nominal_max_force_n),
+        newtons(info.nominal_continuous_force_n)
     );
     let period = Duration::from_secs_f64(s.cfg.env.physics_dt());
     let touch = TouchDevice::new(dev.hd().clone(), dev.handle(), &s.cfg, &info);
@@ -108,14 +119,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         FaultPlan::new(args.fault),
     )?;
     tracing::info!(
-        "force limit {:.2} N (the lowest of device.force_limit_n and the device's nominal maximum; \
-         {:.2} N while the sustained force is above the continuous rating)",
+        "force limit {:.2} N (the lowest of device.force_limit_n and the device's nominal \
+         maximum), {} while the sustained force is above the continuous rating",
         device.core().limits().force_limit_n,
-        info.nominal_continuous_force_n
-            .min(device.core().limits().force_limit_n)
+        newtons(info.nominal_continuous_force_n)
     );
-    // Memory locked for the whole process (the scheduler's thread is the library's own).
-    device.set_granted(ar3n_daemon::make_realtime("device", &s.cfg.device.rt));
+    // Memory locked for the whole process; the loop's thread is the library's scheduler
+    // thread, raised at its first frame (below), so this thread is neither raised nor pinned.
+    let memory = ar3n_rt::RtRequest {
+        fifo_priority: 0,
+        cpu: None,
+        lock_memory: s.cfg.device.rt.lock_memory,
+    };
+    device.set_granted(ar3n_rt::make_realtime("device", &memory));
     let frame = LoopFrame {
         device,
         heartbeat: s.heartbeat.clone(),
@@ -127,6 +143,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.cfg.env.physics_hz,
         info.calibration_style(),
         true,
+        s.cfg.device.rt.fifo_priority,
     )?;
     let outcome = supervise(&s, &dev, &sched);
     let frame = sched.stop();
@@ -151,11 +168,18 @@ fn supervise(s: &Started, dev: &Opened, sched: &Scheduler<LoopFrame>) -> anyhow:
         return Ok(());
     }
     ar3n_rt::notify_ready("Geomagic Touch calibrated, force enabled");
+    let fifo = sched.shared.fifo.load(Ordering::Relaxed);
     tracing::info!(
-        "device running at {} Hz on instance `{}`",
+        "device running at {} Hz on instance `{}`; the HD scheduler's thread {}",
         s.cfg.env.physics_hz,
-        s.instance.name()
+        s.instance.name(),
+        if fifo > 0 {
+            format!("at SCHED_FIFO {fifo}")
+        } else {
+            "not realtime (SCHED_FIFO refused or not asked)".to_owned()
+        }
     );
+    let mut ticks = (sched.shared.ticks.load(Ordering::Relaxed), Instant::now());
     while !s.signals.stop_requested() {
         std::thread::sleep(Duration::from_millis(5));
         if let Err(e) = fault(dev, sched) {
@@ -164,6 +188,16 @@ fn supervise(s: &Started, dev: &Opened, sched: &Scheduler<LoopFrame>) -> anyhow:
             std::thread::sleep(FAULT_GRACE);
             return Err(e);
         }
+        let now = sched.shared.ticks.load(Ordering::Relaxed);
+        if now != ticks.0 {
+            ticks = (now, Instant::now());
+        } else if ticks.1.elapsed() > STALL {
+            bail!(
+                "the HD scheduler has not called the device loop for {} ms: force output \
+                 disabled; check the device's connection",
+                ticks.1.elapsed().as_millis()
+            );
+        }
     }
     Ok(())
 }
@@ -171,14 +205,18 @@ fn supervise(s: &Started, dev: &Opened, sched: &Scheduler<LoopFrame>) -> anyhow:
 /// The scheduler's first error, as the operator needs it.
 pub fn fault<F: Frame>(dev: &Opened, sched: &Scheduler<F>) -> anyhow::Result<()> {
     let code = sched.shared.error.load(Ordering::Acquire);
+    if code == sched::PANICKED {
+        bail!("the device loop panicked in the HD callback: force was set to zero and disabled");
+    }
     if code != 0 {
         let f = HdFault::from_code(code);
-        bail!(
+        return Err(ar3n_daemon::NeedsOperator(format!(
             "the device reported {} ({}): {}; force was set to zero and disabled",
             consts::error_name(code),
             dev.hd().error_string(code),
             f.describe()
-        );
+        ))
+        .into());
     }
     if sched.callback_done() {
         bail!("the HD scheduler stopped calling the device loop");
@@ -211,6 +249,12 @@ pub fn wait_calibrated<F: Frame>(
             told = Some(Instant::now());
         }
         if start.elapsed().as_secs_f64() > timeout_s {
+            if sched.shared.ticks.load(Ordering::Relaxed) == 0 {
+                bail!(
+                    "the HD scheduler never ran the device loop within {timeout_s} s: check \
+                     the device's connection and driver (Touch_Diagnostic)"
+                );
+            }
             bail!(
                 "the device was not calibrated within {timeout_s} s (touch.calibration_timeout_s): \
                  put the stylus in the inkwell, or check the device with Touch_Diagnostic"
@@ -220,4 +264,13 @@ pub fn wait_calibrated<F: Frame>(
     }
     tracing::info!("calibrated after {:.1} s", start.elapsed().as_secs_f64());
     Ok(true)
+}
+
+/// A nominal force for the log; a library that does not report one gives 0 (no limit).
+fn newtons(n: f64) -> String {
+    if n > 0.0 {
+        format!("{n:.2} N")
+    } else {
+        "unknown (not limited by it)".to_owned()
+    }
 }

@@ -96,42 +96,62 @@ impl PlaneMap {
     }
 }
 
-/// The virtual writing plane: a spring and damper along the depth axis.
+/// The virtual writing plane: a spring and damper along the depth axis, capped, and ramped
+/// in whenever force starts (a trial begins, the dead-man button is pressed), so a pen that
+/// drifted off the plane meanwhile is drawn back, not kicked.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlaneSpring {
     pub stiffness_n_per_cm: f64,
     pub damping_n_s_per_cm: f64,
+    pub max_n: f64,
+    ramp: f64,
+    ramp_step: f64,
 }
 
+/// How long the plane's force takes to ramp in, s.
+pub const PLANE_RAMP_S: f64 = 0.3;
+
 impl PlaneSpring {
-    pub fn new(p: &TouchParams) -> PlaneSpring {
+    pub fn new(p: &TouchParams, dt_s: f64) -> PlaneSpring {
         PlaneSpring {
             stiffness_n_per_cm: p.plane_stiffness_n_per_cm,
             damping_n_s_per_cm: p.plane_damping_n_s_per_cm,
+            max_n: p.plane_max_force_n,
+            ramp: 0.0,
+            ramp_step: dt_s / PLANE_RAMP_S,
         }
     }
 
-    /// The force back towards the plane, N along the depth axis.
+    /// The force back towards the plane this tick, N along the depth axis.
     #[inline]
-    pub fn force(&self, at: &PlanePoint) -> f64 {
-        -self.stiffness_n_per_cm * at.depth - self.damping_n_s_per_cm * at.depth_velocity
+    pub fn force(&mut self, at: &PlanePoint) -> f64 {
+        self.ramp = (self.ramp + self.ramp_step).min(1.0);
+        let f = -self.stiffness_n_per_cm * at.depth - self.damping_n_s_per_cm * at.depth_velocity;
+        self.ramp * f.clamp(-self.max_n, self.max_n)
+    }
+
+    /// No force this tick: the next force ramps in again.
+    #[inline]
+    pub fn release(&mut self) {
+        self.ramp = 0.0;
     }
 }
 
 /// The device's force limits: the lowest of the configured limit and the nominal maximum
-/// at any instant, and the nominal continuous maximum while the force's running average
-/// (a first-order filter of its magnitude) is above it, so the motors are never driven
-/// above their rating for long.
+/// at any instant, and the nominal continuous maximum while the force's running mean square
+/// (a first-order filter of |F|², as the motors heat) is above its square, until it has
+/// fallen below 90 % of it (hysteresis: no chatter at the threshold).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ForceLimit {
     peak_n: f64,
     continuous_n: f64,
     alpha: f64,
-    average_n: f64,
+    mean_sq: f64,
+    sustained: bool,
 }
 
 impl ForceLimit {
-    /// `window_s` is the average's time constant; `dt_s` the tick.
+    /// `window_s` is the mean square's time constant; `dt_s` the tick.
     pub fn new(
         configured_n: f64,
         nominal_n: f64,
@@ -139,21 +159,14 @@ impl ForceLimit {
         window_s: f64,
         dt_s: f64,
     ) -> ForceLimit {
-        let nominal = if nominal_n > 0.0 {
-            nominal_n
-        } else {
-            f64::INFINITY
-        };
-        let continuous = if continuous_n > 0.0 {
-            continuous_n
-        } else {
-            f64::INFINITY
-        };
+        let rated = |n: f64| if n > 0.0 { n } else { f64::INFINITY };
+        let peak = configured_n.min(rated(nominal_n));
         ForceLimit {
-            peak_n: configured_n.min(nominal),
-            continuous_n: continuous.min(configured_n.min(nominal)),
+            peak_n: peak,
+            continuous_n: rated(continuous_n).min(peak),
             alpha: 1.0 - (-dt_s / window_s).exp(),
-            average_n: 0.0,
+            mean_sq: 0.0,
+            sustained: false,
         }
     }
 
@@ -165,7 +178,7 @@ impl ForceLimit {
     /// The limit for this tick (from the forces applied so far).
     #[inline]
     pub fn now_n(&self) -> f64 {
-        if self.average_n > self.continuous_n {
+        if self.sustained {
             self.continuous_n
         } else {
             self.peak_n
@@ -173,7 +186,7 @@ impl ForceLimit {
     }
 
     /// `force` limited to this tick's limit along its own direction; accounted in the
-    /// average. Returns the force and whether it was limited.
+    /// mean square. Returns the force and whether it was limited.
     #[inline]
     pub fn apply(&mut self, force: [f64; 3]) -> ([f64; 3], bool) {
         let limit = self.now_n();
@@ -184,7 +197,14 @@ impl ForceLimit {
         } else {
             (force, false)
         };
-        self.average_n += self.alpha * (norm.min(limit) - self.average_n);
+        let applied = norm.min(limit);
+        self.mean_sq += self.alpha * (applied * applied - self.mean_sq);
+        let c2 = self.continuous_n * self.continuous_n;
+        if self.mean_sq > c2 {
+            self.sustained = true;
+        } else if self.mean_sq < 0.81 * c2 {
+            self.sustained = false;
+        }
         (out, limited)
     }
 }
@@ -238,18 +258,32 @@ mod tests {
     }
 
     #[test]
-    fn the_plane_spring_pushes_back_and_damps() {
-        let s = PlaneSpring {
-            stiffness_n_per_cm: 2.0,
-            damping_n_s_per_cm: 0.1,
+    fn the_plane_spring_pushes_back_and_damps_ramped_in_and_capped() {
+        let p = TouchParams {
+            plane_stiffness_n_per_cm: 2.0,
+            plane_damping_n_s_per_cm: 0.1,
+            plane_max_force_n: 1.0,
+            ..TouchParams::default()
         };
-        let at = PlanePoint {
+        let mut s = PlaneSpring::new(&p, 1e-3);
+        let at = |depth: f64| PlanePoint {
             position: [0.0; 2],
             velocity: [0.0; 2],
-            depth: 0.5,
+            depth,
             depth_velocity: 2.0,
         };
-        assert!((s.force(&at) + 1.2).abs() < 1e-12);
+        // -2 N/cm × 0.2 cm - 0.1 N·s/cm × 2 cm/s = -0.6 N, ramped in over 300 ticks.
+        let first = s.force(&at(0.2));
+        assert!((first + 0.6 / 300.0).abs() < 1e-9, "{first}");
+        for _ in 0..400 {
+            s.force(&at(0.2));
+        }
+        assert!((s.force(&at(0.2)) + 0.6).abs() < 1e-12);
+        // 1.5 cm off the plane: capped at 1 N, not 3.2 N.
+        assert!((s.force(&at(1.5)) + 1.0).abs() < 1e-12);
+        // Released, it ramps in again.
+        s.release();
+        assert!(s.force(&at(1.5)).abs() < 0.01);
     }
 
     #[test]
@@ -260,8 +294,9 @@ mod tests {
         let (f, limited) = l.apply([4.0, 0.0, 3.0]);
         assert!(limited);
         close(f, [2.4, 0.0, 1.8]);
-        // 2 N held: allowed at first, limited to 0.88 N once the average passes 0.88 N
-        // (after about 0.6 s with a 1 s window), then released when it falls below.
+        // 2 N held: allowed at first, limited to 0.88 N once the mean square passes 0.88²
+        // (after about 0.2 s with a 1 s window: 4 (1 - e^-t) = 0.77), then released when
+        // it falls below 0.9² of that.
         let mut first_limited = None;
         for i in 0..3000 {
             let (f, limited) = l.apply([2.0, 0.0, 0.0]);
@@ -271,7 +306,7 @@ mod tests {
             }
         }
         let t = first_limited.expect("sustained force is limited");
-        assert!((400..900).contains(&t), "limited after {t} ms");
+        assert!((150..300).contains(&t), "limited after {t} ms");
         for _ in 0..3000 {
             l.apply([0.0; 3]);
         }

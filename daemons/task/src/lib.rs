@@ -328,8 +328,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Healthy::Yes => {}
             Healthy::Stop => return Ok(()),
             Healthy::TimedOut => bail!(
-                "no healthy servo telemetry within {} s: are ar3n-device-sim and ar3n-servo running \
-                 on instance `{}`?",
+                "no healthy servo telemetry within {} s: are the device (ar3n-device-sim or \
+                 ar3n-device-touch) and ar3n-servo running on instance `{}`?",
                 s.cfg.task.startup_timeout_s,
                 s.instance.name()
             ),

@@ -78,6 +78,8 @@ pub struct TouchParams {
     /// The virtual plane: a spring and damper along the depth axis, N/cm and N·s/cm.
     pub plane_stiffness_n_per_cm: f64,
     pub plane_damping_n_s_per_cm: f64,
+    /// The most the virtual plane pushes, N (inside the device's force limit).
+    pub plane_max_force_n: f64,
     /// Force only while one of these stylus buttons is held (bit 0: button 1); 0: off.
     pub dead_man_buttons: u32,
     /// Time constant of the sustained-force average, s: while it exceeds the device's
@@ -101,6 +103,7 @@ impl Default for TouchParams {
             // 0.2 N/mm: well inside the Touch's rendered stiffness (~1 N/mm) at 1 kHz.
             plane_stiffness_n_per_cm: 2.0,
             plane_damping_n_s_per_cm: 0.02,
+            plane_max_force_n: 1.0,
             dead_man_buttons: 0,
             sustained_force_window_s: 2.0,
             calibration_timeout_s: 60.0,
@@ -152,6 +155,12 @@ impl TouchParams {
                 "touch.plane_damping_n_s_per_cm",
                 self.plane_damping_n_s_per_cm,
                 non_neg(self.plane_damping_n_s_per_cm),
+                "must be ≥ 0",
+            ),
+            (
+                "touch.plane_max_force_n",
+                self.plane_max_force_n,
+                non_neg(self.plane_max_force_n),
                 "must be ≥ 0",
             ),
             (

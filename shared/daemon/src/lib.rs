@@ -43,6 +43,16 @@ pub struct CommonArgs {
     pub config: Option<PathBuf>,
 }
 
+/// The exit code of a daemon that stopped for a reason a restart must not clear (a
+/// hardware fault the operator has to look at): `ar3n up` does not restart it, and its unit
+/// says `RestartPreventExitStatus=3`.
+pub const EXIT_NEEDS_OPERATOR: u8 = 3;
+
+/// An error that ends a daemon with [`EXIT_NEEDS_OPERATOR`] (wrap the cause in it).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}; not restarted automatically: clear the cause, then start it again")]
+pub struct NeedsOperator(pub String);
+
 /// A daemon's `main`: logs to stderr, parses `A`, runs, and reports an error as one log
 /// line with its causes and a failure exit code (systemd and `ar3n up` restart on it).
 pub fn main<A: clap::Parser>(run: impl FnOnce(A) -> anyhow::Result<()>) -> ExitCode {
@@ -51,7 +61,11 @@ pub fn main<A: clap::Parser>(run: impl FnOnce(A) -> anyhow::Result<()>) -> ExitC
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             tracing::error!("{e:#}");
-            ExitCode::FAILURE
+            if e.is::<NeedsOperator>() {
+                ExitCode::from(EXIT_NEEDS_OPERATOR)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }
