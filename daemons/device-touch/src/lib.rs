@@ -69,6 +69,7 @@ pub fn open(t: &TouchParams) -> anyhow::Result<(Opened, DeviceInfo)> {
 /// The daemon's frame: the generic device loop around the Touch.
 struct LoopFrame {
     device: DeviceLoop<TouchDevice>,
+    memory_locked: bool,
     heartbeat: Heartbeat,
     started_ns: u64,
 }
@@ -95,6 +96,15 @@ impl Frame for LoopFrame {
     #[inline]
     fn beat(&self) {
         self.heartbeat.beat();
+    }
+
+    fn on_realtime(&mut self, fifo_priority: u32) {
+        // The status reports describe the loop's thread: the scheduler's.
+        self.device.set_granted(ar3n_rt::RtGranted {
+            fifo_priority: fifo_priority.min(99) as u8,
+            cpu: None,
+            memory_locked: self.memory_locked,
+        });
     }
 }
 
@@ -131,9 +141,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cpu: None,
         lock_memory: s.cfg.device.rt.lock_memory,
     };
-    device.set_granted(ar3n_rt::make_realtime("device", &memory));
+    let granted = ar3n_rt::make_realtime("device", &memory);
+    device.set_granted(granted);
     let frame = LoopFrame {
         device,
+        memory_locked: granted.memory_locked,
         heartbeat: s.heartbeat.clone(),
         started_ns: ar3n_rt::monotonic_ns(),
     };

@@ -100,6 +100,9 @@ pub trait Frame: Send {
     fn tick(&mut self, now_ns: u64);
     /// Every frame, calibrated or not: the callback is alive (the watchdog's heartbeat).
     fn beat(&self) {}
+    /// Once, at the first frame (before calibration, not in steady state): the scheduler
+    /// thread's SCHED_FIFO priority in effect (0: none).
+    fn on_realtime(&mut self, _fifo_priority: u32) {}
     /// Ticks before calibration too (the check shows positions while it waits).
     fn before_calibration(&self) -> bool {
         false
@@ -168,9 +171,9 @@ fn frame<F: Frame>(ctx: &mut Context<F>) -> HDCallbackCode {
     }
     let n = ctx.shared.ticks.fetch_add(1, Ordering::Relaxed);
     if n == 0 {
-        ctx.shared
-            .fifo
-            .store(raise_this_thread(ctx.fifo_priority), Ordering::Relaxed);
+        let fifo = raise_this_thread(ctx.fifo_priority);
+        ctx.shared.fifo.store(fifo, Ordering::Relaxed);
+        ctx.frame.on_realtime(fifo);
     }
     ctx.frame.beat();
     let calibrated = ctx.frame.device().calibrated();
