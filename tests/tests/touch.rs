@@ -273,6 +273,18 @@ fn known_device_points_land_where_the_mapping_puts_them() {
     assert_eq!(s.buttons, 3);
     // No servo: the command has expired and the device applies no force.
     assert!(s.status().contains(DeviceStatus::COMMAND_EXPIRED) && s.force == [0.0; 2]);
+    // What the operator sees.
+    let out = Command::new(bin("ar3n"))
+        .args(["status", "--instance", sys.instance.name()])
+        .output()
+        .unwrap();
+    let status = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        status.contains(
+            "device: force enabled, calibrated, no fresh command; depth -1.00 cm, buttons 11"
+        ),
+        "{status}"
+    );
 }
 
 /// The depth the pen settles at when the hand pushes it off the plane with 0.3 N.

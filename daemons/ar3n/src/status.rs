@@ -1,8 +1,8 @@
 //! `ar3n status`: what an instance is doing, read from its status and telemetry topics.
 
 use ar3n_msg::{
-    Assistance, Daemon, Fault, Instance, LoopStatus, Phase, ServoTelemetry, Sub, Trial,
-    monotonic_ns, services,
+    Assistance, Daemon, DeviceState, Fault, Instance, LoopStatus, Phase, ServoTelemetry, Sub,
+    Trial, monotonic_ns, services,
 };
 use std::time::Duration;
 
@@ -24,8 +24,10 @@ pub struct Watcher {
     status: Vec<(Daemon, Sub<LoopStatus>, Option<LoopStatus>)>,
     trial: Sub<Trial>,
     telemetry: Sub<ServoTelemetry>,
+    device: Sub<DeviceState>,
     last_trial: Option<Box<Trial>>,
     last_tel: Option<ServoTelemetry>,
+    last_state: Option<DeviceState>,
 }
 
 fn alive(pid: u32) -> bool {
@@ -42,13 +44,16 @@ impl Watcher {
         }
         let trial = services::TRIAL.subscriber(&node)?;
         let telemetry = services::TELEMETRY.subscriber(&node)?;
+        let device = services::DEVICE_STATE.subscriber(&node)?;
         Ok(Watcher {
             _node: node,
             status,
             trial,
             telemetry,
+            device,
             last_trial: None,
             last_tel: None,
+            last_state: None,
         })
     }
 
@@ -63,6 +68,9 @@ impl Watcher {
         }
         if let Some(t) = ar3n_msg::newest(&self.telemetry) {
             self.last_tel = Some(t);
+        }
+        if let Some(s) = ar3n_msg::newest(&self.device) {
+            self.last_state = Some(s);
         }
     }
 
@@ -172,6 +180,14 @@ impl Watcher {
                 );
             }
             _ => out += "no trial\n",
+        }
+        if let Some(d) = self.last_state {
+            out += &format!(
+                "device: {}; depth {:.2} cm, buttons {:02b}\n",
+                d.status().words(),
+                d.depth_cm,
+                d.buttons
+            );
         }
         if let Some(t) = self.last_tel {
             let u = (t.force[0].powi(2) + t.force[1].powi(2)).sqrt();

@@ -32,6 +32,37 @@ bitflags::bitflags! {
     }
 }
 
+impl DeviceStatus {
+    /// What each bit means, in the words `ar3n status` shows.
+    pub fn describe(bit: DeviceStatus) -> &'static str {
+        match bit {
+            DeviceStatus::ENABLED => "force enabled",
+            DeviceStatus::FAULT => "FAULT",
+            DeviceStatus::CALIBRATED => "calibrated",
+            DeviceStatus::COMMAND_EXPIRED => "no fresh command",
+            DeviceStatus::CLAMPED => "clamped",
+            DeviceStatus::PATIENT_ACTIVE => "patient tracing",
+            DeviceStatus::DEAD_MAN => "dead-man: no button held",
+            DeviceStatus::WARM_MOTORS => "motors warm",
+            DeviceStatus::EXCEEDED_FORCE => "force limit exceeded",
+            DeviceStatus::EXCEEDED_VELOCITY => "velocity limit exceeded",
+            DeviceStatus::COMM_ERROR => "communication error",
+            DeviceStatus::DEVICE_ERROR => "device error",
+            _ => "?",
+        }
+    }
+
+    /// The set bits in words, `-` when none.
+    pub fn words(self) -> String {
+        let v: Vec<&str> = self.iter().map(DeviceStatus::describe).collect();
+        if v.is_empty() {
+            "-".into()
+        } else {
+            v.join(", ")
+        }
+    }
+}
+
 bitflags::bitflags! {
     /// Bits of [`crate::ServoTelemetry::flags`].
     #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -225,6 +256,13 @@ mod tests {
 
     #[test]
     fn every_servo_flag_and_fault_has_words() {
+        for bit in DeviceStatus::all().iter() {
+            assert_ne!(DeviceStatus::describe(bit), "?", "{bit:?}");
+        }
+        assert_eq!(
+            (DeviceStatus::FAULT | DeviceStatus::COMM_ERROR).words(),
+            "FAULT, communication error"
+        );
         for flag in ServoFlags::all().iter() {
             assert_ne!(ServoFlags::describe(flag), "?", "{flag:?}");
         }
