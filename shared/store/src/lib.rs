@@ -1,0 +1,425 @@
+//! The study database: every 1 kHz servo cycle of every trial, every 50 Hz gain, every trial's
+//! summary, every gap and policy swap, with the software version and configuration of each
+//! run, in one SQLite file (WAL, batched transactions, a versioned schema with migrations).
+//!
+//! No IPC and no clock: the recorder daemon feeds it what it receives, the offline study
+//! runner what the simulator computes, the analysis reads it. Plain values in, rows out.
+
+mod schema;
+mod trial;
+
+pub use schema::VERSION;
+pub use trial::TrialRecorder;
+
+use rusqlite::{Connection, ErrorCode, OptionalExtension, params};
+use std::path::{Path, PathBuf};
+
+/// A run of the system: one `ar3n up` or study session, whose trials it holds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunInfo {
+    pub started_unix_ms: i64,
+    pub software_version: String,
+    pub instance: String,
+    /// The whole configuration in effect, as TOML.
+    pub config_toml: String,
+}
+
+/// A trial as the task announced it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialInfo {
+    pub trial_id: u64,
+    pub name: String,
+    pub shape: String,
+    pub assistance: String,
+    pub patient_seed: u64,
+}
+
+/// One servo cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub t_ns: u64,
+    pub position: [f64; 2],
+    pub desired: [f64; 2],
+    pub error_cm: f64,
+    pub progress_cm: f64,
+    pub kappa: f64,
+    pub force: [f64; 2],
+    pub flags: u32,
+    pub fault: u32,
+}
+
+/// One policy gain.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gain {
+    pub seq: u64,
+    pub t_ns: u64,
+    pub kappa: f64,
+    pub policy_id: u64,
+}
+
+/// A trial's end.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    pub interrupted: bool,
+    pub interruption: Option<String>,
+    /// Ticks the trial ran (what a complete recording holds).
+    pub ticks: u64,
+    pub json: String,
+}
+
+/// Keys of rows this store made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct RunKey(pub i64);
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct TrialKey(pub i64);
+
+/// What one transaction writes; filled between commits (the recorder: every ~100 ms).
+#[derive(Debug, Default)]
+pub struct Batch {
+    samples: Vec<(TrialKey, u64, Sample)>,
+    gains: Vec<(RunKey, Gain)>,
+    gaps: Vec<(TrialKey, u64, u64, &'static str)>,
+    swaps: Vec<(RunKey, u64, u64)>,
+}
+
+impl Batch {
+    pub fn sample(&mut self, trial: TrialKey, tick: u64, s: Sample) {
+        self.samples.push((trial, tick, s));
+    }
+    pub fn gain(&mut self, run: RunKey, g: Gain) {
+        self.gains.push((run, g));
+    }
+    /// `ticks` ticks from `first_tick` on were never recorded, for `reason`.
+    pub fn gap(&mut self, trial: TrialKey, first_tick: u64, ticks: u64, reason: &'static str) {
+        self.gaps.push((trial, first_tick, ticks, reason));
+    }
+    pub fn policy_swap(&mut self, run: RunKey, t_ns: u64, policy_id: u64) {
+        self.swaps.push((run, t_ns, policy_id));
+    }
+    pub fn len(&self) -> usize {
+        self.samples.len() + self.gains.len() + self.gaps.len() + self.swaps.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// How much of a trial is in the database.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Completeness {
+    pub samples: u64,
+    pub gap_ticks: u64,
+    /// The ticks the trial ran, once its summary is in.
+    pub ticks: Option<u64>,
+}
+
+impl Completeness {
+    /// Every tick recorded, or counted as a gap.
+    pub fn accounted(&self) -> bool {
+        self.ticks == Some(self.samples + self.gap_ticks)
+    }
+}
+
+/// The database could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    #[error(
+        "cannot open the study database {path}: {source}; check that its directory exists and is writable"
+    )]
+    Open {
+        path: PathBuf,
+        source: rusqlite::Error,
+    },
+    #[error(
+        "the study database {path} is at schema version {found}, newer than this build's {supported}: \
+         use the ar3n version that wrote it, or a newer one"
+    )]
+    Newer {
+        path: PathBuf,
+        found: i64,
+        supported: i64,
+    },
+    #[error("cannot migrate the study database {path} from version {from} to {to}: {source}")]
+    Migrate {
+        path: PathBuf,
+        from: i64,
+        to: i64,
+        source: rusqlite::Error,
+    },
+}
+
+/// A write failed; nothing of the transaction was written.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error(
+        "the study database {path} is full (the disk holding it, or its size limit): free space; \
+         recording stopped, the system goes on"
+    )]
+    Full { path: PathBuf },
+    #[error(
+        "the study database {path} is not writable ({source}): check its permissions and the disk; \
+         recording stopped, the system goes on"
+    )]
+    ReadOnly {
+        path: PathBuf,
+        source: rusqlite::Error,
+    },
+    #[error("writing {what} to the study database {path} failed: {source}")]
+    Other {
+        path: PathBuf,
+        what: &'static str,
+        source: rusqlite::Error,
+    },
+}
+
+pub struct Store {
+    conn: Connection,
+    path: PathBuf,
+}
+
+impl Store {
+    /// Opens (creating) `path`, in WAL mode, migrated to [`VERSION`].
+    pub fn open(path: &Path) -> Result<Store, OpenError> {
+        let open = |source| OpenError::Open {
+            path: path.to_owned(),
+            source,
+        };
+        let conn = Connection::open(path).map_err(open)?;
+        // WAL: readers (the analysis, `ar3n study status`) never block the writer; NORMAL
+        // sync: a power cut may lose the last transaction, never corrupt the file.
+        conn.pragma_update(None, "journal_mode", "WAL")
+            .map_err(open)?;
+        conn.pragma_update(None, "synchronous", "NORMAL")
+            .map_err(open)?;
+        conn.pragma_update(None, "foreign_keys", "ON")
+            .map_err(open)?;
+        let mut store = Store {
+            conn,
+            path: path.to_owned(),
+        };
+        store.migrate()?;
+        Ok(store)
+    }
+
+    fn migrate(&mut self) -> Result<(), OpenError> {
+        let found: i64 = self
+            .conn
+            .pragma_query_value(None, "user_version", |r| r.get(0))
+            .map_err(|source| OpenError::Open {
+                path: self.path.clone(),
+                source,
+            })?;
+        if found > VERSION {
+            return Err(OpenError::Newer {
+                path: self.path.clone(),
+                found,
+                supported: VERSION,
+            });
+        }
+        let err = |source| OpenError::Migrate {
+            path: self.path.clone(),
+            from: found,
+            to: VERSION,
+            source,
+        };
+        let tx = self.conn.transaction().map_err(err)?;
+        for (i, sql) in schema::MIGRATIONS.iter().enumerate().skip(found as usize) {
+            tx.execute_batch(sql).map_err(err)?;
+            tx.pragma_update(None, "user_version", i as i64 + 1)
+                .map_err(err)?;
+        }
+        tx.commit().map_err(err)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The schema version of the open file.
+    pub fn version(&self) -> i64 {
+        self.conn
+            .pragma_query_value(None, "user_version", |r| r.get(0))
+            .unwrap_or(0)
+    }
+
+    fn write_err(&self, what: &'static str, source: rusqlite::Error) -> WriteError {
+        let path = self.path.clone();
+        match source.sqlite_error_code() {
+            Some(ErrorCode::DiskFull) => WriteError::Full { path },
+            Some(ErrorCode::ReadOnly | ErrorCode::CannotOpen | ErrorCode::PermissionDenied) => {
+                WriteError::ReadOnly { path, source }
+            }
+            _ => WriteError::Other { path, what, source },
+        }
+    }
+
+    pub fn begin_run(&mut self, run: &RunInfo) -> Result<RunKey, WriteError> {
+        self.conn
+            .execute(
+                "INSERT INTO runs (started_unix_ms, software_version, instance, config_toml)
+                 VALUES (?1, ?2, ?3, ?4)",
+                params![
+                    run.started_unix_ms,
+                    run.software_version,
+                    run.instance,
+                    run.config_toml
+                ],
+            )
+            .map_err(|e| self.write_err("a run", e))?;
+        Ok(RunKey(self.conn.last_insert_rowid()))
+    }
+
+    /// The trial's row (made on first sight); with the last tick already recorded when a
+    /// restarted recorder meets a trial it had begun.
+    pub fn trial(
+        &mut self,
+        run: RunKey,
+        t: &TrialInfo,
+    ) -> Result<(TrialKey, Option<u64>), WriteError> {
+        let existing: Option<i64> = self
+            .conn
+            .query_row(
+                "SELECT id FROM trials WHERE run = ?1 AND trial_id = ?2",
+                params![run.0, t.trial_id as i64],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(|e| self.write_err("a trial", e))?;
+        if let Some(id) = existing {
+            let last: Option<i64> = self
+                .conn
+                .query_row(
+                    "SELECT MAX(tick) FROM samples WHERE trial = ?1",
+                    [id],
+                    |r| r.get(0),
+                )
+                .map_err(|e| self.write_err("a trial", e))?;
+            return Ok((TrialKey(id), last.map(|l| l as u64)));
+        }
+        self.conn
+            .execute(
+                "INSERT INTO trials (run, trial_id, name, shape, assistance, patient_seed)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                params![
+                    run.0,
+                    t.trial_id as i64,
+                    t.name,
+                    t.shape,
+                    t.assistance,
+                    t.patient_seed as i64
+                ],
+            )
+            .map_err(|e| self.write_err("a trial", e))?;
+        Ok((TrialKey(self.conn.last_insert_rowid()), None))
+    }
+
+    /// Writes `batch` in one transaction and empties it; on an error nothing of it is
+    /// written and the batch is kept (to retry, or to count as lost).
+    pub fn write(&mut self, batch: &mut Batch) -> Result<(), WriteError> {
+        self.write_tx(batch)
+            .map_err(|e| self.write_err("a batch of samples", e))?;
+        batch.samples.clear();
+        batch.gains.clear();
+        batch.gaps.clear();
+        batch.swaps.clear();
+        Ok(())
+    }
+
+    fn write_tx(&mut self, b: &Batch) -> rusqlite::Result<()> {
+        let tx = self.conn.transaction()?;
+        {
+            let mut s = tx.prepare_cached(
+                "INSERT OR IGNORE INTO samples VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
+            )?;
+            for (t, tick, x) in &b.samples {
+                s.execute(params![
+                    t.0,
+                    *tick as i64,
+                    x.t_ns as i64,
+                    x.position[0],
+                    x.position[1],
+                    x.desired[0],
+                    x.desired[1],
+                    x.error_cm,
+                    x.progress_cm,
+                    x.kappa,
+                    x.force[0],
+                    x.force[1],
+                    x.flags,
+                    x.fault
+                ])?;
+            }
+            let mut g =
+                tx.prepare_cached("INSERT OR IGNORE INTO gains VALUES (?1, ?2, ?3, ?4, ?5)")?;
+            for (r, x) in &b.gains {
+                g.execute(params![
+                    r.0,
+                    x.seq as i64,
+                    x.t_ns as i64,
+                    x.kappa,
+                    x.policy_id as i64
+                ])?;
+            }
+            let mut gap = tx.prepare_cached("INSERT INTO gaps VALUES (?1, ?2, ?3, ?4)")?;
+            for (t, first, n, why) in &b.gaps {
+                gap.execute(params![t.0, *first as i64, *n as i64, why])?;
+            }
+            let mut sw = tx.prepare_cached("INSERT INTO policy_swaps VALUES (?1, ?2, ?3)")?;
+            for (r, t, id) in &b.swaps {
+                sw.execute(params![r.0, *t as i64, *id as i64])?;
+            }
+        }
+        tx.commit()
+    }
+
+    /// The trial's end (its summary as the task wrote it).
+    pub fn finish(&mut self, trial: TrialKey, s: &Summary) -> Result<(), WriteError> {
+        self.conn
+            .execute(
+                "INSERT OR REPLACE INTO summaries VALUES (?1, ?2, ?3, ?4, ?5)",
+                params![
+                    trial.0,
+                    s.interrupted,
+                    s.interruption,
+                    s.ticks as i64,
+                    s.json
+                ],
+            )
+            .map_err(|e| self.write_err("a summary", e))?;
+        Ok(())
+    }
+
+    pub fn completeness(&self, trial: TrialKey) -> rusqlite::Result<Completeness> {
+        let samples: i64 = self.conn.query_row(
+            "SELECT COUNT(*) FROM samples WHERE trial = ?1",
+            [trial.0],
+            |r| r.get(0),
+        )?;
+        let gap_ticks: i64 = self.conn.query_row(
+            "SELECT COALESCE(SUM(ticks), 0) FROM gaps WHERE trial = ?1",
+            [trial.0],
+            |r| r.get(0),
+        )?;
+        let ticks: Option<i64> = self
+            .conn
+            .query_row(
+                "SELECT ticks FROM summaries WHERE trial = ?1",
+                [trial.0],
+                |r| r.get(0),
+            )
+            .optional()?;
+        Ok(Completeness {
+            samples: samples as u64,
+            gap_ticks: gap_ticks as u64,
+            ticks: ticks.map(|t| t as u64),
+        })
+    }
+
+    /// For tests and tools: the raw connection (reads only).
+    pub fn connection(&self) -> &Connection {
+        &self.conn
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,225 @@
+//! On real SQLite files in a scratch directory.
+
+use super::*;
+
+struct Dir(PathBuf);
+
+impl Dir {
+    fn new(tag: &str) -> Dir {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        static N: AtomicUsize = AtomicUsize::new(0);
+        let p = std::env::temp_dir().join(format!(
+            "ar3n-store-{tag}-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        ));
+        std::fs::create_dir_all(&p).unwrap();
+        Dir(p)
+    }
+    fn db(&self) -> PathBuf {
+        self.0.join("study.sqlite")
+    }
+}
+
+impl Drop for Dir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn run() -> RunInfo {
+    RunInfo {
+        started_unix_ms: 1_765_000_000_000,
+        software_version: "0.1.0 (test)".into(),
+        instance: "main".into(),
+        config_toml: "[device]\nforce_limit_n = 3.3\n".into(),
+    }
+}
+
+fn trial(id: u64) -> TrialInfo {
+    TrialInfo {
+        trial_id: id,
+        name: "T1".into(),
+        shape: "circle".into(),
+        assistance: "none".into(),
+        patient_seed: 7,
+    }
+}
+
+fn sample(tick: u64) -> Sample {
+    Sample {
+        t_ns: tick * 1_000_000,
+        position: [tick as f64 * 1e-3, 0.5],
+        desired: [tick as f64 * 1e-3, 0.0],
+        error_cm: 0.5,
+        progress_cm: tick as f64 * 1e-3,
+        kappa: 0.25,
+        force: [0.0, -0.4],
+        flags: 0,
+        fault: 0,
+    }
+}
+
+fn summary(ticks: u64) -> Summary {
+    Summary {
+        interrupted: false,
+        interruption: None,
+        ticks,
+        json: "{}".into(),
+    }
+}
+
+#[test]
+fn a_new_file_is_at_the_current_version_in_wal_mode_and_a_newer_one_is_refused() {
+    let d = Dir::new("version");
+    let s = Store::open(&d.db()).unwrap();
+    assert_eq!(s.version(), VERSION);
+    let mode: String = s
+        .connection()
+        .pragma_query_value(None, "journal_mode", |r| r.get(0))
+        .unwrap();
+    assert_eq!(mode, "wal");
+    s.connection()
+        .pragma_update(None, "user_version", VERSION + 1)
+        .unwrap();
+    drop(s);
+    let e = Store::open(&d.db()).err().expect("a newer file is refused");
+    assert!(
+        e.to_string().contains(&format!("version {}", VERSION + 1)),
+        "{e}"
+    );
+    // Reopening a current file migrates nothing and keeps its rows.
+    let d = Dir::new("reopen");
+    let mut s = Store::open(&d.db()).unwrap();
+    let r = s.begin_run(&run()).unwrap();
+    drop(s);
+    let s = Store::open(&d.db()).unwrap();
+    let n: i64 = s
+        .connection()
+        .query_row("SELECT COUNT(*) FROM runs WHERE id = ?1", [r.0], |r| {
+            r.get(0)
+        })
+        .unwrap();
+    assert_eq!(n, 1);
+}
+
+#[test]
+fn every_tick_is_recorded_or_counted_as_a_gap_with_its_reason() {
+    let d = Dir::new("gaps");
+    let mut s = Store::open(&d.db()).unwrap();
+    let r = s.begin_run(&run()).unwrap();
+    let (t, before) = s.trial(r, &trial(1)).unwrap();
+    assert_eq!(before, None);
+    let mut rec = TrialRecorder::new(t, before);
+    let mut b = Batch::default();
+    // 0..100, then 100..120 lost, 120..200, a repeat of 150, and the last 10 never arrive.
+    for tick in (0..100).chain(120..200).chain([150]) {
+        rec.sample(&mut b, tick, sample(tick));
+    }
+    rec.finish(&mut b, 210);
+    s.write(&mut b).unwrap();
+    assert!(b.is_empty());
+    s.finish(t, &summary(210)).unwrap();
+    let c = s.completeness(t).unwrap();
+    assert_eq!((c.samples, c.gap_ticks, c.ticks), (180, 30, Some(210)));
+    assert!(c.accounted());
+    let gaps: Vec<(i64, i64, String)> = s
+        .connection()
+        .prepare("SELECT first_tick, ticks, reason FROM gaps ORDER BY first_tick")
+        .unwrap()
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(
+        gaps,
+        [
+            (100, 20, trial::LOST.to_owned()),
+            (200, 10, trial::END.to_owned())
+        ]
+    );
+}
+
+#[test]
+fn a_restarted_recorder_resumes_its_trial_and_counts_what_it_missed() {
+    let d = Dir::new("restart");
+    let mut s = Store::open(&d.db()).unwrap();
+    let r = s.begin_run(&run()).unwrap();
+    let (t, _) = s.trial(r, &trial(3)).unwrap();
+    let mut rec = TrialRecorder::new(t, None);
+    let mut b = Batch::default();
+    for tick in 0..500 {
+        rec.sample(&mut b, tick, sample(tick));
+    }
+    s.write(&mut b).unwrap();
+    // A batch that was never written: the recorder was killed with it in memory.
+    for tick in 500..560 {
+        rec.sample(&mut b, tick, sample(tick));
+    }
+    drop((s, b));
+    // The new recorder process meets the same trial at tick 800.
+    let mut s = Store::open(&d.db()).unwrap();
+    let (again, through) = s.trial(r, &trial(3)).unwrap();
+    assert_eq!((again, through), (t, Some(499)));
+    let mut rec = TrialRecorder::new(again, through);
+    let mut b = Batch::default();
+    for tick in 800..1000 {
+        rec.sample(&mut b, tick, sample(tick));
+    }
+    rec.finish(&mut b, 1000);
+    s.write(&mut b).unwrap();
+    s.finish(t, &summary(1000)).unwrap();
+    let c = s.completeness(t).unwrap();
+    assert_eq!((c.samples, c.gap_ticks), (700, 300));
+    assert!(c.accounted());
+    let why: String = s
+        .connection()
+        .query_row("SELECT reason FROM gaps", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(why, trial::RESTARTED);
+}
+
+#[test]
+fn a_full_database_is_a_clear_error_and_the_batch_is_kept() {
+    let d = Dir::new("full");
+    let mut s = Store::open(&d.db()).unwrap();
+    let r = s.begin_run(&run()).unwrap();
+    let (t, _) = s.trial(r, &trial(1)).unwrap();
+    // SQLite's own size limit: the same SQLITE_FULL a full disk gives.
+    let pages: i64 = s
+        .connection()
+        .pragma_query_value(None, "page_count", |r| r.get(0))
+        .unwrap();
+    s.connection()
+        .pragma_update(None, "max_page_count", pages + 2)
+        .unwrap();
+    let mut rec = TrialRecorder::new(t, None);
+    let mut b = Batch::default();
+    for tick in 0..20_000 {
+        rec.sample(&mut b, tick, sample(tick));
+    }
+    let e = s.write(&mut b).unwrap_err();
+    assert!(matches!(e, WriteError::Full { .. }), "{e:?}");
+    assert!(
+        e.to_string().contains("is full") && e.to_string().contains("free space"),
+        "{e}"
+    );
+    assert_eq!(b.len(), 20_000, "the batch is kept");
+    assert_eq!(
+        s.completeness(t).unwrap().samples,
+        0,
+        "nothing half-written"
+    );
+}
+
+#[test]
+fn a_database_that_cannot_be_opened_says_where() {
+    let e = Store::open(Path::new("/nonexistent-dir/ar3n/study.sqlite"))
+        .err()
+        .expect("no such directory");
+    let m = e.to_string();
+    assert!(
+        m.contains("/nonexistent-dir/ar3n/study.sqlite") && m.contains("writable"),
+        "{m}"
+    );
+}
