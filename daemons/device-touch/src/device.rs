@@ -165,10 +165,6 @@ impl TouchDevice {
         }
         first.then_some(f)
     }
-
-    pub fn fault(&self) -> Option<HdFault> {
-        self.fault
-    }
 }
 
 impl Device for TouchDevice {

@@ -43,56 +43,54 @@ impl PlaneMap {
         }
     }
 
+    /// Plane components (x, y, depth) on the device's axes, signs applied.
+    fn scatter(&self, plane: [f64; 3]) -> [f64; 3] {
+        let mut out = [0.0; 3];
+        for (i, v) in plane.into_iter().enumerate() {
+            out[self.axes[i]] = self.sign[i] * v;
+        }
+        out
+    }
+
+    /// Device components in the plane's order (x, y, depth), signs applied.
+    fn gather(&self, device: [f64; 3]) -> [f64; 3] {
+        std::array::from_fn(|i| self.sign[i] * device[self.axes[i]])
+    }
+
     /// A device position (mm) and velocity (mm/s) in the plane's terms.
     pub fn to_plane(&self, pos_mm: [f64; 3], vel_mm_s: [f64; 3]) -> PlanePoint {
-        let p = |i: usize| self.sign[i] * (pos_mm[self.axes[i]] - self.origin_mm[self.axes[i]]);
-        let v = |i: usize| self.sign[i] * vel_mm_s[self.axes[i]];
+        let off: [f64; 3] = std::array::from_fn(|i| pos_mm[i] - self.origin_mm[i]);
+        let [x, y, depth] = self.gather(off).map(|v| v * self.scale);
+        let [vx, vy, vd] = self.gather(vel_mm_s).map(|v| v * self.scale);
         PlanePoint {
-            position: [p(0) * self.scale, p(1) * self.scale],
-            velocity: [v(0) * self.scale, v(1) * self.scale],
-            depth: p(2) * self.scale,
-            depth_velocity: v(2) * self.scale,
+            position: [x, y],
+            velocity: [vx, vy],
+            depth,
+            depth_velocity: vd,
         }
     }
 
     /// The device position (mm) of a plane point at `depth_cm` (the fake device's stylus).
     pub fn to_device(&self, position_cm: [f64; 2], depth_cm: f64) -> [f64; 3] {
-        let mut out = self.origin_mm;
-        for (i, v) in [position_cm[0], position_cm[1], depth_cm]
-            .into_iter()
-            .enumerate()
-        {
-            out[self.axes[i]] += self.sign[i] * v / self.scale;
-        }
-        out
+        let off = self.scatter([position_cm[0], position_cm[1], depth_cm].map(|v| v / self.scale));
+        std::array::from_fn(|i| self.origin_mm[i] + off[i])
     }
 
     /// A device velocity (mm/s) of a plane velocity (cm/s).
     pub fn velocity_to_device(&self, velocity_cm_s: [f64; 2], depth_cm_s: f64) -> [f64; 3] {
-        let mut out = [0.0; 3];
-        for (i, v) in [velocity_cm_s[0], velocity_cm_s[1], depth_cm_s]
-            .into_iter()
-            .enumerate()
-        {
-            out[self.axes[i]] = self.sign[i] * v / self.scale;
-        }
-        out
+        self.scatter([velocity_cm_s[0], velocity_cm_s[1], depth_cm_s].map(|v| v / self.scale))
     }
 
     /// A force in the plane (N, with `depth_n` along the depth axis) on the device's axes.
     /// Forces are not scaled: a newton is a newton in both frames.
     pub fn force_to_device(&self, plane_n: [f64; 2], depth_n: f64) -> [f64; 3] {
-        let mut out = [0.0; 3];
-        for (i, f) in [plane_n[0], plane_n[1], depth_n].into_iter().enumerate() {
-            out[self.axes[i]] = self.sign[i] * f;
-        }
-        out
+        self.scatter([plane_n[0], plane_n[1], depth_n])
     }
 
     /// A device force (N) in the plane's terms: (in-plane, along the depth axis).
     pub fn force_to_plane(&self, device_n: [f64; 3]) -> ([f64; 2], f64) {
-        let f = |i: usize| self.sign[i] * device_n[self.axes[i]];
-        ([f(0), f(1)], f(2))
+        let [x, y, d] = self.gather(device_n);
+        ([x, y], d)
     }
 }
 

@@ -94,7 +94,8 @@ where
         self.tick(now_ns, since_start_ns)
     }
 
-    /// The final status after a run driven by [`DeviceLoop::tick_unclocked`].
+    /// The final status (also written to the run directory), after [`DeviceLoop::run`] or
+    /// a run driven by [`DeviceLoop::tick_unclocked`].
     pub fn finish(mut self) -> LoopStatus {
         let stats = std::mem::take(&mut self.stats);
         self.status.finish(stats)
@@ -148,7 +149,6 @@ where
             self.tick(now, now - started);
             heartbeat.beat();
         }
-        let stats = std::mem::take(&mut self.stats);
-        self.status.finish(stats)
+        self.finish()
     }
 }

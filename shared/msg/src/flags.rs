@@ -32,6 +32,16 @@ bitflags::bitflags! {
     }
 }
 
+/// Words joined by commas, `-` for none.
+fn join_words<'a>(words: impl Iterator<Item = &'a str>) -> String {
+    let v: Vec<&str> = words.collect();
+    if v.is_empty() {
+        "-".into()
+    } else {
+        v.join(", ")
+    }
+}
+
 impl DeviceStatus {
     /// What each bit means, in the words `ar3n status` shows.
     pub fn describe(bit: DeviceStatus) -> &'static str {
@@ -54,12 +64,7 @@ impl DeviceStatus {
 
     /// The set bits in words, `-` when none.
     pub fn words(self) -> String {
-        let v: Vec<&str> = self.iter().map(DeviceStatus::describe).collect();
-        if v.is_empty() {
-            "-".into()
-        } else {
-            v.join(", ")
-        }
+        join_words(self.iter().map(DeviceStatus::describe))
     }
 }
 
@@ -98,12 +103,7 @@ impl ServoFlags {
 
     /// The set flags in words, `-` when none.
     pub fn words(self) -> String {
-        let v: Vec<&str> = self.iter().map(ServoFlags::describe).collect();
-        if v.is_empty() {
-            "-".into()
-        } else {
-            v.join(", ")
-        }
+        join_words(self.iter().map(ServoFlags::describe))
     }
 }
 

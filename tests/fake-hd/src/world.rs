@@ -102,7 +102,6 @@ pub struct World {
     pub force_enabled: bool,
     pub errors: Vec<HDErrorInfo>,
     pub frames: u64,
-    pub calibration_checks: u64,
     calibration: u32,
     first_check_frame: Option<u64>,
     fault_frame: Option<u64>,
@@ -134,7 +133,6 @@ impl World {
             force_enabled: false,
             errors: Vec::with_capacity(16),
             frames: 0,
-            calibration_checks: 0,
             calibration: consts::HD_CALIBRATION_NEEDS_UPDATE,
             first_check_frame: None,
             fault_frame: None,
@@ -144,7 +142,6 @@ impl World {
 
     /// `hdCheckCalibration`: the inkwell scenario wants manual input for a while first.
     pub fn check_calibration(&mut self) -> u32 {
-        self.calibration_checks += 1;
         let first = *self.first_check_frame.get_or_insert(self.frames);
         if let Some(s) = self.scenario.inkwell_s
             && self.calibration != consts::HD_CALIBRATION_OK
