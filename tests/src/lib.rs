@@ -141,19 +141,20 @@ pub struct System {
     _machine: Option<MachineLock>,
 }
 
-/// Interruptions that a host stall causes (the task rightly stops the trial). The last:
-/// a device that runs the frames a stall held back one after another (the fake Touch's
-/// scheduler does) gives the servo states with sequence gaps several cycles in a row.
-const STALLS: [&str; 4] = [
-    "no fresh device state",
-    "no telemetry from the servo",
-    "have not run this trial",
-    "too many consecutive overruns",
-];
+pub use ar3n_session::Interruption;
 
-/// Whether `interruption` (a summary's words) is one a host stall causes.
-pub fn is_stall(interruption: &str) -> bool {
-    STALLS.iter().any(|s| interruption.contains(s))
+/// A summaries line's interruption, if it has one (the summaries file's JSON).
+pub fn interruption(line: &serde_json::Value) -> Option<Interruption> {
+    match &line["interruption"] {
+        serde_json::Value::Null => None,
+        v => Some(serde_json::from_value(v.clone()).expect("an interruption of a known kind")),
+    }
+}
+
+/// Whether a host stall causes `interruption` (the task rightly stops the trial):
+/// [`Interruption::is_host_stall`], the product's own rule.
+pub fn is_stall(interruption: Option<&Interruption>) -> bool {
+    interruption.is_some_and(Interruption::is_host_stall)
 }
 
 /// Whether a servo fault is the one a host stall causes on the simulated device (no fresh
@@ -219,16 +220,16 @@ impl System {
                 clean = vec![None; lines.len()];
             }
             for (slot, line) in clean.iter_mut().zip(&lines) {
-                let why = line["interruption"].as_str().unwrap_or("");
+                let why = interruption(line);
                 let interrupted = line["interrupted"] == true;
-                if interrupted && !is_stall(why) {
+                if interrupted && !is_stall(why.as_ref()) {
                     return (out, lines);
                 }
                 if !interrupted && line["unsafe_ticks"] == 0 {
                     slot.get_or_insert_with(|| line.clone());
                 } else {
                     hits.push(format!(
-                        "attempt {attempt}, {}: {why} ({} lost, {} unsafe ticks)",
+                        "attempt {attempt}, {}: {why:?} ({} lost, {} unsafe ticks)",
                         line["shape"], line["lost_ticks"], line["unsafe_ticks"]
                     ));
                 }

@@ -324,10 +324,14 @@ fn live_until_interrupted(sys: &System, db_s: &str, cfg_s: &str, pol: &str) -> V
                 .cloned()
                 .collect();
             if let Some(cut) = trials.get(clean.len()) {
-                let why = cut.3["interruption"].as_str().unwrap_or("");
-                assert!(ar3n_system_tests::is_stall(why), "{code} {}: {why}", cut.1);
+                let why = ar3n_system_tests::interruption(&cut.3);
+                assert!(
+                    ar3n_system_tests::is_stall(why.as_ref()),
+                    "{code} {}: {why:?}",
+                    cut.1
+                );
                 eprintln!(
-                    "attempt {attempt}, {code} {}: interrupted live ({why})",
+                    "attempt {attempt}, {code} {}: interrupted live ({why:?})",
                     cut.1
                 );
             }

@@ -518,8 +518,15 @@ fn up_restarts_a_killed_servo_marks_the_trial_interrupted_and_finishes_the_sessi
     let lines = sys.summaries();
     assert_eq!(lines.len(), 3, "{lines:?}");
     assert_eq!(lines[0]["interrupted"], true, "{}", lines[0]);
-    let why = lines[0]["interruption"].as_str().unwrap();
-    assert!(why.contains("servo"), "{why}");
+    let why = ar3n_system_tests::interruption(&lines[0]).unwrap();
+    assert!(
+        matches!(
+            why,
+            ar3n_system_tests::Interruption::TelemetryGap { .. }
+                | ar3n_system_tests::Interruption::ServoFault { .. }
+        ),
+        "{why:?}"
+    );
     // The next trials ran whole on the restarted servo.
     assert!(lines[1..].iter().any(|l| l["metrics"]["completed"] == true));
 }

@@ -5,7 +5,7 @@
 //! `AR3N_WEB_SCREENSHOTS=DIR` keeps the screenshots the checks are made on.
 
 use ar3n_system_tests::browser::{Browser, Image};
-use ar3n_system_tests::{System, ar3n_ok, bin, wait_for};
+use ar3n_system_tests::{Interruption, System, ar3n_ok, bin, wait_for};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
@@ -101,11 +101,11 @@ fn stop(mut child: Child) {
 }
 
 /// A trial: its id, whether interrupted and why, its samples and counted gaps, its ticks.
-type Row = (i64, bool, Option<String>, i64, i64);
+type Row = (i64, bool, Option<Interruption>, i64, i64);
 
 /// Whether a host stall cut the trial (the task rightly interrupts it, docs/realtime.md).
 fn stall_cut(r: &Row) -> bool {
-    r.1 && r.2.as_deref().is_some_and(ar3n_system_tests::is_stall)
+    r.1 && ar3n_system_tests::is_stall(r.2.as_ref())
 }
 
 /// The recorded trials of subject `code`.
@@ -116,7 +116,8 @@ fn trials(db: &Path, code: &str) -> Vec<Row> {
 fn read_trials(db: &Path, code: &str) -> rusqlite::Result<Vec<Row>> {
     let c = rusqlite::Connection::open(db)?;
     let mut q = c.prepare(
-        "SELECT t.trial_id, s.interrupted, s.interruption,
+        "SELECT t.trial_id, s.interrupted, s.interruption_kind, s.interruption_ms,
+           s.interruption_fault, s.interruption_action, s.interruption_text,
            (SELECT COUNT(*) FROM samples x WHERE x.trial = t.id AND x.tick < s.ticks)
            + (SELECT COALESCE(SUM(MIN(g.ticks, s.ticks - g.first_tick)), 0) FROM gaps g
               WHERE g.trial = t.id AND g.first_tick < s.ticks), s.ticks
@@ -124,7 +125,18 @@ fn read_trials(db: &Path, code: &str) -> rusqlite::Result<Vec<Row>> {
          JOIN subjects sub ON r.subject = sub.id WHERE sub.code = ?1 ORDER BY t.trial_id",
     )?;
     q.query_map([code], |r| {
-        Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?))
+        let kind: Option<String> = r.get(2)?;
+        let why = kind.map(|kind| {
+            let c = ar3n_session::InterruptionColumns {
+                kind,
+                ms: r.get(3).unwrap(),
+                fault: r.get(4).unwrap(),
+                action: r.get(5).unwrap(),
+                text: r.get(6).unwrap(),
+            };
+            Interruption::from_columns(&c).expect("a known kind")
+        });
+        Ok((r.get(0)?, r.get(1)?, why, r.get(7)?, r.get(8)?))
     })?
     .collect()
 }
@@ -530,9 +542,15 @@ fn requests_without_the_token_from_another_origin_or_malformed_are_refused_and_c
         code == 200 && list.contains("ar3n-default.onnx"),
         "{code} {list}"
     );
+    // Each kind of failure its status: a path is a bad request, a missing file not found.
     let (code, body) = http("POST", &url("/api/policy"), &ok, r#"{"file": "../x.onnx"}"#);
     assert!(
-        code == 409 && body.contains("name a .onnx file"),
+        code == 400 && body.contains("name a .onnx file"),
+        "{code} {body}"
+    );
+    let (code, body) = http("POST", &url("/api/policy"), &ok, r#"{"file": "nope.onnx"}"#);
+    assert!(
+        code == 404 && body.contains("no policy nope.onnx"),
         "{code} {body}"
     );
     let (code, body) = http(

@@ -18,7 +18,7 @@ use ar3n_msg::{
     Daemon, Phase, PolicyGain, PolicyState, ServoTelemetry, Sub, Trial, TrialEnd, services,
 };
 use ar3n_rt::{LoopStats, Periodic, RtGranted, monotonic_ns};
-use ar3n_session::TrialSummary;
+use ar3n_session::{Interruption, TrialSummary};
 use ar3n_store::{Gain, RunInfo, Sample, Summary, TrialInfo};
 use std::path::PathBuf;
 use std::sync::mpsc;
@@ -89,16 +89,55 @@ pub fn sample_event(t: &ServoTelemetry) -> Option<Event> {
     })
 }
 
-/// A trial's end, with the trial as its summary describes it.
+/// A trial's end. What the recording needs comes as the message's typed fields; its JSON
+/// (the metrics, free-form) is stored as it came, and read for the trial as the summary
+/// describes it. A summary missing, not UTF-8 or not a summary is recorded as unreadable
+/// (`summary_readable = 0`), logged here as what it is and counted by the recording.
 pub fn end_event(e: &TrialEnd) -> Event {
-    let json = e.summary_json().to_owned();
-    let parsed: Option<TrialSummary> = serde_json::from_str(&json).ok();
+    let why = format!("session {} trial {}", e.session_id, e.trial_id);
+    let interruption = match Interruption::from_wire(e.interruption_kind, e.interruption_value) {
+        Ok(i) => i,
+        Err(err) => {
+            tracing::error!("{why}: its end names an {err}; recorded as unrecognised");
+            Some(Interruption::Unrecognised {
+                text: format!(
+                    "wire kind {} ({})",
+                    e.interruption_kind, e.interruption_value
+                ),
+            })
+        }
+    };
+    let (json, parsed) = match e.summary_json() {
+        Err(n) => {
+            tracing::error!("{why}: its summary ({n} bytes) is not UTF-8; recorded unreadable");
+            (String::new(), None)
+        }
+        Ok("") => {
+            tracing::error!(
+                "{why}: its end came without its summary (too long for the message; the \
+                 summaries file has it); recorded unreadable"
+            );
+            (String::new(), None)
+        }
+        Ok(json) => match serde_json::from_str::<TrialSummary>(json) {
+            Ok(s) => (json.to_owned(), Some(s)),
+            Err(err) => {
+                tracing::error!(
+                    "{why}: its summary is not a trial summary ({err}); stored as it came, \
+                     recorded unreadable"
+                );
+                (json.to_owned(), None)
+            }
+        },
+    };
     Event::End {
         session: e.session_id,
         trial_id: e.trial_id,
+        name: e.name.as_str().to_owned(),
         summary: Summary {
             interrupted: e.interrupted != 0,
-            interruption: parsed.as_ref().and_then(|s| s.interruption.clone()),
+            interruption,
+            readable: parsed.is_some(),
             ticks: e.ticks,
             info: parsed.map(|s| TrialInfo {
                 session: e.session_id,
@@ -317,11 +356,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let counters = writer.join().expect("the writer does not panic");
     status.finish(stats);
     tracing::info!(
-        "recorder stopped: {} samples and {} trials written, {} ticks counted as gaps, {} failed commits",
+        "recorder stopped: {} samples and {} trials written, {} ticks counted as gaps, {} failed commits, \
+         {} unreadable summaries",
         counters.samples_written,
         counters.trials_finished,
         counters.gap_ticks,
-        counters.write_errors
+        counters.write_errors,
+        counters.unreadable_summaries
     );
     Ok(())
 }

@@ -36,10 +36,12 @@ pub enum Event {
         t_ns: u64,
         policy_id: u64,
     },
-    /// The task ended a trial (the summary's `info` is the trial as the task describes it).
+    /// The task ended a trial (the summary's `info` is the trial as the task describes it;
+    /// `name` is the protocol's name for it, from the message's typed fields).
     End {
         session: u64,
         trial_id: u64,
+        name: String,
         summary: Summary,
     },
 }
@@ -54,6 +56,8 @@ pub struct Counters {
     pub trials_finished: u64,
     pub gap_ticks: u64,
     pub write_errors: u64,
+    /// Trial ends whose summary could not be read (each logged when it came).
+    pub unreadable_summaries: u64,
 }
 
 pub struct Recording {
@@ -267,21 +271,34 @@ impl Recording {
             Event::End {
                 session,
                 trial_id,
+                name,
                 summary,
-            } => return self.end((session, trial_id), summary),
+            } => return self.end((session, trial_id), name, summary),
         }
         None
     }
 
-    fn end(&mut self, trial: Trial, summary: Summary) -> Option<Event> {
+    fn end(&mut self, trial: Trial, name: String, mut summary: Summary) -> Option<Event> {
         if self.finished.contains(&trial) {
             return None;
+        }
+        if !summary.readable && summary.info.is_none() {
+            // The trial as announced, under the name the end's typed fields give.
+            summary.info = self
+                .infos
+                .get(&trial.1)
+                .filter(|i| i.session == trial.0)
+                .map(|i| TrialInfo {
+                    name: name.clone(),
+                    ..i.clone()
+                });
         }
         let unseen = !self.trials.contains_key(&trial);
         if !self.ensure(trial, summary.info.as_ref()) {
             return Some(Event::End {
                 session: trial.0,
                 trial_id: trial.1,
+                name,
                 summary,
             });
         }
@@ -300,6 +317,7 @@ impl Recording {
             let before = rec.gap_ticks();
             rec.finish(&mut self.batch, summary.ticks);
             self.counters.gap_ticks += rec.gap_ticks() - before;
+            self.counters.unreadable_summaries += !summary.readable as u64;
             self.ends.push((key, summary));
         }
         self.trials.remove(&trial);

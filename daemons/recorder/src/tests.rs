@@ -74,9 +74,11 @@ fn end(trial_id: u64, ticks: u64) -> Event {
     Event::End {
         session: 5,
         trial_id,
+        name: "T1".into(),
         summary: Summary {
             interrupted: false,
             interruption: None,
+            readable: true,
             ticks,
             json: "{}".into(),
             info: Some(info(trial_id, "T1")),
@@ -295,6 +297,7 @@ fn each_session_of_a_run_has_its_own_trials() {
         r.push(Event::End {
             session,
             trial_id: 1,
+            name: "T1".into(),
             summary,
         });
     }
@@ -310,4 +313,58 @@ fn each_session_of_a_run_has_its_own_trials() {
             .all(|t| t.completeness.samples == 100 && t.completeness.accounted())
     );
     assert_eq!((trials[0].session, trials[1].session), (5, 6));
+}
+
+#[test]
+fn an_end_whose_summary_cannot_be_read_is_recorded_from_its_typed_fields_and_counted() {
+    use ar3n_msg::{EndFields, TrialEnd};
+    let d = Dir::new("unreadable");
+    let db = d.0.join("r.sqlite");
+    let mut r = Recording::new(db.clone(), run_info(), 10_000);
+    let why = Interruption::PolicyOutage { ms: 200 };
+    let fields = |trial_id| EndFields {
+        session_id: 5,
+        trial_id,
+        ticks: 10,
+        interrupted: true,
+        interruption: Interruption::to_wire(Some(&why)),
+        name: "T2",
+    };
+    for (id, json) in [(1, "{\"not\": \"a summary\"}"), (2, "")] {
+        r.push(Event::Trial(info(id, "")));
+        for tick in 0..10 {
+            r.push(sample(id, tick));
+        }
+        r.push(end_event(&TrialEnd::new(fields(id), json)));
+    }
+    r.commit().unwrap();
+    assert_eq!(r.counters.trials_finished, 2);
+    assert_eq!(r.counters.unreadable_summaries, 2);
+    let s = Store::open(&db).unwrap();
+    let run = s.run_by_uid("t-1").unwrap().unwrap();
+    let trials = s.recorded_trials(run).unwrap();
+    assert_eq!(
+        trials
+            .iter()
+            .map(|t| (t.name.as_str(), t.completeness.accounted()))
+            .collect::<Vec<_>>(),
+        [("T2", true), ("T2", true)],
+        "the protocol's name from the typed fields, every tick accounted"
+    );
+    for id in [1, 2] {
+        let key: i64 = s
+            .connection()
+            .query_row("SELECT id FROM trials WHERE trial_id = ?1", [id], |r| {
+                r.get(0)
+            })
+            .unwrap();
+        let end = s.trial_end(TrialKey(key)).unwrap().unwrap();
+        assert!(!end.readable && end.interrupted && end.ticks == 10);
+        assert_eq!(end.interruption, Some(why.clone()));
+    }
+    // A readable one is recorded as readable.
+    let mut r = Recording::new(db.clone(), run_info(), 10_000);
+    r.push(end(3, 0));
+    r.commit().unwrap();
+    assert_eq!(r.counters.unreadable_summaries, 0);
 }

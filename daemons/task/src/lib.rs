@@ -28,7 +28,7 @@ use ar3n_msg::{
     Trial, TrialEnd, monotonic_ns, services,
 };
 use ar3n_rt::{LoopStats, Periodic, RtGranted};
-use ar3n_session::{Run, Session, TrialSummary};
+use ar3n_session::{OperatorAction, Run, Session, TrialSummary};
 use std::time::Duration;
 
 #[derive(clap::Parser, Debug)]
@@ -166,26 +166,28 @@ impl Task {
             v["metrics"]["assist_on_errors_omitted"] = n.into();
             json = v.to_string();
         }
-        let end = TrialEnd::new(
-            self.session_id,
-            summary.trial_id,
-            summary.ticks,
-            summary.interrupted,
+        let mut end = TrialEnd::new(
+            ar3n_msg::EndFields {
+                session_id: self.session_id,
+                trial_id: summary.trial_id,
+                ticks: summary.ticks,
+                interrupted: summary.interrupted,
+                interruption: Interruption::to_wire(summary.interruption.as_ref()),
+                name: &summary.trial,
+            },
             &json,
         );
-        match end {
-            Some(mut end) => {
-                self.end_seq += 1;
-                end.seq = self.end_seq;
-                let _ = self.end_pub.send_copy(end);
-            }
-            None => tracing::warn!(
+        if !end.carries_summary() {
+            tracing::warn!(
                 "trial {}: its summary ({} bytes) is too long for the trial-end message; \
-                 the summaries file has it, the recording will not",
+                 the summaries file has it, the recording has the end without it",
                 summary.trial_id,
                 json.len()
-            ),
+            );
         }
+        self.end_seq += 1;
+        end.seq = self.end_seq;
+        let _ = self.end_pub.send_copy(end);
     }
 
     /// Connects recorders that joined since (the ends' history reaches them only through
@@ -280,7 +282,7 @@ impl Task {
             run.shown_assistance()
         );
         let mut tracker = TrialTracker::new(&model, run);
-        let crashed = || Some(Interruption::TaskStopped.to_string());
+        let crashed = || Some(Interruption::TaskStopped);
         summaries.checkpoint(&tracker.summary(session, run, trial_id, crashed()))?;
         let outage_ticks =
             (s.cfg.task.policy_outage_ms * 1e-3 * s.cfg.env.physics_hz as f64) as u64;
@@ -300,7 +302,12 @@ impl Task {
             if let Some(c) = self.op.next_command().and_then(|c| c.command()) {
                 match c {
                     Command::Pause | Command::Skip | Command::Stop => {
-                        watch.interruption = Some(Interruption::Operator(c));
+                        let action = match c {
+                            Command::Pause => OperatorAction::Paused,
+                            Command::Skip => OperatorAction::Skipped,
+                            _ => OperatorAction::Stopped,
+                        };
+                        watch.interruption = Some(Interruption::Operator { action });
                         break;
                     }
                     _ => self.op.ignored(c),
@@ -350,14 +357,14 @@ impl Task {
         let mut done = trial_message(self.session_id, self.subject, run, &model)?;
         done.phase = Phase::Done as u32;
         self.publish(done);
-        if let Some(why) = &watch.interruption {
+        let summary = tracker.summary(session, run, trial_id, watch.interruption);
+        if let Some(why) = summary.shown_interruption() {
             tracing::warn!(
                 "trial {trial_id} interrupted after {} ticks: {why}",
                 watch.ticks
             );
         }
-        let why = watch.interruption.map(|w| w.to_string());
-        Ok(tracker.summary(session, run, trial_id, why))
+        Ok(summary)
     }
 
     /// The session is over (or stopped): idle trial, final status.

@@ -6,7 +6,7 @@ use crate::{Args, Healthy, Interruption, Summaries, Task, log_summary, trial_mes
 use anyhow::bail;
 use ar3n_daemon::Started;
 use ar3n_msg::{Command, OperatorCommand, Phase, SessionPhase, Text, monotonic_ns};
-use ar3n_session::Session;
+use ar3n_session::{OperatorAction, Session};
 use std::time::Duration;
 
 /// How a wait for a phase's end came out.
@@ -116,23 +116,29 @@ impl Task {
             log_summary(&summary);
             self.op.state.ended += 1;
             self.op.state.interrupted += summary.interrupted as u32;
-            if let Some(why) = &summary.interruption {
+            if let Some(why) = summary.shown_interruption() {
                 self.op.say(&format!("trial {}: {why}", summary.trial_id));
             }
             if s.signals.stop_requested() {
                 return Ok(Ended::Shutdown);
             }
-            let operator = |c| summary.interruption == Some(Interruption::Operator(c).to_string());
-            if operator(Command::Stop) {
+            let operator = |a| {
+                summary
+                    .interruption
+                    .as_ref()
+                    .and_then(Interruption::operator)
+                    == Some(a)
+            };
+            if operator(OperatorAction::Stopped) {
                 return Ok(self.stopped(s));
             }
             // Paused: held until the operator resumes (or skips, or stops).
-            if operator(Command::Pause)
+            if operator(OperatorAction::Paused)
                 && self.wait_phase(s, SessionPhase::Paused, u64::MAX) == Waited::Stop
             {
                 return Ok(self.stopped(s));
             }
-            if operator(Command::Skip) {
+            if operator(OperatorAction::Skipped) {
                 continue;
             }
             let pause_s = s.cfg.task.inter_trial_s.max(run.break_after_s);

@@ -82,7 +82,7 @@ impl TrialTracker {
         session: &Session,
         run: &Run,
         trial_id: u64,
-        interruption: Option<String>,
+        interruption: Option<ar3n_session::Interruption>,
     ) -> TrialSummary {
         let metrics = self.metrics.finish(
             &run.shape.name,

@@ -1,66 +1,8 @@
 //! Whether a trial's result is what its assistance would give: the checks the task makes
 //! on every telemetry sample while a trial runs, and the reason it records when one fails.
 
-use ar3n_msg::{Command, Fault, ServoFlags, ServoTelemetry};
-use std::fmt;
-
-/// Why a trial was interrupted (written into its summary in these words).
-#[derive(Debug, Clone, PartialEq)]
-pub enum Interruption {
-    /// Shutdown of the task.
-    Stopped,
-    /// The task process died mid-trial (the checkpoint's reason, used on resume).
-    TaskStopped,
-    /// No telemetry from the servo for this long, ms.
-    TelemetryGap(f64),
-    /// Telemetry came, but not for this trial, for this long, ms.
-    NotRunning(f64),
-    /// A restarted device starts the trial over: what follows is another tracing.
-    DeviceRestarted,
-    StaleDevice,
-    ServoFault(u32),
-    /// No fresh gain in a policy trial for this many ticks (ms).
-    PolicyOutage(u64),
-    /// An operator paused, skipped or stopped it.
-    Operator(Command),
-}
-
-impl fmt::Display for Interruption {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Interruption::Stopped => write!(f, "stopped on request"),
-            Interruption::TaskStopped => write!(f, "the task daemon stopped during the trial"),
-            Interruption::TelemetryGap(ms) => {
-                write!(f, "no telemetry from the servo for {ms:.0} ms")
-            }
-            Interruption::NotRunning(ms) => write!(
-                f,
-                "the servo and device have not run this trial for {ms:.0} ms"
-            ),
-            Interruption::DeviceRestarted => {
-                write!(f, "the device started the trial over (it restarted)")
-            }
-            Interruption::StaleDevice => {
-                write!(f, "the servo had no fresh device state (device down)")
-            }
-            Interruption::ServoFault(code) => {
-                write!(f, "servo fault: {}", Fault::describe_code(*code))
-            }
-            Interruption::PolicyOutage(ticks) => write!(
-                f,
-                "no fresh gain from the policy daemon for {ticks} ms; κ ramped to zero"
-            ),
-            Interruption::Operator(c) => {
-                let done = match c {
-                    Command::Pause => "paused",
-                    Command::Skip => "skipped",
-                    _ => "stopped",
-                };
-                write!(f, "{done} by the operator")
-            }
-        }
-    }
-}
+use ar3n_msg::{ServoFlags, ServoTelemetry};
+pub use ar3n_session::Interruption;
 
 /// The checks of one running trial.
 pub struct TrialWatch {
@@ -110,7 +52,9 @@ impl TrialWatch {
         // telemetry waiting in its buffer and is not fooled.
         let gap = t.t_ns.saturating_sub(self.last_tel);
         if gap > self.gap_ns {
-            self.interrupt(Interruption::TelemetryGap(gap as f64 / 1e6));
+            self.interrupt(Interruption::TelemetryGap {
+                ms: gap as f64 / 1e6,
+            });
         }
         self.last_tel = self.last_tel.max(t.t_ns);
         let own = t.trial_id == self.trial_id;
@@ -123,7 +67,9 @@ impl TrialWatch {
         if !own {
             let away = t.t_ns.saturating_sub(self.last_own);
             if away > self.gap_ns {
-                self.interrupt(Interruption::NotRunning(away as f64 / 1e6));
+                self.interrupt(Interruption::NotRunning {
+                    ms: away as f64 / 1e6,
+                });
             }
             return false;
         }
@@ -139,7 +85,9 @@ impl TrialWatch {
     pub fn check_silence(&mut self, received: bool, now_ns: u64) {
         let silent = now_ns.saturating_sub(self.last_tel);
         if !received && silent > self.gap_ns {
-            self.interrupt(Interruption::TelemetryGap(silent as f64 / 1e6));
+            self.interrupt(Interruption::TelemetryGap {
+                ms: silent as f64 / 1e6,
+            });
         }
     }
 
@@ -151,12 +99,14 @@ impl TrialWatch {
             return Some(Interruption::StaleDevice);
         }
         if flags.contains(ServoFlags::FAULT) {
-            return Some(Interruption::ServoFault(t.fault));
+            return Some(Interruption::ServoFault { code: t.fault });
         }
         if policy_trial && flags.contains(ServoFlags::STALE_GAIN) {
             self.stale_gain_ticks += 1;
             if self.stale_gain_ticks >= self.outage_ticks {
-                return Some(Interruption::PolicyOutage(self.stale_gain_ticks));
+                return Some(Interruption::PolicyOutage {
+                    ms: self.stale_gain_ticks,
+                });
             }
         } else {
             self.stale_gain_ticks = 0;
@@ -180,7 +130,7 @@ mod tests {
     }
 
     #[test]
-    fn the_first_reason_is_kept_in_the_words_of_the_summaries() {
+    fn the_first_reason_is_kept() {
         let mut w = TrialWatch::new(3, true, 100_000_000, 200, 0);
         assert!(w.sample(&tel(1, 3, ServoFlags::empty())));
         // A policy trial tolerates a short outage, not a long one.
@@ -189,7 +139,7 @@ mod tests {
         }
         assert_eq!(w.interruption, None);
         w.sample(&tel(201, 3, ServoFlags::STALE_GAIN));
-        assert_eq!(w.interruption, Some(Interruption::PolicyOutage(200)));
+        assert_eq!(w.interruption, Some(Interruption::PolicyOutage { ms: 200 }));
         // Later problems do not replace the first.
         w.sample(&tel(900, 3, ServoFlags::STALE_DEVICE));
         assert_eq!(
@@ -206,10 +156,9 @@ mod tests {
         );
         let mut w = TrialWatch::new(3, false, 100_000_000, 200, 0);
         w.check_silence(false, 150_000_000);
-        assert_eq!(w.interruption, Some(Interruption::TelemetryGap(150.0)));
         assert_eq!(
-            Interruption::ServoFault(Fault::Overruns as u32).to_string(),
-            "servo fault: too many consecutive overruns"
+            w.interruption,
+            Some(Interruption::TelemetryGap { ms: 150.0 })
         );
     }
 }

@@ -30,11 +30,7 @@ pub struct Prepared {
     pub message: String,
 }
 
-fn unix_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64)
-}
+use ar3n_rt::unix_ms;
 
 /// The console starts sessions on the daemons as they run, so it cannot set the device's
 /// mapping as `ar3n study run` does: a protocol that mirrors the device (the paper's) is
@@ -52,54 +48,100 @@ fn mapping_for(p: &ar3n_study::Protocol, cfg: &SystemConfig, study: &str) -> any
     Ok(())
 }
 
+/// What a console request can fail on, by kind: the API answers each with its own status
+/// (`http::ApiError`).
+#[derive(Debug, thiserror::Error)]
+pub enum ConsoleError {
+    /// The request names something that cannot be (a path for a policy name).
+    #[error("{0}")]
+    BadRequest(String),
+    /// What it names is not there (a study, a subject, a policy file, the database).
+    #[error("{0}")]
+    NotFound(String),
+    /// It cannot be done now or here (a subject who is done, a mapping that does not fit).
+    #[error("{0}")]
+    Refused(String),
+    /// Something failed that the operator did not ask for (the database, the disk).
+    #[error(transparent)]
+    Internal(#[from] anyhow::Error),
+}
+
+impl From<ar3n_store::StudyError> for ConsoleError {
+    fn from(e: ar3n_store::StudyError) -> Self {
+        use ar3n_store::StudyError as E;
+        match e {
+            E::NoStudy { .. } | E::NoSubject { .. } | E::NoArm { .. } => {
+                ConsoleError::NotFound(e.to_string())
+            }
+            E::Db(_) => ConsoleError::Internal(e.into()),
+            _ => ConsoleError::Refused(e.to_string()),
+        }
+    }
+}
+
+impl From<ar3n_study::SubjectSessionError> for ConsoleError {
+    fn from(e: ar3n_study::SubjectSessionError) -> Self {
+        match e {
+            ar3n_study::SubjectSessionError::Store(e) => e.into(),
+            e => ConsoleError::Internal(e.into()),
+        }
+    }
+}
+
 impl Console {
-    fn store(&self) -> anyhow::Result<Store> {
+    fn store(&self) -> Result<Store, ConsoleError> {
         let Some(db) = &self.db else {
-            bail!("no study database: start ar3n-web with --db (ar3n up --db FILE)");
+            return Err(ConsoleError::NotFound(
+                "no study database: start ar3n-web with --db (ar3n up --db FILE)".into(),
+            ));
         };
         if !db.is_file() {
-            bail!(
+            return Err(ConsoleError::NotFound(format!(
                 "no study database at {}: `ar3n study init {}` makes one",
                 db.display(),
                 db.display()
-            );
+            )));
         }
-        Ok(Store::open(db)?)
+        Store::open(db).map_err(|e| ConsoleError::Internal(e.into()))
     }
 
     /// Every study with its subjects: code, arm label, trials done of the protocol's.
-    pub fn studies(&self) -> anyhow::Result<Value> {
+    pub fn studies(&self) -> Result<Value, ConsoleError> {
         let store = match self.store() {
             Ok(s) => s,
             Err(e) => return Ok(json!({"studies": [], "problem": format!("{e:#}")})),
         };
         let model = self.cfg.model();
         let mut out = Vec::new();
-        for study in store.studies()? {
+        for study in store.studies().context("reading the studies")? {
             let mut subjects = Vec::new();
-            for s in store.subjects(&study)? {
+            for s in store.subjects(&study).context("reading the subjects")? {
                 let p = SubjectSession::prepare(&store, study.clone(), &s.code, &model)?;
                 subjects.push(json!({
                     "code": s.code, "arm": s.arm,
                     "done": p.first, "trials": p.session.runs.len(),
                 }));
             }
-            let protocol = ar3n_study::Protocol::parse(&study.protocol_toml, &study.name, &model)?;
+            let protocol = ar3n_study::Protocol::parse(&study.protocol_toml, &study.name, &model)
+                .context("reading a study's protocol")?;
             out.push(json!({"name": study.name, "protocol": protocol.name, "subjects": subjects}));
         }
         Ok(json!({"studies": out}))
     }
 
     /// Subject `code`'s next session, written to the run directory.
-    pub fn prepare(&self, study: &str, code: &str) -> anyhow::Result<Prepared> {
+    pub fn prepare(&self, study: &str, code: &str) -> Result<Prepared, ConsoleError> {
         let store = self.store()?;
         let row = store.study(study)?;
         let p = SubjectSession::prepare(&store, row, code, &self.cfg.model())?;
         let total = p.session.runs.len();
         if p.done() {
-            bail!("{code} has done all {total} trials of `{study}`");
+            return Err(ConsoleError::Refused(format!(
+                "{code} has done all {total} trials of `{study}`"
+            )));
         }
-        mapping_for(&p.protocol, &self.cfg, study)?;
+        mapping_for(&p.protocol, &self.cfg, study)
+            .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
         let file = self.run_dir.join(format!(
             "console-session-{}-{}.toml",
             p.subject.code,
@@ -107,11 +149,13 @@ impl Console {
         ));
         std::fs::write(&file, &p.session_text)
             .with_context(|| format!("cannot write the session file {}", file.display()))?;
-        store.log_event(
-            p.study.key,
-            unix_ms(),
-            &format!("{code}: session from trial {} (console)", p.first + 1),
-        )?;
+        store
+            .log_event(
+                p.study.key,
+                unix_ms(),
+                &format!("{code}: session from trial {} (console)", p.first + 1),
+            )
+            .context("recording the session's start")?;
         Ok(Prepared {
             file,
             first: p.first,
@@ -126,7 +170,7 @@ impl Console {
     }
 
     /// The policy files (`*.onnx`) of the policy directory.
-    pub fn policies(&self) -> anyhow::Result<Value> {
+    pub fn policies(&self) -> Result<Value, ConsoleError> {
         let mut files: Vec<String> = match std::fs::read_dir(&self.policies_dir) {
             Ok(d) => d
                 .flatten()
@@ -145,16 +189,25 @@ impl Console {
     }
 
     /// Activates `name` of the policy directory (a name, never a path).
-    pub fn activate(&self, name: &str) -> anyhow::Result<String> {
+    pub fn activate(&self, name: &str) -> Result<String, ConsoleError> {
         if name.contains('/') || name.contains("..") || !name.ends_with(".onnx") {
-            bail!("`{name}`: name a .onnx file of the policy directory");
+            return Err(ConsoleError::BadRequest(format!(
+                "`{name}`: name a .onnx file of the policy directory"
+            )));
         }
         let file = self.policies_dir.join(name);
         if !file.is_file() {
-            bail!("no policy {} in {}", name, self.policies_dir.display());
+            return Err(ConsoleError::NotFound(format!(
+                "no policy {} in {}",
+                name,
+                self.policies_dir.display()
+            )));
         }
+        // The policy daemon refusing the file (it does not load, or fails its checks) is
+        // the operator's to see; a daemon that does not answer, too.
         let (_, message) =
-            ar3n_daemon::request_activation(&file, &self.instance, Duration::from_secs(10))?;
+            ar3n_daemon::request_activation(&file, &self.instance, Duration::from_secs(10))
+                .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
         tracing::info!("console: policy {name} activated");
         Ok(message)
     }

@@ -40,10 +40,27 @@ impl IntoResponse for ApiError {
     }
 }
 
-impl From<anyhow::Error> for ApiError {
-    fn from(e: anyhow::Error) -> Self {
-        ApiError(StatusCode::CONFLICT, format!("{e:#}"))
+/// Each kind its status: 400 a bad request, 404 what it names is missing, 409 refused now,
+/// 500 a failure whose detail goes to the log, not to the browser.
+impl From<console::ConsoleError> for ApiError {
+    fn from(e: console::ConsoleError) -> Self {
+        use console::ConsoleError as E;
+        match e {
+            E::BadRequest(m) => ApiError(StatusCode::BAD_REQUEST, m),
+            E::NotFound(m) => ApiError(StatusCode::NOT_FOUND, m),
+            E::Refused(m) => ApiError(StatusCode::CONFLICT, m),
+            E::Internal(e) => internal(e),
+        }
     }
+}
+
+/// An internal failure: logged with its detail, answered without it.
+fn internal(e: impl std::fmt::Display) -> ApiError {
+    tracing::error!("console request failed: {e:#}");
+    ApiError(
+        StatusCode::INTERNAL_SERVER_ERROR,
+        "internal error: the web daemon's log (journalctl -u ar3n-web) has the detail".into(),
+    )
 }
 
 pub fn router(app: Arc<App>) -> Router {
@@ -190,7 +207,7 @@ async fn studies(State(app): AppState) -> Result<Json<Value>, ApiError> {
     let c = app.console.clone();
     let v = tokio::task::spawn_blocking(move || c.studies())
         .await
-        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
+        .map_err(internal)??;
     Ok(Json(v))
 }
 
@@ -243,7 +260,7 @@ async fn start(State(app): AppState, Json(r): Json<StartRequest>) -> Result<Json
     let c = app.console.clone();
     let p = tokio::task::spawn_blocking(move || c.prepare(&r.study, &r.subject))
         .await
-        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
+        .map_err(internal)??;
     let mut cmd = OperatorCommand::new(Command::Start);
     cmd.session = Text::new(&p.file.display().to_string());
     cmd.start_at = p.first as u32;
@@ -286,6 +303,6 @@ async fn activate(
     let c = app.console.clone();
     let message = tokio::task::spawn_blocking(move || c.activate(&r.file))
         .await
-        .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
+        .map_err(internal)??;
     Ok(Json(json!({"ok": true, "message": message})))
 }

@@ -307,6 +307,9 @@ pub const SUMMARY_LEN: usize = 16384;
 
 /// A trial has ended: published once by the task when it has written the trial's summary,
 /// kept as history so a recorder that was down when it came still records the end.
+///
+/// What the recorder needs travels as typed fields; the summary's JSON carries the rest
+/// (the metrics), free-form, and a recorder that cannot read it still records the end.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
 #[type_name("ar3n::TrialEnd")]
@@ -319,40 +322,61 @@ pub struct TrialEnd {
     /// The ticks the trial ran (from its first state), counting those the task lost.
     pub ticks: u64,
     pub interrupted: u32,
+    /// Why, as `ar3n_session::Interruption::to_wire` encodes it: its kind (0: not
+    /// interrupted) and its one parameter.
+    pub interruption_kind: u32,
+    pub interruption_value: f64,
+    /// The protocol's name for the trial (the trial message carries its shape).
+    pub name: Text,
+    /// 0 when the JSON did not fit (the summaries file still has it).
     pub summary_len: u32,
     /// The trial's summary as the task appended it to the summaries file (JSON).
     pub summary: [u8; SUMMARY_LEN],
 }
 
+/// The typed part of a trial's end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndFields<'a> {
+    pub session_id: u64,
+    pub trial_id: u64,
+    pub ticks: u64,
+    pub interrupted: bool,
+    /// `(kind, value)` of `ar3n_session::Interruption::to_wire`.
+    pub interruption: (u32, f64),
+    pub name: &'a str,
+}
+
 impl TrialEnd {
-    /// `None` when the summary's JSON does not fit (the summaries file still has it).
-    pub fn new(
-        session_id: u64,
-        trial_id: u64,
-        ticks: u64,
-        interrupted: bool,
-        json: &str,
-    ) -> Option<TrialEnd> {
-        if json.len() > SUMMARY_LEN {
-            return None;
-        }
+    /// The end, with `json` if it fits (see [`TrialEnd::carries_summary`]).
+    pub fn new(f: EndFields, json: &str) -> TrialEnd {
+        let fits = json.len() <= SUMMARY_LEN;
+        let json = if fits { json } else { "" };
         let mut summary = [0u8; SUMMARY_LEN];
         summary[..json.len()].copy_from_slice(json.as_bytes());
-        Some(TrialEnd {
+        TrialEnd {
             seq: 0,
             t_ns: monotonic_ns(),
-            trial_id,
-            session_id,
-            ticks,
-            interrupted: interrupted as u32,
+            trial_id: f.trial_id,
+            session_id: f.session_id,
+            ticks: f.ticks,
+            interrupted: f.interrupted as u32,
+            interruption_kind: f.interruption.0,
+            interruption_value: f.interruption.1,
+            name: Text::new(f.name),
             summary_len: json.len() as u32,
             summary,
-        })
+        }
     }
 
-    pub fn summary_json(&self) -> &str {
+    /// Whether the summary's JSON came with it.
+    pub fn carries_summary(&self) -> bool {
+        self.summary_len > 0
+    }
+
+    /// The summary's JSON; `Err` with its length when it is not UTF-8.
+    pub fn summary_json(&self) -> Result<&str, usize> {
         let n = (self.summary_len as usize).min(SUMMARY_LEN);
-        std::str::from_utf8(&self.summary[..n]).unwrap_or("")
+        std::str::from_utf8(&self.summary[..n]).map_err(|_| n)
     }
 }
 

@@ -2,7 +2,9 @@
 //! one assistance mode, expanded into runs (one tracing of one shape each); and the
 //! summaries file, one line per run, that the task writes and the tools read.
 
+pub mod interruption;
 pub mod summary;
+pub use interruption::{Interruption, InterruptionColumns, OperatorAction, UnknownKind};
 pub use summary::{Recovered, TrialSummary, partial_file, recover};
 
 use ar3n_core::rng::derive_seed;

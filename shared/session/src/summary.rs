@@ -2,7 +2,7 @@
 //! `ar3n up`, the soak and the study tools; and the checkpoint of the running trial that
 //! lets a restarted task record it as interrupted.
 
-use crate::{Run, Session};
+use crate::{Interruption, Run, Session};
 use ar3n_core::EpisodeMetrics;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -34,7 +34,7 @@ pub struct TrialSummary {
     pub interrupted: bool,
     /// Why it was interrupted.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub interruption: Option<String>,
+    pub interruption: Option<Interruption>,
     /// The ticks the trial ran, from its first device state to its last seen, lost ones
     /// included (what a recording of the trial must account for).
     #[serde(default)]
@@ -56,12 +56,23 @@ impl TrialSummary {
         }
     }
 
+    /// Why it was interrupted, as screens and logs may show it: a reason that would tell a
+    /// blinded trial's arm is shown as blinded.
+    pub fn shown_interruption(&self) -> Option<String> {
+        let i = self.interruption.as_ref()?;
+        Some(if self.blinded && i.reveals_arm() {
+            "interrupted (reason blinded)".to_owned()
+        } else {
+            i.to_string()
+        })
+    }
+
     /// The summary of `run`, the `trial_id`-th trial of `session`.
     pub fn new(
         session: &Session,
         run: &Run,
         trial_id: u64,
-        interruption: Option<String>,
+        interruption: Option<Interruption>,
         metrics: EpisodeMetrics,
     ) -> TrialSummary {
         TrialSummary {
@@ -205,7 +216,7 @@ mod tests {
         .unwrap()
     }
 
-    fn line(s: &Session, cfg: &Config, i: usize, why: Option<&str>) -> String {
+    fn line(s: &Session, cfg: &Config, i: usize, why: Option<Interruption>) -> String {
         let run = &s.runs[i];
         let metrics = MetricsAccumulator::default().finish(
             &run.shape.name,
@@ -214,7 +225,7 @@ mod tests {
             run.shape.path.length(),
             false,
         );
-        let summary = TrialSummary::new(s, run, i as u64 + 1, why.map(String::from), metrics);
+        let summary = TrialSummary::new(s, run, i as u64 + 1, why, metrics);
         serde_json::to_string(&summary).unwrap()
     }
 
@@ -227,7 +238,7 @@ mod tests {
         let file = dir.join("summaries.jsonl");
         let partial = partial_file(&file);
         // Two whole lines, a third cut short by the crash, and the third trial's checkpoint.
-        let cut = line(&s, &cfg, 2, Some("x"));
+        let cut = line(&s, &cfg, 2, Some(Interruption::Stopped));
         std::fs::write(
             &file,
             format!(
@@ -238,16 +249,7 @@ mod tests {
             ),
         )
         .unwrap();
-        std::fs::write(
-            &partial,
-            line(
-                &s,
-                &cfg,
-                2,
-                Some("the task daemon stopped during the trial"),
-            ),
-        )
-        .unwrap();
+        std::fs::write(&partial, line(&s, &cfg, 2, Some(Interruption::TaskStopped))).unwrap();
         let r = recover(&file, &partial, s.runs.len()).unwrap();
         assert_eq!(r.first, 3);
         assert_eq!(r.last_ended.map(|s| s.index), Some(2));
@@ -258,12 +260,12 @@ mod tests {
             .collect();
         assert_eq!(rows.len(), 3);
         assert_eq!(rows.iter().map(|r| r.index).collect::<Vec<_>>(), [0, 1, 2]);
-        assert!(rows[2].interrupted && rows[2].interruption.as_deref().unwrap().contains("task"));
+        assert!(rows[2].interrupted && rows[2].interruption == Some(Interruption::TaskStopped));
         assert!(!partial.exists());
         // Recovering again changes nothing: the checkpoint is gone, three trials are recorded.
         assert_eq!(recover(&file, &partial, s.runs.len()).unwrap().first, 3);
         // A checkpoint of a trial already recorded is not added twice.
-        std::fs::write(&partial, line(&s, &cfg, 1, Some("dup"))).unwrap();
+        std::fs::write(&partial, line(&s, &cfg, 1, Some(Interruption::Stopped))).unwrap();
         assert_eq!(recover(&file, &partial, s.runs.len()).unwrap().first, 3);
         assert_eq!(std::fs::read_to_string(&file).unwrap().lines().count(), 3);
         // A file that is not a summaries file is refused with a way out, not overwritten.

@@ -5,19 +5,22 @@
 //! No IPC and no clock: the recorder daemon feeds it what it receives, the offline study
 //! runner what the simulator computes, the analysis reads it. Plain values in, rows out.
 
+mod export;
 mod read;
 mod schema;
 mod sensitivity;
 mod study;
 mod trial;
 
-pub use read::RecordedTrial;
+pub use export::{BLINDED_KIND, Exported};
+pub use read::{RecordedEnd, RecordedTrial};
 pub use rusqlite;
 pub use schema::VERSION;
 pub use sensitivity::SensitivityRow;
 pub use study::{NewStudy, StudyError, StudyRow, SubjectRow, SubjectTrial};
 pub use trial::{END, LOST, RESTARTED, SERVO_SKIPPED, TrialRecorder, UNWRITABLE};
 
+use ar3n_session::Interruption;
 use rusqlite::{Connection, ErrorCode, OptionalExtension, params};
 use std::path::{Path, PathBuf};
 
@@ -79,7 +82,10 @@ pub struct Gain {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Summary {
     pub interrupted: bool,
-    pub interruption: Option<String>,
+    pub interruption: Option<Interruption>,
+    /// The summary's JSON could be read (false: `json` is what came, unreadable, and the
+    /// row holds what the trial-end message's typed fields said).
+    pub readable: bool,
     /// Ticks the trial ran (what a complete recording holds).
     pub ticks: u64,
     pub json: String,
@@ -208,6 +214,28 @@ pub enum OpenError {
     },
 }
 
+/// A read, or a file the store writes, failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("reading {what} from the study database failed: {source}")]
+    Sql {
+        what: &'static str,
+        source: rusqlite::Error,
+    },
+    #[error("cannot {what} {path}: {source}")]
+    Io {
+        what: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+impl StoreError {
+    pub(crate) fn sql(what: &'static str) -> impl Fn(rusqlite::Error) -> StoreError {
+        move |source| StoreError::Sql { what, source }
+    }
+}
+
 /// A write failed; nothing of the transaction was written.
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
@@ -307,8 +335,12 @@ impl Store {
         let found: i64 = tx
             .pragma_query_value(None, "user_version", |r| r.get(0))
             .map_err(err)?;
-        for (i, sql) in schema::MIGRATIONS.iter().enumerate().skip(found as usize) {
-            tx.execute_batch(sql).map_err(err)?;
+        for (i, step) in schema::MIGRATIONS.iter().enumerate().skip(found as usize) {
+            match step {
+                schema::Migration::Sql(sql) => tx.execute_batch(sql),
+                schema::Migration::Rust(f) => f(&tx),
+            }
+            .map_err(err)?;
             tx.pragma_update(None, "user_version", i as i64 + 1)
                 .map_err(err)?;
         }
@@ -496,14 +528,24 @@ impl Store {
 
     fn finish_tx(&mut self, trial: TrialKey, s: &Summary) -> rusqlite::Result<()> {
         let tx = self.conn.transaction()?;
+        let i = s.interruption.as_ref().map(Interruption::to_columns);
+        let i = i.as_ref();
         tx.execute(
-            "INSERT OR REPLACE INTO summaries VALUES (?1, ?2, ?3, ?4, ?5)",
+            "INSERT OR REPLACE INTO summaries (trial, interrupted, ticks, summary_json,
+             interruption_kind, interruption_ms, interruption_fault, interruption_action,
+             interruption_text, summary_readable)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
             params![
                 trial.0,
                 s.interrupted,
-                s.interruption,
                 s.ticks as i64,
-                s.json
+                s.json,
+                i.map(|c| &c.kind),
+                i.and_then(|c| c.ms),
+                i.and_then(|c| c.fault),
+                i.and_then(|c| c.action.as_ref()),
+                i.and_then(|c| c.text.as_ref()),
+                s.readable,
             ],
         )?;
         if let Some(i) = &s.info {

@@ -1,7 +1,54 @@
 //! Reading a recording back: what the tools print and the soak checks.
 
 use crate::{Completeness, Store, TrialKey};
+use ar3n_session::{Interruption, InterruptionColumns};
 use rusqlite::OptionalExtension;
+
+/// The interruption's five columns from `start` on (kind, ms, fault, action, text);
+/// `None` when the trial was not interrupted.
+pub(crate) fn interruption_columns(
+    r: &rusqlite::Row,
+    start: usize,
+) -> rusqlite::Result<Option<InterruptionColumns>> {
+    let kind: Option<String> = r.get(start)?;
+    let Some(kind) = kind else { return Ok(None) };
+    Ok(Some(InterruptionColumns {
+        kind,
+        ms: r.get(start + 1)?,
+        fault: r.get(start + 2)?,
+        action: r.get(start + 3)?,
+        text: r.get(start + 4)?,
+    }))
+}
+
+/// The interruption the columns hold; a kind this build does not know is a conversion
+/// failure (the file was written by a newer version).
+pub(crate) fn interruption(
+    r: &rusqlite::Row,
+    start: usize,
+) -> rusqlite::Result<Option<Interruption>> {
+    interruption_columns(r, start)?
+        .map(|c| {
+            Interruption::from_columns(&c).map_err(|e| {
+                rusqlite::Error::FromSqlConversionFailure(
+                    start,
+                    rusqlite::types::Type::Text,
+                    Box::new(e),
+                )
+            })
+        })
+        .transpose()
+}
+
+/// A recorded trial's end, as the recorder wrote it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedEnd {
+    pub interrupted: bool,
+    pub interruption: Option<Interruption>,
+    pub ticks: u64,
+    /// The summary that came with the end could be read.
+    pub readable: bool,
+}
 
 /// One recorded trial of a run and how complete it is.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,6 +69,26 @@ impl Store {
             .query_row("SELECT id FROM runs WHERE uid = ?1", [uid], |r| r.get(0))
             .optional()
             .map(|k| k.map(crate::RunKey))
+    }
+
+    /// The trial's end, once the recorder has it.
+    pub fn trial_end(&self, trial: TrialKey) -> rusqlite::Result<Option<RecordedEnd>> {
+        self.conn
+            .query_row(
+                "SELECT interrupted, ticks, summary_readable, interruption_kind, interruption_ms,
+                 interruption_fault, interruption_action, interruption_text
+                 FROM summaries WHERE trial = ?1",
+                [trial.0],
+                |r| {
+                    Ok(RecordedEnd {
+                        interrupted: r.get(0)?,
+                        ticks: r.get::<_, i64>(1)? as u64,
+                        readable: r.get(2)?,
+                        interruption: interruption(r, 3)?,
+                    })
+                },
+            )
+            .optional()
     }
 
     /// Every trial of the run, in trial order.

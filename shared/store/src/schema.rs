@@ -2,10 +2,20 @@
 //! at; opening migrates it forward in one transaction and refuses a file newer than this
 //! build knows (it would be written by a later version's rules).
 
+use ar3n_session::{Interruption, InterruptionColumns};
+use rusqlite::{Transaction, params};
+
+/// One version's step: SQL, or Rust where the rows must be read and rewritten.
+pub enum Migration {
+    Sql(&'static str),
+    Rust(fn(&Transaction) -> rusqlite::Result<()>),
+}
+
 /// Each entry takes a database from version `i` to `i + 1`.
-pub const MIGRATIONS: &[&str] = &[
+pub const MIGRATIONS: &[Migration] = &[
     // 1: runs, trials, every servo cycle, every gain, summaries, gaps, policy swaps.
-    "
+    Migration::Sql(
+        "
     CREATE TABLE runs (
         id INTEGER PRIMARY KEY,
         started_unix_ms INTEGER NOT NULL,
@@ -66,11 +76,13 @@ pub const MIGRATIONS: &[&str] = &[
         policy_id INTEGER NOT NULL
     );
     ",
+    ),
     // 2: the force the device applied; a run's unique id (a restarted recorder finds its
     // run) and its subject; trials keyed by their session too (a run may hold several
     // sessions, each counting its trials from 1); studies, their concealed arms, subjects
     // and an audit log. (Foreign keys are enforced after migrating: a table is rebuilt.)
-    "
+    Migration::Sql(
+        "
     CREATE TABLE trials_v2 (
         id INTEGER PRIMARY KEY,
         run INTEGER NOT NULL REFERENCES runs(id),
@@ -143,10 +155,12 @@ pub const MIGRATIONS: &[&str] = &[
         (SELECT MIN(rowid) FROM policy_swaps GROUP BY run, t_ns, policy_id);
     CREATE UNIQUE INDEX policy_swaps_once ON policy_swaps(run, t_ns, policy_id);
     ",
+    ),
     // 3: trials recorded at every k-th tick (offline cohorts: a 100-subject cohort at 1 kHz
     // would be gigabytes); a virtual cohort's sensitivity grid, each cell's per-subject
     // T1→T3 changes per arm.
-    "
+    Migration::Sql(
+        "
     ALTER TABLE trials ADD COLUMN sample_every INTEGER NOT NULL DEFAULT 1;
     CREATE TABLE sensitivity (
         study INTEGER NOT NULL REFERENCES studies(id),
@@ -158,7 +172,56 @@ pub const MIGRATIONS: &[&str] = &[
         PRIMARY KEY (study, learning_scale, slacking_scale, arm)
     ) WITHOUT ROWID;
     ",
+    ),
+    // 4: a trial's interruption as its kind and parameters in columns of their own (it was
+    // the task's sentence, and blinding matched words of it); whether the summary that
+    // came with the trial's end could be read.
+    Migration::Rust(typed_interruptions),
 ];
+
+/// Version 4: the sentences of versions 1–3 read back as their kinds (the one place that
+/// still reads those words), in the columns and in each summary's JSON.
+fn typed_interruptions(tx: &Transaction) -> rusqlite::Result<()> {
+    tx.execute_batch(
+        "
+        ALTER TABLE summaries ADD COLUMN interruption_kind TEXT;
+        ALTER TABLE summaries ADD COLUMN interruption_ms REAL;
+        ALTER TABLE summaries ADD COLUMN interruption_fault INTEGER;
+        ALTER TABLE summaries ADD COLUMN interruption_action TEXT;
+        ALTER TABLE summaries ADD COLUMN interruption_text TEXT;
+        -- 0: the summary's JSON that came with the trial's end could not be read; the
+        -- row then holds what the message's typed fields said.
+        ALTER TABLE summaries ADD COLUMN summary_readable INTEGER NOT NULL DEFAULT 1;
+        ",
+    )?;
+    let rows: Vec<(i64, String, String)> = tx
+        .prepare("SELECT trial, interruption, summary_json FROM summaries WHERE interruption IS NOT NULL")?
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
+        .collect::<Result<_, _>>()?;
+    let mut update = tx.prepare(
+        "UPDATE summaries SET interruption_kind = ?2, interruption_ms = ?3, interruption_fault = ?4,
+         interruption_action = ?5, interruption_text = ?6, summary_json = ?7 WHERE trial = ?1",
+    )?;
+    for (trial, words, json) in rows {
+        let i = Interruption::from_legacy_words(&words);
+        let InterruptionColumns {
+            kind,
+            ms,
+            fault,
+            action,
+            text,
+        } = i.to_columns();
+        let json = match serde_json::from_str::<serde_json::Value>(&json) {
+            Ok(mut v) if v.get("interruption").is_some() => {
+                v["interruption"] = serde_json::to_value(&i).expect("an interruption serialises");
+                v.to_string()
+            }
+            _ => json,
+        };
+        update.execute(params![trial, kind, ms, fault, action, text, json])?;
+    }
+    tx.execute_batch("ALTER TABLE summaries DROP COLUMN interruption;")
+}
 
 /// The version this build writes.
 pub const VERSION: i64 = MIGRATIONS.len() as i64;

@@ -1,6 +1,7 @@
 //! On real SQLite files in a scratch directory.
 
 use super::*;
+use ar3n_session::Interruption;
 
 struct Dir(PathBuf);
 
@@ -69,6 +70,7 @@ fn summary(ticks: u64) -> Summary {
     Summary {
         interrupted: false,
         interruption: None,
+        readable: true,
         ticks,
         json: "{}".into(),
         info: None,
@@ -235,7 +237,10 @@ fn a_version_1_file_is_migrated_with_its_samples_and_a_run_is_found_by_its_uid()
     let d = Dir::new("migrate");
     {
         let c = rusqlite::Connection::open(d.db()).unwrap();
-        c.execute_batch(crate::schema::MIGRATIONS[0]).unwrap();
+        let crate::schema::Migration::Sql(v1) = crate::schema::MIGRATIONS[0] else {
+            unreachable!("version 1 is SQL")
+        };
+        c.execute_batch(v1).unwrap();
         c.pragma_update(None, "user_version", 1).unwrap();
         c.execute_batch(
             "INSERT INTO runs VALUES (1, 0, 'v1', 'main', '');
@@ -338,4 +343,201 @@ fn a_sensitivity_grid_round_trips() {
             (2.0, 0.5, "B".to_string(), vec![1.0, -2.5]),
         ]
     );
+}
+
+/// A blinded study: arm A assists with the policy, arm B with ER; each subject's trials are
+/// interrupted in every kind there is (the policy arm's in every kind the policy can
+/// cause), κ is a value no other column holds.
+fn blinded_study(db: &Path) -> Store {
+    let mut s = Store::open(db).unwrap();
+    s.create_study(&NewStudy {
+        name: "blind".into(),
+        created_unix_ms: 1,
+        protocol_toml: "# T0–T3\n".into(),
+        allocation_seed: 3,
+        block_size: 2,
+        arms: vec![("A".into(), "policy".into()), ("B".into(), "er".into())],
+    })
+    .unwrap();
+    let study = s.study("blind").unwrap();
+    for (code, arm, assistance) in [("S01", "A", "policy"), ("S02", "B", "er")] {
+        let subject = s.enroll(&study, code, 2, |_| (arm.into(), 9)).unwrap();
+        let run = s
+            .begin_run(&RunInfo {
+                uid: Some(format!("run-{code}")),
+                subject: Some(subject.key),
+                ..run()
+            })
+            .unwrap();
+        for (i, why) in Interruption::examples().into_iter().enumerate() {
+            let info = TrialInfo {
+                trial_id: i as u64 + 1,
+                name: "T2".into(),
+                assistance: assistance.into(),
+                blinded: true,
+                ..trial(0)
+            };
+            let (key, _) = s.trial(run, &info).unwrap();
+            let mut b = Batch::default();
+            b.sample(
+                key,
+                0,
+                Sample {
+                    kappa: 0.8765,
+                    ..sample(0)
+                },
+            );
+            s.write(&mut b).unwrap();
+            let json = serde_json::json!({
+                "trial": "T2", "assistance": assistance, "blinded": true,
+                "interrupted": true, "interruption": why,
+                "metrics": { "mean_error_cm": 0.2, "mean_kappa": 0.8765, "mean_kappa_rate_sq": 0.8765 }
+            });
+            let summary = Summary {
+                interrupted: true,
+                interruption: Some(why),
+                readable: true,
+                ticks: 1,
+                json: json.to_string(),
+                info: Some(info),
+            };
+            s.finish(key, &summary).unwrap();
+        }
+    }
+    s
+}
+
+/// Every exported file's text.
+fn exported(s: &Store, dir: &Path, blinded: bool) -> Vec<(String, String)> {
+    s.export_csv(dir, blinded)
+        .unwrap()
+        .into_iter()
+        .map(|e| (e.table.to_owned(), std::fs::read_to_string(e.file).unwrap()))
+        .collect()
+}
+
+#[test]
+fn a_blinded_export_names_no_arm_whatever_interrupted_the_policy_arm() {
+    let d = Dir::new("export");
+    let s = blinded_study(&d.db());
+    let files = exported(&s, &d.0.join("blinded"), true);
+    assert!(files.iter().all(|(t, _)| t != "arms"));
+    for (table, text) in &files {
+        // The rows (the headers name columns such as `policy_id`, not an arm).
+        let text = text.split_once('\n').map_or("", |(_, rows)| rows);
+        for arm_word in ["policy", "0.8765", "kappa_rate", "mean_kappa"] {
+            assert!(
+                !text.contains(arm_word),
+                "{table}.csv names `{arm_word}`:\n{text}"
+            );
+        }
+        // `er` as a value of its own (a column, or a JSON string), not inside a word.
+        for field in text.split([',', '\n', '"']) {
+            assert_ne!(field.trim(), "er", "{table}.csv names `er`:\n{text}");
+        }
+    }
+    let summaries = &files.iter().find(|(t, _)| t == "summaries").unwrap().1;
+    let lines: Vec<&str> = summaries.lines().collect();
+    assert_eq!(lines.len(), 1 + 2 * Interruption::examples().len());
+    // What reveals nothing stays: each subject's stall and operator kinds are exported.
+    for (kind, n) in [
+        ("telemetry_gap", 2),
+        ("servo_fault", 12),
+        ("operator", 6),
+        ("stale_device", 2),
+    ] {
+        assert_eq!(summaries.matches(&format!(",{kind},")).count(), n, "{kind}");
+    }
+    // Both arms' revealing kinds go out the same: a reader cannot tell the arms apart by
+    // which rows are masked either.
+    assert_eq!(summaries.matches(",blinded,").count(), 4, "{summaries}");
+    assert_eq!(summaries.matches("interrupted (reason blinded)").count(), 4);
+    // Unblinded, everything is there.
+    let files = exported(&s, &d.0.join("open"), false);
+    let all: String = files.iter().map(|(_, t)| t.as_str()).collect();
+    assert!(all.contains("policy_outage") && all.contains("0.8765") && all.contains(",er"));
+    assert!(files.iter().any(|(t, _)| t == "arms"));
+}
+
+/// `fixtures/v3-study.sqlite`: a blinded study written at schema version 3 by the code of
+/// 99674c6 (its store and its session summaries), with a trial per sentence the task
+/// wrote as an interruption then, and one no version wrote.
+#[test]
+fn a_version_3_study_migrates_its_interruptions_to_their_kinds() {
+    let d = Dir::new("v3");
+    std::fs::write(d.db(), include_bytes!("../fixtures/v3-study.sqlite")).unwrap();
+    let s = Store::open(&d.db()).unwrap();
+    assert_eq!(s.version(), VERSION);
+    let expected: Vec<Option<Interruption>> = [
+        None,
+        Some(Interruption::Stopped),
+        Some(Interruption::TaskStopped),
+        Some(Interruption::TelemetryGap { ms: 150.0 }),
+        Some(Interruption::NotRunning { ms: 520.0 }),
+        Some(Interruption::DeviceRestarted),
+        Some(Interruption::StaleDevice),
+        Some(Interruption::ServoFault { code: 5 }),
+        Some(Interruption::ServoFault { code: 2 }),
+        Some(Interruption::PolicyOutage { ms: 200 }),
+        Some(Interruption::Operator {
+            action: ar3n_session::OperatorAction::Paused,
+        }),
+        Some(Interruption::Operator {
+            action: ar3n_session::OperatorAction::Skipped,
+        }),
+        Some(Interruption::Operator {
+            action: ar3n_session::OperatorAction::Stopped,
+        }),
+        Some(Interruption::Unrecognised {
+            text: "a reason no version wrote".into(),
+        }),
+    ]
+    .into();
+    let keys: Vec<i64> = s
+        .conn
+        .prepare("SELECT id FROM trials ORDER BY run, trial_id")
+        .unwrap()
+        .query_map([], |r| r.get(0))
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(keys.len(), 2 * expected.len());
+    for (i, key) in keys.iter().enumerate() {
+        let end = s.trial_end(TrialKey(*key)).unwrap().unwrap();
+        let want = &expected[i % expected.len()];
+        assert_eq!(&end.interruption, want, "trial {i}");
+        assert_eq!(end.interrupted, want.is_some());
+        assert!(end.readable);
+        // The summary's JSON holds the kind too, and reads back as a summary would.
+        let json: String = s
+            .conn
+            .query_row(
+                "SELECT summary_json FROM summaries WHERE trial = ?1",
+                [key],
+                |r| r.get(0),
+            )
+            .unwrap();
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        match want {
+            None => assert!(v.get("interruption").is_none()),
+            Some(w) => {
+                assert_eq!(v["interruption"]["kind"], w.kind(), "{json}");
+                assert_eq!(
+                    &serde_json::from_value::<Interruption>(v["interruption"].clone()).unwrap(),
+                    w
+                );
+            }
+        }
+    }
+    // The old column is gone; no reader can match its words any more.
+    assert!(
+        s.conn
+            .prepare("SELECT interruption FROM summaries")
+            .is_err()
+    );
+    // Its export, blinded, names no arm.
+    for (table, text) in exported(&s, &d.0.join("out"), true) {
+        let rows = text.split_once('\n').map_or("", |(_, rows)| rows);
+        assert!(!rows.contains("policy"), "{table}.csv:\n{text}");
+    }
 }

@@ -4,6 +4,9 @@
 //! (no IPC), the message crate (no model) and the policy loader (no IPC, no model) agree
 //! by construction instead of by a check at start-up.
 
+mod fault;
+pub use fault::Fault;
+
 use serde::Serialize;
 use std::fmt;
 use std::str::FromStr;

@@ -4,8 +4,9 @@
 use super::{
     choose_subject, console_phase, ended_in_console, recorded, stall_cut, trials, try_recorded,
 };
+use ar3n_session::OperatorAction::{self, Paused, Skipped, Stopped};
 use ar3n_system_tests::browser::Browser;
-use ar3n_system_tests::wait_for;
+use ar3n_system_tests::{Interruption, wait_for};
 use std::path::Path;
 
 /// `check` on the first of `subjects` whose session no host stall cut: a check of what an
@@ -84,7 +85,11 @@ pub fn stop_measured(b: &Browser, db: &Path, code: &str) {
         .iter()
         .find(|r| r.0 == 2)
         .unwrap_or_else(|| panic!("{rows:?}"));
-    assert_eq!(t2.2.as_deref(), Some("stopped by the operator"), "{rows:?}");
+    assert_eq!(
+        t2.2.as_ref().and_then(Interruption::operator),
+        Some(Stopped),
+        "{rows:?}"
+    );
     assert!(
         rows.iter().all(|r| r.0 != 3),
         "a stopped session ran on: {rows:?}"
@@ -123,14 +128,13 @@ pub fn pause_resume_skip_by_keys(b: &Browser, db: &Path, code: &str) {
     // Trial 1 paused, trial 2 skipped, trial 3 stopped if it had begun.
     let ended = ended_in_console(b);
     assert!(ended >= 2, "the console counts {ended} trials ended");
-    let why: Vec<Option<String>> = recorded(db, code, ended).into_iter().map(|r| r.2).collect();
-    assert_eq!(why[0].as_deref(), Some("paused by the operator"), "{why:?}");
-    assert_eq!(
-        why[1].as_deref(),
-        Some("skipped by the operator"),
-        "{why:?}"
-    );
+    let why: Vec<Option<OperatorAction>> = recorded(db, code, ended)
+        .into_iter()
+        .map(|r| r.2.as_ref().and_then(Interruption::operator))
+        .collect();
+    assert_eq!(why[0], Some(Paused), "{why:?}");
+    assert_eq!(why[1], Some(Skipped), "{why:?}");
     if let Some(third) = why.get(2) {
-        assert_eq!(third.as_deref(), Some("stopped by the operator"), "{why:?}");
+        assert_eq!(*third, Some(Stopped), "{why:?}");
     }
 }

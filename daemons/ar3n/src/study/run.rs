@@ -266,6 +266,7 @@ pub fn write_trial(
         &Summary {
             interrupted: false,
             interruption: None,
+            readable: true,
             ticks: rec.summary.ticks,
             json: serde_json::to_string(&rec.summary)?,
             info: Some(info),

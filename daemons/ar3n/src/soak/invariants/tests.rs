@@ -3,7 +3,7 @@ use super::sessions::{SessionProblem, check_summaries};
 use super::*;
 use crate::soak::report::Resources;
 use ar3n_core::EpisodeMetrics;
-use ar3n_session::TrialSummary;
+use ar3n_session::{Interruption, TrialSummary};
 use std::path::Path;
 
 fn state() -> DeviceState {
@@ -300,7 +300,12 @@ fn merging_adds_counts_and_keeps_examples_up_to_the_cap() {
     assert_eq!(main.tally(Invariant::NoShmLeft).count, 1);
 }
 
-fn summary(index: usize, trial_id: u64, interrupted: bool, reason: Option<&str>) -> TrialSummary {
+fn summary(
+    index: usize,
+    trial_id: u64,
+    interrupted: bool,
+    reason: Option<Interruption>,
+) -> TrialSummary {
     TrialSummary {
         session: "soak".into(),
         index,
@@ -313,7 +318,7 @@ fn summary(index: usize, trial_id: u64, interrupted: bool, reason: Option<&str>)
         seed: 3,
         ticks: 1000,
         interrupted,
-        interruption: reason.map(String::from),
+        interruption: reason,
         lost_ticks: 0,
         unsafe_ticks: 0,
         metrics: EpisodeMetrics {
@@ -350,7 +355,7 @@ fn lines(rows: &[TrialSummary]) -> String {
 fn whole_summaries_pass_with_their_interrupted_count() {
     let text = lines(&[
         summary(0, 1, false, None),
-        summary(1, 2, true, Some("servo restarted")),
+        summary(1, 2, true, Some(Interruption::DeviceRestarted)),
         summary(2, 3, false, None),
     ]);
     let c = check_summaries(&text, Some(3)).unwrap();
@@ -414,7 +419,7 @@ fn an_unreadable_summaries_file_names_the_file() {
 #[test]
 fn a_hit_trial_must_be_marked_interrupted_in_its_own_session() {
     let rows = [
-        summary(0, 1, true, Some("servo fault")),
+        summary(0, 1, true, Some(Interruption::ServoFault { code: 5 })),
         summary(1, 2, false, None),
     ];
     let hit = |session, trial| Hit {
@@ -548,6 +553,7 @@ fn the_recording_check_finds_missing_and_unaccounted_trials() {
         let summary = Summary {
             interrupted: false,
             interruption: None,
+            readable: true,
             ticks: ran,
             json: "{}".into(),
             info: None,
