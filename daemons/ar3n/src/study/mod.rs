@@ -102,11 +102,7 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
     }
 }
 
-pub fn unix_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64)
-}
+pub use ar3n_rt::unix_ms;
 
 /// Opens an existing study database (a typo must not create an empty one).
 pub fn open_existing(db: &Path) -> anyhow::Result<Store> {
