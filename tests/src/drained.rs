@@ -108,22 +108,10 @@ impl Drained {
 }
 
 impl Drained {
-    /// SIGTERM, so that `ar3n up` stops its daemons; SIGKILL if it has not ended in 10 s.
+    /// SIGTERM, so that `ar3n up` stops its daemons; SIGKILL if it has not ended in 10 s
+    /// ([`ar3n_system::process::stop`]).
     fn stop(&mut self) {
-        if !matches!(self.child.try_wait(), Ok(None)) {
-            return;
-        }
-        // SAFETY: signalling this test's own child.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let start = Instant::now();
-        while start.elapsed() < Duration::from_secs(10) {
-            if !matches!(self.child.try_wait(), Ok(None)) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        ar3n_system::process::stop("the child", &mut self.child, Duration::from_secs(10));
     }
 }
 

@@ -316,28 +316,15 @@ impl System {
             .is_some_and(|(_, c)| matches!(c.try_wait(), Ok(None)))
     }
 
-    /// Stops every daemon with SIGTERM and returns their exit statuses by name.
+    /// Stops every daemon, in reverse start order, as the supervisor does
+    /// ([`ar3n_system::process::stop`]: a SIGSTOPped one continued first, SIGTERM, SIGKILL
+    /// after 5 s), and returns their exit statuses by name.
     pub fn stop_all(&mut self) -> Vec<(String, std::process::ExitStatus)> {
         let mut out = Vec::new();
         for (name, c) in self.children.iter_mut().rev() {
-            if let Ok(Some(s)) = c.try_wait() {
-                out.push((name.clone(), s));
-                continue;
-            }
-            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-            let start = std::time::Instant::now();
-            loop {
-                if let Ok(Some(s)) = c.try_wait() {
-                    out.push((name.clone(), s));
-                    break;
-                }
-                if start.elapsed() > std::time::Duration::from_secs(5) {
-                    let _ = c.kill();
-                    out.push((name.clone(), c.wait().unwrap()));
-                    break;
-                }
-                std::thread::sleep(std::time::Duration::from_millis(10));
-            }
+            let s = ar3n_system::process::stop(name, c, std::time::Duration::from_secs(5))
+                .expect("a child of this test can be waited for");
+            out.push((name.clone(), s));
         }
         self.children.clear();
         out

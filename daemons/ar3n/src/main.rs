@@ -12,7 +12,6 @@ mod simulate;
 mod soak;
 mod status;
 mod study;
-mod supervise;
 mod train;
 mod up;
 
@@ -27,9 +26,7 @@ use std::process::ExitCode;
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-/// The policy shipped with the system, relative to the working directory (the
-/// repository, or the installed data directory).
-pub const DEFAULT_POLICY: &str = "policies/ar3n-default.onnx";
+pub use ar3n_system::DEFAULT_POLICY;
 
 #[derive(Parser)]
 #[command(

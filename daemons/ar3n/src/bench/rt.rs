@@ -2,9 +2,9 @@
 //! hot-swaps during the run; loop timing from the daemons' own statistics.
 
 use super::{Args, Quantiles};
-use crate::up::{prepare, read_stats, start_system};
 use anyhow::bail;
 use ar3n_msg::{Daemon, Instance, LoopStatus, monotonic_ns, services};
+use ar3n_system::{prepare, read_stats, start_system};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::fmt;
@@ -282,7 +282,7 @@ pub fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult
     let mut plan = args
         .system
         .plan(&args.instance, Some(&session), Some(policy));
-    plan.web_listen = plan.web_listen.or(Some(crate::up::ANY_PORT));
+    plan.web_listen = plan.web_listen.or(Some(ar3n_system::ANY_PORT));
     let prepared = prepare(&plan)?;
     let priority = prepared.cfg.servo.rt.fifo_priority;
     let ct_out = out.join("cyclictest.txt");
@@ -296,7 +296,7 @@ pub fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult
     let dir = instance.run_dir().join("policies");
     let (swaps_ms, swap_failures) = swaps(&instance, &dir, &files, args.swaps)?;
     while started.elapsed() < args.rt_for {
-        if let crate::supervise::Poll::Failed(f) = sup.poll() {
+        if let ar3n_system::Poll::Failed(f) = sup.poll() {
             sup.stop_all();
             bail!("the system failed during the bench: {f}");
         }

@@ -268,7 +268,7 @@ impl fmt::Display for OtherViolation {
             OtherViolation::UncleanStop { daemon, status } => write!(
                 f,
                 "{daemon} did not stop cleanly at the end: {}",
-                crate::supervise::describe_exit(*status)
+                ar3n_system::describe_exit(*status)
             ),
         }
     }

@@ -16,10 +16,11 @@ mod steps;
 
 pub use faults::burn;
 
-use crate::supervise::Supervisor;
-use crate::up::{ANY_PORT, Prepared, SystemArgs, prepare, start_system, stop_on_signals};
+use crate::up::SystemArgs;
 use anyhow::{Context, bail};
 use ar3n_msg::{Daemon, Instance};
+use ar3n_system::Supervisor;
+use ar3n_system::{ANY_PORT, Prepared, prepare, start_system, stop_on_signals};
 use faults::{ActiveFault, FaultKind, remove_bad_policies};
 use invariants::{
     Hit, OtherViolation, RecordedSession, RecordingTotals, Series, SummaryViolation, Violation,

@@ -3,8 +3,8 @@
 
 use super::faults::FaultKind;
 use crate::bench::Quantiles;
-use crate::supervise::{Event, EventKind};
 use ar3n_msg::Daemon;
+use ar3n_system::{Event, EventKind};
 use serde::{Serialize, Serializer};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;

@@ -9,9 +9,9 @@ use super::monitor::WindowAcc;
 use super::report::{self, SessionRecord, SwapRecord, WindowRow, resources};
 use super::{SAMPLE_EVERY, Soak, restarts};
 use crate::bench::Quantiles;
-use crate::supervise::Poll;
 use anyhow::Context;
 use ar3n_msg::Daemon;
+use ar3n_system::Poll;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 

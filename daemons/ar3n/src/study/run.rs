@@ -148,11 +148,11 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
     plan.db = Some(&db);
     plan.subject = Some(p.subject.key.0);
     plan.start_at = Some(p.first);
-    let prepared = up::prepare(&plan)?;
-    let stop = up::stop_on_signals()?;
-    let (mut sup, failure) = up::start_all(&prepared, &stop);
+    let prepared = ar3n_system::prepare(&plan)?;
+    let stop = ar3n_system::stop_on_signals()?;
+    let (mut sup, failure) = ar3n_system::start_all(&prepared, &stop);
     let failure =
-        failure.or_else(|| up::supervise_until_done(None, true, &prepared, &mut sup, &stop));
+        failure.or_else(|| ar3n_system::supervise_until_done(None, &mut sup, &stop, || {}));
     sup.stop_all();
     up::print_summaries(&prepared.summaries);
     crate::recording::print(&prepared.db, &prepared.run_uid);

@@ -81,7 +81,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         })
         .collect();
     let policy = match arms.contains(&Assistance::Policy) {
-        true => Some(crate::up::policy_or_shipped(a.policy.as_deref())?),
+        true => Some(ar3n_system::policy_or_shipped(a.policy.as_deref())?),
         false => None,
     };
     let threads = a

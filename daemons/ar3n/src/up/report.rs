@@ -1,8 +1,8 @@
 //! What `ar3n up` prints: where the console is, the trials' summaries, the loops' timing.
 
-use super::read_stats;
 use ar3n_msg::{Daemon, LoopStatus};
 use ar3n_session::TrialSummary;
+use ar3n_system::read_stats;
 use std::path::Path;
 
 /// Where `ar3n-web` serves, as it wrote it.

@@ -484,24 +484,7 @@ fn kill_and_reap(slot: &mut Slot) {
 }
 
 fn stop_child(daemon: Daemon, c: &mut Child) -> Option<ExitStatus> {
-    if let Ok(Some(s)) = c.try_wait() {
-        return Some(s);
-    }
-    // SAFETY: sending a signal to our own child; SIGCONT first, in case it was stopped.
-    unsafe {
-        libc::kill(c.id() as i32, libc::SIGCONT);
-        libc::kill(c.id() as i32, libc::SIGTERM);
-    }
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_secs(5) {
-        if let Ok(Some(s)) = c.try_wait() {
-            return Some(s);
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    tracing::warn!("{daemon} did not stop within 5 s; killing it");
-    let _ = c.kill();
-    c.wait().ok()
+    crate::process::stop(daemon.name(), c, Duration::from_secs(5))
 }
 
 /// Where the daemon binaries are: `--bin-dir`, or beside this executable.

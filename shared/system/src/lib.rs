@@ -1,0 +1,27 @@
+//! The system of one instance as processes: what `ar3n up`, `ar3n soak`, `ar3n bench`,
+//! `ar3n study run` and the system tests start.
+//!
+//! - [`launch`]: a [`Plan`] checked whole before anything starts, then [`prepare`]d (the
+//!   instance locked, its run directory cleared, every daemon's command line) and started
+//!   in order under a [`Supervisor`];
+//! - [`supervise`]: readiness and watchdog over each daemon's `$NOTIFY_SOCKET`, restarts
+//!   with back-off and a limit per window, as systemd would;
+//! - [`process`]: how a process is stopped (a stopped one is continued first).
+//!
+//! No daemon crate is a dependency: the daemons are binaries found in a directory, and
+//! this crate knows their command lines, not their code.
+
+pub mod launch;
+pub mod lock;
+pub mod process;
+pub mod supervise;
+
+pub use launch::{
+    ANY_PORT, DEFAULT_POLICY, Plan, Prepared, policy_or_shipped, prepare, read_stats, start_all,
+    start_system, stats_file, stop_on_signals, supervise_until_done,
+};
+pub use lock::{InstanceLock, lock_instance};
+pub use supervise::{
+    Event, EventKind, Poll, RestartPolicy, RestartSchedule, Spec, Supervisor, bin_dir,
+    describe_exit,
+};
