@@ -65,9 +65,7 @@ fn size_per_hour() {
         }
     }
     s.write(&mut b).unwrap();
-    s.connection()
-        .pragma_update(None, "wal_checkpoint", "TRUNCATE")
-        .unwrap();
+    s.checkpoint().unwrap();
     let bytes: u64 = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().metadata().unwrap().len())

@@ -6,10 +6,10 @@ use std::path::Path;
 /// The run's trials in the database: samples, gaps by reason, whether each is accounted.
 pub fn print(db: &Path, run_uid: &str) {
     println!("\nRecording ({}):", db.display());
-    let trials = Store::open(db).and_then(|s| {
-        let run = s.run_by_uid(run_uid).map_err(|e| open_err(db, e))?;
+    let trials = Store::open(db).map_err(|e| e.to_string()).and_then(|s| {
+        let run = s.run_by_uid(run_uid).map_err(|e| e.to_string())?;
         match run {
-            Some(r) => s.recorded_trials(r).map_err(|e| open_err(db, e)),
+            Some(r) => s.recorded_trials(r).map_err(|e| e.to_string()),
             None => Ok(Vec::new()),
         }
     });
@@ -48,12 +48,5 @@ pub fn print(db: &Path, run_uid: &str) {
                 format!(" — {}", gaps.join(", "))
             }
         );
-    }
-}
-
-fn open_err(db: &Path, e: rusqlite::Error) -> ar3n_store::OpenError {
-    ar3n_store::OpenError::Open {
-        path: db.to_path_buf(),
-        source: e,
     }
 }

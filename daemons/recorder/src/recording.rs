@@ -122,9 +122,7 @@ impl Recording {
     #[cfg(test)]
     pub fn set_max_page_count(&self, pages: i64) {
         if let Some((s, _)) = &self.open {
-            s.connection()
-                .pragma_update(None, "max_page_count", pages)
-                .unwrap();
+            s.set_max_pages(pages).unwrap();
         }
     }
 

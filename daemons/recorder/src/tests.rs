@@ -3,7 +3,7 @@
 //! and a recorder killed and restarted.
 
 use super::*;
-use ar3n_store::{END, LOST, RESTARTED, SERVO_SKIPPED, Store, TrialKey, UNWRITABLE};
+use ar3n_store::{END, LOST, RESTARTED, SERVO_SKIPPED, Store, UNWRITABLE};
 
 struct Dir(PathBuf);
 
@@ -88,30 +88,19 @@ fn end(trial_id: u64, ticks: u64) -> Event {
 
 /// (samples, gap ticks by reason, accounted) of the trial `trial_id` of the only run.
 fn check(db: &std::path::Path, trial_id: u64) -> (u64, Vec<(String, u64)>, bool) {
+    let t = recorded(db, trial_id);
+    (t.completeness.samples, t.gaps, t.completeness.accounted())
+}
+
+/// The recorded trial `trial_id` of the only run.
+fn recorded(db: &std::path::Path, trial_id: u64) -> ar3n_store::RecordedTrial {
     let s = Store::open(db).unwrap();
-    let key: i64 = s
-        .connection()
-        .query_row(
-            "SELECT id FROM trials WHERE trial_id = ?1",
-            [trial_id as i64],
-            |r| r.get(0),
-        )
-        .unwrap();
-    let c = s.completeness(TrialKey(key)).unwrap();
-    let mut q = s
-        .connection()
-        .prepare(
-            "SELECT reason, SUM(ticks) FROM gaps WHERE trial = ?1 GROUP BY reason ORDER BY reason",
-        )
-        .unwrap();
-    let gaps = q
-        .query_map([key], |r| {
-            Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)? as u64))
-        })
-        .unwrap()
-        .map(Result::unwrap)
-        .collect();
-    (c.samples, gaps, c.accounted())
+    let run = s.run_by_uid("t-1").unwrap().expect("the run");
+    let trials = s.recorded_trials(run).unwrap();
+    trials
+        .into_iter()
+        .find(|t| t.trial_id == trial_id)
+        .unwrap_or_else(|| panic!("no trial {trial_id}"))
 }
 
 #[test]
@@ -141,12 +130,7 @@ fn every_tick_is_a_sample_or_a_gap_and_the_protocol_name_comes_with_the_end() {
         ]
     );
     assert!(ok);
-    let name: String = Store::open(&db)
-        .unwrap()
-        .connection()
-        .query_row("SELECT name FROM trials", [], |r| r.get(0))
-        .unwrap();
-    assert_eq!(name, "T1");
+    assert_eq!(recorded(&db, 1).name, "T1");
 }
 
 #[test]
@@ -185,12 +169,7 @@ fn a_full_database_turns_held_samples_into_gaps_and_recovers() {
     r.push(Event::Trial(info(1, "")));
     r.push(sample(1, 0));
     r.commit().unwrap();
-    let pages: i64 = {
-        let s = Store::open(&db).unwrap();
-        s.connection()
-            .pragma_query_value(None, "page_count", |r| r.get(0))
-            .unwrap()
-    };
+    let pages = Store::open(&db).unwrap().page_count().unwrap();
     r.set_max_page_count(pages);
     for tick in 1..2000 {
         r.push(sample(1, tick));
@@ -254,12 +233,7 @@ fn a_restarted_recorder_goes_on_with_its_run_and_counts_what_it_missed() {
         (n2, gaps2, ok2),
         (700, vec![(RESTARTED.to_owned(), 300)], true)
     );
-    let runs: i64 = Store::open(&db)
-        .unwrap()
-        .connection()
-        .query_row("SELECT COUNT(*) FROM runs", [], |r| r.get(0))
-        .unwrap();
-    assert_eq!(runs, 1);
+    assert_eq!(Store::open(&db).unwrap().run_count().unwrap(), 1);
 }
 
 #[test]
@@ -352,13 +326,7 @@ fn an_end_whose_summary_cannot_be_read_is_recorded_from_its_typed_fields_and_cou
         "the protocol's name from the typed fields, every tick accounted"
     );
     for id in [1, 2] {
-        let key: i64 = s
-            .connection()
-            .query_row("SELECT id FROM trials WHERE trial_id = ?1", [id], |r| {
-                r.get(0)
-            })
-            .unwrap();
-        let end = s.trial_end(TrialKey(key)).unwrap().unwrap();
+        let end = s.trial_end(recorded(&db, id).key).unwrap().unwrap();
         assert!(!end.readable && end.interrupted && end.ticks == 10);
         assert_eq!(end.interruption, Some(why.clone()));
     }

@@ -111,7 +111,7 @@ pub enum AnalyzeError {
     #[error(transparent)]
     Study(#[from] ar3n_store::StudyError),
     #[error("reading the study database: {0}")]
-    Db(#[from] rusqlite::Error),
+    Db(#[from] ar3n_store::StoreError),
     #[error("cannot read {path} to hash it: {source}")]
     Hash {
         path: String,
@@ -334,16 +334,13 @@ pub fn analyze(
 /// the file without it).
 pub fn db_hash(store: &Store) -> Result<String, AnalyzeError> {
     use sha2::Digest;
-    let busy: i64 = store
-        .connection()
-        .query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |r| r.get(0))
-        .unwrap_or(1);
+    let whole = store.checkpoint().unwrap_or(false);
     let bytes = std::fs::read(store.path()).map_err(|source| AnalyzeError::Hash {
         path: store.path().display().to_string(),
         source,
     })?;
     let hash = format!("{:x}", sha2::Sha256::digest(&bytes));
-    Ok(if busy != 0 {
+    Ok(if !whole {
         format!("{hash} (of the file without its WAL: a writer was recording)")
     } else {
         hash

@@ -14,7 +14,6 @@ mod trial;
 
 pub use export::{BLINDED_KIND, Exported};
 pub use read::{RecordedEnd, RecordedTrial};
-pub use rusqlite;
 pub use schema::VERSION;
 pub use sensitivity::SensitivityRow;
 pub use study::{NewStudy, StudyError, StudyRow, SubjectRow, SubjectTrial};
@@ -22,6 +21,7 @@ pub use trial::{END, LOST, RESTARTED, SERVO_SKIPPED, TrialRecorder, UNWRITABLE};
 
 use ar3n_session::Interruption;
 use rusqlite::{Connection, ErrorCode, OptionalExtension, params};
+
 use std::path::{Path, PathBuf};
 
 /// A run of the system: one `ar3n up` or study session, whose trials it holds.
@@ -192,10 +192,7 @@ pub enum OpenError {
     #[error(
         "cannot open the study database {path}: {source}; check that its directory exists and is writable"
     )]
-    Open {
-        path: PathBuf,
-        source: rusqlite::Error,
-    },
+    Open { path: PathBuf, source: SqlError },
     #[error(
         "the study database {path} is at schema version {found}, newer than this build's {supported}: \
          use the ar3n version that wrote it, or a newer one"
@@ -210,8 +207,37 @@ pub enum OpenError {
         path: PathBuf,
         from: i64,
         to: i64,
-        source: rusqlite::Error,
+        source: SqlError,
     },
+}
+
+/// What SQLite said, kept whole for the message; its type stays the store's own.
+#[derive(Debug)]
+pub struct SqlError(rusqlite::Error);
+
+impl std::fmt::Display for SqlError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+impl std::error::Error for SqlError {}
+
+impl From<rusqlite::Error> for SqlError {
+    fn from(e: rusqlite::Error) -> Self {
+        SqlError(e)
+    }
+}
+
+/// Turns rusqlite's results into the store's, naming what was read.
+pub(crate) trait Read<T> {
+    fn reading(self, what: &'static str) -> Result<T, StoreError>;
+}
+
+impl<T> Read<T> for rusqlite::Result<T> {
+    fn reading(self, what: &'static str) -> Result<T, StoreError> {
+        self.map_err(StoreError::sql(what))
+    }
 }
 
 /// A read, or a file the store writes, failed.
@@ -220,7 +246,7 @@ pub enum StoreError {
     #[error("reading {what} from the study database failed: {source}")]
     Sql {
         what: &'static str,
-        source: rusqlite::Error,
+        source: SqlError,
     },
     #[error("cannot {what} {path}: {source}")]
     Io {
@@ -232,7 +258,10 @@ pub enum StoreError {
 
 impl StoreError {
     pub(crate) fn sql(what: &'static str) -> impl Fn(rusqlite::Error) -> StoreError {
-        move |source| StoreError::Sql { what, source }
+        move |source| StoreError::Sql {
+            what,
+            source: SqlError(source),
+        }
     }
 }
 
@@ -248,15 +277,12 @@ pub enum WriteError {
         "the study database {path} is not writable ({source}): check its permissions and the disk; \
          recording stopped, the system goes on"
     )]
-    ReadOnly {
-        path: PathBuf,
-        source: rusqlite::Error,
-    },
+    ReadOnly { path: PathBuf, source: SqlError },
     #[error("writing {what} to the study database {path} failed: {source}")]
     Other {
         path: PathBuf,
         what: &'static str,
-        source: rusqlite::Error,
+        source: SqlError,
     },
 }
 
@@ -270,7 +296,7 @@ impl Store {
     pub fn open(path: &Path) -> Result<Store, OpenError> {
         let open = |source| OpenError::Open {
             path: path.to_owned(),
-            source,
+            source: SqlError(source),
         };
         let conn = Connection::open(path).map_err(open)?;
         // WAL: readers (the analysis, `ar3n study status`) never block the writer; NORMAL
@@ -297,7 +323,7 @@ impl Store {
             .pragma_update(None, "foreign_keys", "ON")
             .map_err(|source| OpenError::Open {
                 path: path.to_owned(),
-                source,
+                source: SqlError(source),
             })?;
         Ok(store)
     }
@@ -308,7 +334,7 @@ impl Store {
             .pragma_query_value(None, "user_version", |r| r.get(0))
             .map_err(|source| OpenError::Open {
                 path: self.path.clone(),
-                source,
+                source: SqlError(source),
             })?;
         if found > VERSION {
             return Err(OpenError::Newer {
@@ -321,7 +347,7 @@ impl Store {
             path: self.path.clone(),
             from: found,
             to: VERSION,
-            source,
+            source: SqlError(source),
         };
         if found == VERSION {
             return Ok(());
@@ -376,9 +402,16 @@ impl Store {
         match source.sqlite_error_code() {
             Some(ErrorCode::DiskFull) => WriteError::Full { path },
             Some(ErrorCode::ReadOnly | ErrorCode::CannotOpen | ErrorCode::PermissionDenied) => {
-                WriteError::ReadOnly { path, source }
+                WriteError::ReadOnly {
+                    path,
+                    source: SqlError(source),
+                }
             }
-            _ => WriteError::Other { path, what, source },
+            _ => WriteError::Other {
+                path,
+                what,
+                source: SqlError(source),
+            },
         }
     }
 
@@ -566,7 +599,12 @@ impl Store {
     }
 
     /// Whether the trial's summary is in.
-    pub fn is_finished(&self, trial: TrialKey) -> rusqlite::Result<bool> {
+    pub fn is_finished(&self, trial: TrialKey) -> Result<bool, crate::StoreError> {
+        use crate::Read as _;
+        self.is_finished_q(trial).reading("is finished")
+    }
+
+    fn is_finished_q(&self, trial: TrialKey) -> rusqlite::Result<bool> {
         self.conn
             .query_row(
                 "SELECT 1 FROM summaries WHERE trial = ?1",
@@ -579,7 +617,12 @@ impl Store {
 
     /// The trial's samples and gaps within the ticks its summary says it ran (the servo's
     /// cycles after the task's end are kept but are not part of the trial).
-    pub fn completeness(&self, trial: TrialKey) -> rusqlite::Result<Completeness> {
+    pub fn completeness(&self, trial: TrialKey) -> Result<Completeness, crate::StoreError> {
+        use crate::Read as _;
+        self.completeness_q(trial).reading("completeness")
+    }
+
+    pub(crate) fn completeness_q(&self, trial: TrialKey) -> rusqlite::Result<Completeness> {
         let ticks: Option<i64> = self
             .conn
             .query_row(
@@ -624,9 +667,72 @@ impl Store {
             .map_err(|e| self.write_err("a trial", e))
     }
 
-    /// For tests and tools: the raw connection (reads only).
-    pub fn connection(&self) -> &Connection {
-        &self.conn
+    /// Caps the file at `pages` pages (of 4 KiB by default): writes past it fail as a full
+    /// disk would ([`WriteError::Full`]). What the tests of a full database use.
+    pub fn set_max_pages(&self, pages: i64) -> Result<(), StoreError> {
+        self.conn
+            .pragma_update(None, "max_page_count", pages)
+            .reading("the page limit")
+    }
+
+    /// The file's size in pages.
+    pub fn page_count(&self) -> Result<i64, StoreError> {
+        self.conn
+            .pragma_query_value(None, "page_count", |r| r.get(0))
+            .reading("the page count")
+    }
+
+    /// How many runs the file holds.
+    pub fn run_count(&self) -> Result<u64, StoreError> {
+        self.conn
+            .query_row("SELECT COUNT(*) FROM runs", [], |r| r.get::<_, i64>(0))
+            .map(|n| n as u64)
+            .reading("the runs")
+    }
+
+    /// Folds the write-ahead log into the file: `true` when all of it went in (`false`: a
+    /// writer holds part of it), so a hash of the file is of the whole content.
+    pub fn checkpoint(&self) -> Result<bool, StoreError> {
+        self.conn
+            .query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |r| {
+                r.get::<_, i64>(0)
+            })
+            .map(|busy| busy == 0)
+            .reading("a checkpoint")
+    }
+
+    /// The trial's samples within the ticks its summary says it ran, in tick order.
+    pub fn samples(&self, trial: TrialKey) -> Result<Vec<(u64, Sample)>, StoreError> {
+        let mut q = self
+            .conn
+            .prepare_cached(
+                "SELECT s.tick, s.t_ns, s.x, s.y, s.xd, s.yd, s.error_cm, s.progress_cm, s.kappa,
+                 s.force_x, s.force_y, s.applied_x, s.applied_y, s.flags, s.fault
+                 FROM samples s JOIN summaries m ON m.trial = s.trial
+                 WHERE s.trial = ?1 AND s.tick < m.ticks ORDER BY s.tick",
+            )
+            .reading("a trial's samples")?;
+        let rows = q
+            .query_map([trial.0], |r| {
+                Ok((
+                    r.get::<_, i64>(0)? as u64,
+                    Sample {
+                        t_ns: r.get::<_, i64>(1)? as u64,
+                        position: [r.get(2)?, r.get(3)?],
+                        desired: [r.get(4)?, r.get(5)?],
+                        error_cm: r.get(6)?,
+                        progress_cm: r.get(7)?,
+                        kappa: r.get(8)?,
+                        force: [r.get(9)?, r.get(10)?],
+                        applied: [r.get(11)?, r.get(12)?],
+                        flags: r.get(13)?,
+                        fault: r.get(14)?,
+                    },
+                ))
+            })
+            .reading("a trial's samples")?;
+        rows.collect::<rusqlite::Result<_>>()
+            .reading("a trial's samples")
     }
 }
 

@@ -53,6 +53,7 @@ pub struct RecordedEnd {
 /// One recorded trial of a run and how complete it is.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordedTrial {
+    pub key: TrialKey,
     pub session: u64,
     pub trial_id: u64,
     pub name: String,
@@ -64,7 +65,12 @@ pub struct RecordedTrial {
 
 impl Store {
     /// The run's key, by its uid.
-    pub fn run_by_uid(&self, uid: &str) -> rusqlite::Result<Option<crate::RunKey>> {
+    pub fn run_by_uid(&self, uid: &str) -> Result<Option<crate::RunKey>, crate::StoreError> {
+        use crate::Read as _;
+        self.run_by_uid_q(uid).reading("run by uid")
+    }
+
+    fn run_by_uid_q(&self, uid: &str) -> rusqlite::Result<Option<crate::RunKey>> {
         self.conn
             .query_row("SELECT id FROM runs WHERE uid = ?1", [uid], |r| r.get(0))
             .optional()
@@ -72,7 +78,12 @@ impl Store {
     }
 
     /// The trial's end, once the recorder has it.
-    pub fn trial_end(&self, trial: TrialKey) -> rusqlite::Result<Option<RecordedEnd>> {
+    pub fn trial_end(&self, trial: TrialKey) -> Result<Option<RecordedEnd>, crate::StoreError> {
+        use crate::Read as _;
+        self.trial_end_q(trial).reading("trial end")
+    }
+
+    fn trial_end_q(&self, trial: TrialKey) -> rusqlite::Result<Option<RecordedEnd>> {
         self.conn
             .query_row(
                 "SELECT interrupted, ticks, summary_readable, interruption_kind, interruption_ms,
@@ -92,7 +103,15 @@ impl Store {
     }
 
     /// Every trial of the run, in trial order.
-    pub fn recorded_trials(&self, run: crate::RunKey) -> rusqlite::Result<Vec<RecordedTrial>> {
+    pub fn recorded_trials(
+        &self,
+        run: crate::RunKey,
+    ) -> Result<Vec<RecordedTrial>, crate::StoreError> {
+        use crate::Read as _;
+        self.recorded_trials_q(run).reading("recorded trials")
+    }
+
+    fn recorded_trials_q(&self, run: crate::RunKey) -> rusqlite::Result<Vec<RecordedTrial>> {
         let mut q = self.conn.prepare(
             "SELECT id, session, trial_id, name, shape FROM trials WHERE run = ?1
              ORDER BY session, trial_id",
@@ -111,11 +130,12 @@ impl Store {
                 .query_map([key], |r| Ok((r.get(0)?, r.get::<_, i64>(1)? as u64)))?
                 .collect::<Result<_, _>>()?;
             out.push(RecordedTrial {
+                key: TrialKey(key),
                 session: session as u64,
                 trial_id: trial_id as u64,
                 name,
                 shape,
-                completeness: self.completeness(TrialKey(key))?,
+                completeness: self.completeness_q(TrialKey(key))?,
                 gaps,
             });
         }

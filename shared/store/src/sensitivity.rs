@@ -29,7 +29,12 @@ impl Store {
     }
 
     /// The study's sensitivity grid, by cell and arm.
-    pub fn sensitivity(&self, study: StudyKey) -> rusqlite::Result<Vec<SensitivityRow>> {
+    pub fn sensitivity(&self, study: StudyKey) -> Result<Vec<SensitivityRow>, crate::StoreError> {
+        use crate::Read as _;
+        self.sensitivity_q(study).reading("sensitivity")
+    }
+
+    fn sensitivity_q(&self, study: StudyKey) -> rusqlite::Result<Vec<SensitivityRow>> {
         let mut q = self.conn.prepare(
             "SELECT learning_scale, slacking_scale, arm, changes_json FROM sensitivity
              WHERE study = ?1 ORDER BY learning_scale, slacking_scale, arm",

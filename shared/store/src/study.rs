@@ -70,7 +70,19 @@ pub enum StudyError {
     #[error("study `{study}` has no arm `{label}`")]
     NoArm { study: String, label: String },
     #[error("the study database: {0}")]
-    Db(#[from] rusqlite::Error),
+    Db(crate::StoreError),
+}
+
+impl From<rusqlite::Error> for StudyError {
+    fn from(e: rusqlite::Error) -> Self {
+        StudyError::Db(crate::StoreError::sql("a study")(e))
+    }
+}
+
+impl From<crate::StoreError> for StudyError {
+    fn from(e: crate::StoreError) -> Self {
+        StudyError::Db(e)
+    }
 }
 
 fn study_row(r: &rusqlite::Row) -> rusqlite::Result<StudyRow> {
@@ -146,7 +158,12 @@ impl Store {
         })
     }
 
-    pub fn studies(&self) -> rusqlite::Result<Vec<StudyRow>> {
+    pub fn studies(&self) -> Result<Vec<StudyRow>, crate::StoreError> {
+        use crate::Read as _;
+        self.studies_q().reading("studies")
+    }
+
+    fn studies_q(&self) -> rusqlite::Result<Vec<StudyRow>> {
         let mut q = self
             .conn
             .prepare(&format!("SELECT {STUDY_COLUMNS} FROM studies ORDER BY id"))?;
@@ -154,7 +171,12 @@ impl Store {
     }
 
     /// The arms' labels, in order (what every operator-visible output shows).
-    pub fn arm_labels(&self, study: StudyKey) -> rusqlite::Result<Vec<String>> {
+    pub fn arm_labels(&self, study: StudyKey) -> Result<Vec<String>, crate::StoreError> {
+        use crate::Read as _;
+        self.arm_labels_q(study).reading("arm labels")
+    }
+
+    fn arm_labels_q(&self, study: StudyKey) -> rusqlite::Result<Vec<String>> {
         let mut q = self
             .conn
             .prepare("SELECT label FROM arms WHERE study = ?1 ORDER BY label")?;
@@ -255,7 +277,12 @@ impl Store {
         })
     }
 
-    pub fn subjects(&self, study: &StudyRow) -> rusqlite::Result<Vec<SubjectRow>> {
+    pub fn subjects(&self, study: &StudyRow) -> Result<Vec<SubjectRow>, crate::StoreError> {
+        use crate::Read as _;
+        self.subjects_q(study).reading("subjects")
+    }
+
+    fn subjects_q(&self, study: &StudyRow) -> rusqlite::Result<Vec<SubjectRow>> {
         let mut q = self.conn.prepare(
             "SELECT id, code, enrolled_unix_ms, allocation_index, arm, patient_seed
              FROM subjects WHERE study = ?1 ORDER BY allocation_index",
@@ -283,7 +310,17 @@ impl Store {
             })
     }
 
-    pub fn log_event(&self, study: StudyKey, unix_ms: i64, event: &str) -> rusqlite::Result<()> {
+    pub fn log_event(
+        &self,
+        study: StudyKey,
+        unix_ms: i64,
+        event: &str,
+    ) -> Result<(), crate::StoreError> {
+        use crate::Read as _;
+        self.log_event_q(study, unix_ms, event).reading("log event")
+    }
+
+    fn log_event_q(&self, study: StudyKey, unix_ms: i64, event: &str) -> rusqlite::Result<()> {
         self.conn
             .execute(
                 "INSERT INTO study_events VALUES (?1, ?2, ?3)",
@@ -294,7 +331,15 @@ impl Store {
 
     /// Every trial of the subject's sessions that has ended (its summary in), by protocol
     /// index; a trial recorded twice (a session re-run) keeps its latest recording.
-    pub fn subject_trials(&self, subject: SubjectKey) -> rusqlite::Result<Vec<SubjectTrial>> {
+    pub fn subject_trials(
+        &self,
+        subject: SubjectKey,
+    ) -> Result<Vec<SubjectTrial>, crate::StoreError> {
+        use crate::Read as _;
+        self.subject_trials_q(subject).reading("subject trials")
+    }
+
+    fn subject_trials_q(&self, subject: SubjectKey) -> rusqlite::Result<Vec<SubjectTrial>> {
         let mut q = self.conn.prepare(
             "SELECT t.id, t.trial_id, t.name, t.shape, s.interrupted
              FROM trials t JOIN runs r ON t.run = r.id JOIN summaries s ON s.trial = t.id
@@ -313,7 +358,7 @@ impl Store {
                 name,
                 shape,
                 interrupted,
-                completeness: self.completeness(crate::TrialKey(id))?,
+                completeness: self.completeness_q(crate::TrialKey(id))?,
             };
             match out.last_mut() {
                 Some(last) if last.index == t.index => *last = t,

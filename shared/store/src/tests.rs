@@ -83,11 +83,11 @@ fn a_new_file_is_at_the_current_version_in_wal_mode_and_a_newer_one_is_refused()
     let s = Store::open(&d.db()).unwrap();
     assert_eq!(s.version(), VERSION);
     let mode: String = s
-        .connection()
+        .conn
         .pragma_query_value(None, "journal_mode", |r| r.get(0))
         .unwrap();
     assert_eq!(mode, "wal");
-    s.connection()
+    s.conn
         .pragma_update(None, "user_version", VERSION + 1)
         .unwrap();
     drop(s);
@@ -103,7 +103,7 @@ fn a_new_file_is_at_the_current_version_in_wal_mode_and_a_newer_one_is_refused()
     drop(s);
     let s = Store::open(&d.db()).unwrap();
     let n: i64 = s
-        .connection()
+        .conn
         .query_row("SELECT COUNT(*) FROM runs WHERE id = ?1", [r.0], |r| {
             r.get(0)
         })
@@ -132,7 +132,7 @@ fn every_tick_is_recorded_or_counted_as_a_gap_with_its_reason() {
     assert_eq!((c.samples, c.gap_ticks, c.ticks), (180, 30, Some(210)));
     assert!(c.accounted());
     let gaps: Vec<(i64, i64, String)> = s
-        .connection()
+        .conn
         .prepare("SELECT first_tick, ticks, reason FROM gaps ORDER BY first_tick")
         .unwrap()
         .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
@@ -181,7 +181,7 @@ fn a_restarted_recorder_resumes_its_trial_and_counts_what_it_missed() {
     assert_eq!((c.samples, c.gap_ticks), (700, 300));
     assert!(c.accounted());
     let why: String = s
-        .connection()
+        .conn
         .query_row("SELECT reason FROM gaps", [], |r| r.get(0))
         .unwrap();
     assert_eq!(why, trial::RESTARTED);
@@ -195,10 +195,10 @@ fn a_full_database_is_a_clear_error_and_the_batch_is_kept() {
     let (t, _) = s.trial(r, &trial(1)).unwrap();
     // SQLite's own size limit: the same SQLITE_FULL a full disk gives.
     let pages: i64 = s
-        .connection()
+        .conn
         .pragma_query_value(None, "page_count", |r| r.get(0))
         .unwrap();
-    s.connection()
+    s.conn
         .pragma_update(None, "max_page_count", pages + 2)
         .unwrap();
     let mut rec = TrialRecorder::new(t, None);
@@ -252,7 +252,7 @@ fn a_version_1_file_is_migrated_with_its_samples_and_a_run_is_found_by_its_uid()
     let mut s = Store::open(&d.db()).unwrap();
     assert_eq!(s.version(), VERSION);
     let (x, applied): (f64, f64) = s
-        .connection()
+        .conn
         .query_row("SELECT x, applied_x FROM samples", [], |r| {
             Ok((r.get(0)?, r.get(1)?))
         })

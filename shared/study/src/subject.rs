@@ -26,7 +26,7 @@ pub enum SubjectSessionError {
     #[error(transparent)]
     Store(#[from] ar3n_store::StudyError),
     #[error("the study database: {0}")]
-    Sql(#[from] ar3n_store::rusqlite::Error),
+    Sql(#[from] ar3n_store::StoreError),
     #[error(transparent)]
     Protocol(#[from] crate::ProtocolError),
     #[error("study `{study}`: arm `{arm}` does not name an assistance ({problem})")]
