@@ -216,7 +216,7 @@ pub fn compare(
         bail!("--episodes must be at least 3 for the paired tests");
     }
     let specs = plan.baselines()?;
-    let mut policy_ctl = crate::policy::PolicyController::load(policy)
+    let mut policy_ctl = ar3n_sim::PolicyController::load(policy)
         .with_context(|| format!("cannot evaluate {}", policy.display()))?;
     let patients = plan.stream.plan(shapes.len(), plan.episodes, plan.seed);
     let mut runs: Vec<ControllerRun> = specs

@@ -1,11 +1,8 @@
-//! `ar3n policy`: activate and list policy files of a running instance; and the policy
-//! controller of `ar3n simulate --controller policy:FILE`, through the same crate the
-//! policy daemon uses.
+//! `ar3n policy`: activate and list policy files of a running instance.
 
 use anyhow::Context;
-use ar3n_core::{AssistLaw, AssistParams};
 use ar3n_msg::{Instance, services};
-use ar3n_policy::{INPUT_LEN, Limits, Policy};
+use ar3n_policy::{Limits, Policy};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -137,35 +134,4 @@ fn list(dir: &Path, instance: &Instance) -> anyhow::Result<()> {
 
 fn ar3n_policy_daemon_load(p: &Path) -> Result<Policy, ar3n_policy::PolicyError> {
     Policy::load_file(p, &Limits::default())
-}
-
-/// A policy as an offline controller: the proportional law with the policy's κ.
-pub struct PolicyController {
-    policy: Policy,
-    last: f64,
-}
-
-impl PolicyController {
-    pub fn load(file: &Path) -> anyhow::Result<PolicyController> {
-        let policy = Policy::load_file(file, &Limits::default())?;
-        Ok(PolicyController { policy, last: 0.0 })
-    }
-}
-
-impl ar3n_sim::Controller for PolicyController {
-    fn law(&self, assist: &AssistParams) -> AssistLaw {
-        AssistLaw::proportional(assist)
-    }
-
-    fn gain(&mut self, observation: &[f64]) -> f64 {
-        let mut h = [0.0f32; INPUT_LEN];
-        for (d, e) in h.iter_mut().zip(observation) {
-            *d = *e as f32;
-        }
-        // A validated policy does not fail; if it did, keep the previous gain, as live.
-        if let Ok(k) = self.policy.gain(&h) {
-            self.last = k as f64;
-        }
-        self.last
-    }
 }

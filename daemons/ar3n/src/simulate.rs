@@ -63,7 +63,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let mut c: Box<dyn ar3n_sim::Controller> = match (spec.build(), spec) {
                 (Some(c), _) => c,
                 (None, ControllerSpec::Policy(file)) => {
-                    Box::new(crate::policy::PolicyController::load(file)?)
+                    Box::new(ar3n_sim::PolicyController::load(file)?)
                 }
                 (None, _) => unreachable!("only policies are built here"),
             };

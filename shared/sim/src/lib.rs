@@ -1,6 +1,11 @@
 //! Offline simulation: every controller runs on the same episode plan (shape and seed
 //! per episode), so differences come from the controllers alone.
 
+#[cfg(feature = "policy")]
+mod policy;
+#[cfg(feature = "policy")]
+pub use policy::PolicyController;
+
 use ar3n_core::rng::derive_seed;
 use ar3n_core::shapes::{BUILTINS, ShapeError, Split};
 use ar3n_core::{

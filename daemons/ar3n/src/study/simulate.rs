@@ -20,7 +20,7 @@ pub struct TrialRecord {
 /// The controllers a subject's runs need: the rules are built per run; a policy is loaded
 /// once (by the caller, per thread: tract's plan is not shared).
 pub struct Controllers {
-    pub policy: Option<crate::policy::PolicyController>,
+    pub policy: Option<ar3n_sim::PolicyController>,
 }
 
 impl Controllers {
@@ -29,7 +29,7 @@ impl Controllers {
     pub fn new(policy_file: Option<&std::path::Path>) -> anyhow::Result<Controllers> {
         Ok(Controllers {
             policy: match policy_file {
-                Some(f) => Some(crate::policy::PolicyController::load(f)?),
+                Some(f) => Some(ar3n_sim::PolicyController::load(f)?),
                 None => None,
             },
         })
