@@ -66,14 +66,18 @@ pub struct CohortResult {
     pub grid: Vec<GridCell>,
 }
 
-/// Every pair of arms on the patients both arms have (by the code before its last `-`).
+/// Every pair of arms on the patients both arms have (virtual subjects of the same index:
+/// the same patient in each arm).
 fn paired(changes: &[(String, Vec<f64>)], subjects: &[crate::SubjectResult]) -> Vec<PairedArms> {
     use std::collections::BTreeMap;
-    let of = |arm: &str| -> BTreeMap<&str, f64> {
+    let of = |arm: &str| -> BTreeMap<u32, f64> {
         subjects
             .iter()
-            .filter(|s| s.arm == arm && s.code.starts_with('V'))
-            .filter_map(|s| Some((s.code.rsplit_once('-')?.0, s.change_pct)))
+            .filter(|s| s.arm == arm)
+            .filter_map(|s| {
+                let v: ar3n_study::VirtualSubject = s.code.parse().ok()?;
+                Some((v.index, s.change_pct))
+            })
             .collect()
     };
     let mut out = Vec::new();

@@ -9,7 +9,6 @@ mod cohort;
 mod export;
 mod run;
 mod sensitivity;
-mod simulate;
 
 use anyhow::{Context, bail};
 use ar3n_store::{NewStudy, Store, StudyRow};
@@ -207,7 +206,7 @@ fn enroll(a: SubjectArgs) -> anyhow::Result<()> {
     let mut store = open_existing(&a.study.db)?;
     let study = find_study(&store, a.study.study.as_deref())?;
     if let Some(n) = a.cohort {
-        let new = cohort::enroll(&mut store, &study, n)?;
+        let new = ar3n_study::offline::cohort::enroll(&mut store, &study, n, unix_ms())?;
         println!(
             "{new} virtual subjects enrolled in `{}` ({n} per arm, the same patients in every arm)",
             study.name

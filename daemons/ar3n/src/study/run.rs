@@ -5,7 +5,9 @@
 use super::{find_study, open_existing, unix_ms};
 use crate::up::{self, SystemArgs};
 use anyhow::bail;
-use ar3n_store::{Batch, RunInfo, Store, Summary, TrialInfo, TrialRecorder};
+use ar3n_store::Store;
+use ar3n_study::offline::record::{begin_offline_run, subject_model, write_trial};
+use ar3n_study::offline::simulate::{self, Controllers};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -57,17 +59,20 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     }
     if let Some(n) = a.cohort {
         let policy = a.system.policy_or_shipped().map_err(|e| e.to_string());
-        return super::cohort::run(super::cohort::CohortPlan {
-            db: &a.study.db,
-            study: a.study.study.as_deref(),
+        let cfg = sys_cfg.model();
+        let config_toml = sys_cfg.to_toml();
+        let plan = ar3n_study::offline::cohort::CohortPlan {
             subjects: n,
             sample_every: a.sample_every.unwrap_or(20),
             threads: a
                 .threads
                 .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
-            sys_cfg: &sys_cfg,
+            config_toml: &config_toml,
+            cfg: &cfg,
             policy,
-        });
+            clock: super::cohort::CLOCK,
+        };
+        return super::cohort::run(&a.study.db, a.study.study.as_deref(), plan);
     }
     let code = a.subject.clone().expect("clap: a subject unless --cohort");
     let cfg = sys_cfg.model();
@@ -171,106 +176,35 @@ fn offline(
     sys_cfg: &ar3n_config::SystemConfig,
 ) -> anyhow::Result<()> {
     let mut store = Store::open(&a.study.db)?;
-    let run = begin_offline_run(&mut store, sys_cfg, p.subject.key)?;
+    let run = begin_offline_run(&mut store, &sys_cfg.to_toml(), p.subject.key, unix_ms())?;
     let session_id = unix_ms() as u64;
     let policy = match p.uses_policy {
         true => Some(a.system.policy_or_shipped()?),
         false => None,
     };
-    let mut controllers = super::simulate::Controllers::new(policy.as_deref())?;
+    let mut controllers = Controllers::new(policy.as_deref())?;
     let cfg = subject_model(cfg, &p.subject);
     let every = a.sample_every.unwrap_or(1);
-    super::simulate::subject(&p.session, p.first, &cfg, &mut controllers, every, |rec| {
-        let r = &p.session.runs[rec.run];
-        let m = &rec.summary.metrics;
-        println!(
-            "  trial {:>3} {:<4} {:<10} {:<9} mean error {:.3} cm, mean |u| {:.3} N, {} ticks",
-            rec.summary.trial_id,
-            r.trial,
-            r.shape.name,
-            r.shown_assistance(),
-            m.mean_error_cm,
-            m.mean_force_n,
-            rec.summary.ticks
-        );
-        write_trial(&mut store, run, session_id, r, &rec, every)
-    })
-}
-
-/// The subject's own virtual patient: its learning and slacking drawn from its seed.
-pub fn subject_model(cfg: &ar3n_core::Config, s: &ar3n_store::SubjectRow) -> ar3n_core::Config {
-    let mut c = cfg.clone();
-    c.patient = cfg.patient.for_subject(s.patient_seed);
-    c
-}
-
-/// A run of this process for `subject`, in the database.
-pub fn begin_offline_run(
-    store: &mut Store,
-    sys_cfg: &ar3n_config::SystemConfig,
-    subject: ar3n_store::SubjectKey,
-) -> anyhow::Result<ar3n_store::RunKey> {
-    let now = unix_ms();
-    Ok(store.begin_run(&RunInfo {
-        started_unix_ms: now,
-        software_version: format!("ar3n {} (offline)", env!("CARGO_PKG_VERSION")),
-        instance: "offline".into(),
-        config_toml: sys_cfg.to_toml(),
-        uid: Some(format!(
-            "offline-{now}-{}-{}",
-            std::process::id(),
-            subject.0
-        )),
-        subject: Some(subject),
-    })?)
-}
-
-/// One simulated trial into the database: its samples (every `sample_every`-th tick) and
-/// its summary.
-pub fn write_trial(
-    store: &mut Store,
-    run: ar3n_store::RunKey,
-    session_id: u64,
-    r: &ar3n_session::Run,
-    rec: &super::simulate::TrialRecord,
-    sample_every: u64,
-) -> anyhow::Result<()> {
-    let info = TrialInfo {
-        session: session_id,
-        trial_id: rec.summary.trial_id,
-        name: r.trial.clone(),
-        shape: r.shape.name.clone(),
-        assistance: r.assistance.label(),
-        patient_seed: r.seed,
-        blinded: r.blinded,
-    };
-    let (key, _) = store.trial(run, &info)?;
-    if sample_every > 1 {
-        store.set_sample_every(key, sample_every)?;
-    }
-    let mut rec_t = TrialRecorder::new(key, None);
-    let mut batch = Batch::default();
-    for (tick, s) in &rec.samples {
-        if sample_every > 1 {
-            batch.sample(key, *tick, *s);
-        } else {
-            rec_t.sample(&mut batch, *tick, *s);
-        }
-        if batch.samples() >= 10_000 {
-            store.write(&mut batch)?;
-        }
-    }
-    store.write(&mut batch)?;
-    store.finish(
-        key,
-        &Summary {
-            interrupted: false,
-            interruption: None,
-            readable: true,
-            ticks: rec.summary.ticks,
-            json: serde_json::to_string(&rec.summary)?,
-            info: Some(info),
+    Ok(simulate::subject(
+        &p.session,
+        p.first,
+        &cfg,
+        &mut controllers,
+        every,
+        |rec| {
+            let r = &p.session.runs[rec.run];
+            let m = &rec.summary.metrics;
+            println!(
+                "  trial {:>3} {:<4} {:<10} {:<9} mean error {:.3} cm, mean |u| {:.3} N, {} ticks",
+                rec.summary.trial_id,
+                r.trial,
+                r.shape.name,
+                r.shown_assistance(),
+                m.mean_error_cm,
+                m.mean_force_n,
+                rec.summary.ticks
+            );
+            write_trial(&mut store, run, session_id, r, &rec, every)
         },
-    )?;
-    Ok(())
+    )?)
 }

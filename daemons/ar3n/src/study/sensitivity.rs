@@ -2,14 +2,12 @@
 //! grid of learning and slacking scales, each cell's per-subject T1→T3 changes into the
 //! study database for `ar3n analyze` to compare (simulated in memory; nothing else recorded).
 
-use super::simulate::{self, Controllers, PhaseMeans};
 use super::{find_study, open_existing, unix_ms};
 use anyhow::{Context, bail};
-use ar3n_session::Session;
+use ar3n_study::offline::sensitivity::Grid;
 use ar3n_study::{Allocation, Protocol};
 use ar3n_types::Assistance;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -36,13 +34,6 @@ pub struct Args {
     /// The policy, for a study with a policy arm (default: the shipped one).
     #[arg(long)]
     policy: Option<PathBuf>,
-}
-
-/// One simulation: cell, arm, subject.
-struct Item {
-    cell: usize,
-    arm: usize,
-    subject: u32,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -73,13 +64,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .iter()
         .flat_map(|s| a.learning.iter().map(move |l| (*l, *s)))
         .collect();
-    let items: Vec<Item> = (0..cells.len())
-        .flat_map(|cell| {
-            (0..arms.len()).flat_map(move |arm| {
-                (0..a.subjects).map(move |subject| Item { cell, arm, subject })
-            })
-        })
-        .collect();
+    let opt = ar3n_analysis::Options::default();
+    let grid = Grid {
+        base,
+        cells: &cells,
+        arms: &arms,
+        protocol: &protocol,
+        alloc: &alloc,
+        study: &study.name,
+        sample_every: a.sample_every,
+        before: &opt.before,
+        after: &opt.after,
+    };
+    let items = grid.items(a.subjects);
     let policy = match arms.contains(&Assistance::Policy) {
         true => Some(ar3n_system::policy_or_shipped(a.policy.as_deref())?),
         false => None,
@@ -97,15 +94,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         items.len()
     );
     let t0 = std::time::Instant::now();
-    let grid = Grid {
-        base,
-        cells: &cells,
-        arms: &arms,
-        protocol: &protocol,
-        alloc: &alloc,
-        study: &study.name,
-        sample_every: a.sample_every,
-    };
     let changes = grid.run_all(&items, threads, policy.as_deref())?;
     let now = unix_ms();
     for (cell, per_arm) in changes.iter().enumerate() {
@@ -129,90 +117,4 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.study.db.display()
     );
     Ok(())
-}
-
-/// One item's change, or why it could not be simulated.
-type Changed = anyhow::Result<Option<f64>>;
-
-/// What every simulation of the grid starts from.
-struct Grid<'a> {
-    base: ar3n_core::Config,
-    cells: &'a [(f64, f64)],
-    arms: &'a [Assistance],
-    protocol: &'a Protocol,
-    alloc: &'a Allocation,
-    study: &'a str,
-    sample_every: u64,
-}
-
-impl Grid<'_> {
-    /// The model of one cell: the learning rates and the effort's forgetting (1 − f) scaled.
-    fn cell_config(&self, cell: usize) -> ar3n_core::Config {
-        let (l, s) = self.cells[cell];
-        let mut c = self.base.clone();
-        let p = &mut c.patient;
-        p.learning.rate *= l;
-        p.learning.fast_rate *= l;
-        p.learning.slow_rate *= l;
-        p.slacking.retention = 1.0 - ((1.0 - p.slacking.retention) * s).min(0.999);
-        c
-    }
-
-    /// One subject's T1→T3 change in one cell and arm (`None`: a phase had no samples).
-    fn change(&self, it: &Item, ctl: &mut Controllers) -> Changed {
-        let opt = ar3n_analysis::Options::default();
-        let seed = self.alloc.cohort_seed(it.subject);
-        let mut cfg = self.cell_config(it.cell);
-        cfg.patient = cfg.patient.for_subject(seed);
-        let text = self.protocol.session_toml(self.arms[it.arm], seed);
-        let session = Session::parse(&text, self.study, None, &cfg)?;
-        let mut m = PhaseMeans::default();
-        simulate::subject(&session, 0, &cfg, ctl, self.sample_every, |rec| {
-            m.add(&session.runs[rec.run].trial, &rec);
-            Ok(())
-        })?;
-        Ok(m.change_pct(&opt.before, &opt.after))
-    }
-
-    /// Every item on `threads` threads: the changes by cell and arm, in subject order (the
-    /// arms then pair patient by patient).
-    fn run_all(
-        &self,
-        items: &[Item],
-        threads: usize,
-        policy: Option<&std::path::Path>,
-    ) -> anyhow::Result<Vec<Vec<Vec<f64>>>> {
-        let next = AtomicUsize::new(0);
-        let mut results = std::thread::scope(|sc| {
-            let handles: Vec<_> = (0..threads)
-                .map(|_| {
-                    sc.spawn(|| -> anyhow::Result<Vec<(usize, Changed)>> {
-                        let mut ctl = Controllers::new(policy)?;
-                        let mut out = Vec::new();
-                        loop {
-                            let i = next.fetch_add(1, Ordering::Relaxed);
-                            let Some(it) = items.get(i) else {
-                                return Ok(out);
-                            };
-                            out.push((i, self.change(it, &mut ctl)));
-                        }
-                    })
-                })
-                .collect();
-            let mut all = Vec::new();
-            for h in handles {
-                all.extend(h.join().expect("a simulation thread panicked")?);
-            }
-            anyhow::Ok(all)
-        })?;
-        results.sort_by_key(|(i, _)| *i);
-        let mut changes = vec![vec![Vec::new(); self.arms.len()]; self.cells.len()];
-        // Every item ran; the first failure in item order is the one said.
-        for (i, c) in results {
-            if let Some(c) = c? {
-                changes[items[i].cell][items[i].arm].push(c);
-            }
-        }
-        Ok(changes)
-    }
 }

@@ -2,6 +2,7 @@
 //! and summary, handed to a sink (the database writer, or a grid cell's tally). What the
 //! patient learned in one trial carries into the next, as it does in the simulated device.
 
+use super::OfflineError;
 use ar3n_core::{Config, Env, LearnerState, TickSample};
 use ar3n_session::{Run, Session, TrialSummary};
 use ar3n_sim::{Controller, ControllerSpec};
@@ -26,7 +27,7 @@ pub struct Controllers {
 impl Controllers {
     /// The study's controllers: the policy is loaded for every subject of a study that uses
     /// it (a missing file must not tell the arm).
-    pub fn new(policy_file: Option<&std::path::Path>) -> anyhow::Result<Controllers> {
+    pub fn new(policy_file: Option<&std::path::Path>) -> Result<Controllers, OfflineError> {
         Ok(Controllers {
             policy: match policy_file {
                 Some(f) => Some(ar3n_sim::PolicyController::load(f)?),
@@ -61,8 +62,8 @@ pub fn subject(
     cfg: &Config,
     controllers: &mut Controllers,
     sample_every: u64,
-    mut sink: impl FnMut(TrialRecord) -> anyhow::Result<()>,
-) -> anyhow::Result<()> {
+    mut sink: impl FnMut(TrialRecord) -> Result<(), OfflineError>,
+) -> Result<(), OfflineError> {
     let mut learned = LearnerState::default();
     let learns = cfg.patient.learns();
     for (i, r) in session.runs.iter().enumerate() {
@@ -78,7 +79,7 @@ pub fn subject(
                 }
                 None => match controllers.policy.as_mut() {
                     Some(p) => p,
-                    None => anyhow::bail!("trial {} needs a policy and none was loaded", i + 1),
+                    None => return Err(OfflineError::NoPolicy(i + 1)),
                 },
             };
         let record = trial(session, r, cfg, c, learned, sample_every);

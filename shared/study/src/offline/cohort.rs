@@ -1,0 +1,222 @@
+//! A virtual cohort: N virtual subjects in every arm of a study, the same N patients (seeds)
+//! in each, simulated on every core and written to the study database by one writer
+//! (SQLite has one).
+
+use super::OfflineError;
+use super::record::{begin_offline_run, subject_model, write_trial};
+use super::simulate::{self, Controllers, PhaseMeans, TrialRecord};
+use crate::{Allocation, SubjectSession, VirtualSubject};
+use ar3n_store::{Store, StudyRow};
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc;
+
+/// What a cohort run is asked to do.
+pub struct CohortPlan<'a> {
+    pub subjects: u32,
+    pub sample_every: u64,
+    pub threads: usize,
+    /// The whole configuration in effect, as each run's record keeps it.
+    pub config_toml: &'a str,
+    /// The model (the subjects' own patients are drawn from it).
+    pub cfg: &'a ar3n_core::Config,
+    /// The policy file, or why there is none (an error only if an arm needs it).
+    pub policy: Result<std::path::PathBuf, String>,
+    /// The wall clock, Unix milliseconds: when each subject was enrolled and each run began.
+    pub clock: fn() -> i64,
+}
+
+enum Msg {
+    Trial(usize, Box<TrialRecord>),
+    Done(usize, Option<OfflineError>),
+}
+
+/// Enrols the cohort's `n` subjects per arm not yet enrolled; how many were new.
+pub fn enroll(
+    store: &mut Store,
+    study: &StudyRow,
+    n: u32,
+    now_unix_ms: i64,
+) -> Result<usize, OfflineError> {
+    let labels = store.arm_labels(study.key)?;
+    let alloc = Allocation::new(study.allocation_seed, labels.len(), study.block_size)
+        .map_err(OfflineError::Allocation)?;
+    let mut new = 0;
+    for index in 0..n {
+        for label in &labels {
+            let c = VirtualSubject {
+                index,
+                arm: label.clone(),
+            }
+            .to_string();
+            if store.subject(study, &c).is_err() {
+                store.enroll(study, &c, now_unix_ms, |_| {
+                    (label.clone(), alloc.cohort_seed(index))
+                })?;
+                new += 1;
+            }
+        }
+    }
+    Ok(new)
+}
+
+/// The sessions of the cohort's subjects not done, enrolling those missing.
+pub fn sessions(
+    store: &mut Store,
+    study: &StudyRow,
+    p: &CohortPlan,
+) -> Result<Vec<SubjectSession>, OfflineError> {
+    if p.subjects == 0 {
+        return Err(OfflineError::BadRequest(
+            "--cohort: give at least 1 subject per arm".into(),
+        ));
+    }
+    enroll(store, study, p.subjects, (p.clock)())?;
+    let mut out = Vec::new();
+    for index in 0..p.subjects {
+        for arm in store.arm_labels(study.key)? {
+            let code = VirtualSubject { index, arm }.to_string();
+            let s = SubjectSession::prepare(store, study.clone(), &code, p.cfg)?;
+            if !s.done() {
+                out.push(s);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The policy the sessions need, if any: an error when an arm needs it and there is none.
+pub fn policy_for(
+    plans: &[SubjectSession],
+    p: &CohortPlan,
+) -> Result<Option<std::path::PathBuf>, OfflineError> {
+    match (plans.iter().any(|s| s.uses_policy), &p.policy) {
+        (true, Ok(f)) => Ok(Some(f.clone())),
+        (true, Err(e)) => Err(OfflineError::PolicyMissing(e.clone())),
+        (false, _) => Ok(None),
+    }
+}
+
+/// Each arm's subjects' `before`→`after` changes (percent), from the phase means.
+pub fn changes_by_arm<'a>(
+    plans: &'a [SubjectSession],
+    means: &BTreeMap<usize, PhaseMeans>,
+    before: &str,
+    after: &str,
+) -> BTreeMap<&'a str, Vec<f64>> {
+    let mut by_arm: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+    for (i, m) in means {
+        if let Some(c) = m.change_pct(before, after) {
+            by_arm
+                .entry(plans[*i].subject.arm.as_str())
+                .or_default()
+                .push(c);
+        }
+    }
+    by_arm
+}
+
+/// Simulates `plans` on `p.threads` threads, writing each trial as it comes; each subject's
+/// phase means (from what was written). `done(n, of)` after each session.
+pub fn simulate_all(
+    store: &mut Store,
+    p: &CohortPlan,
+    plans: &[SubjectSession],
+    policy: Option<&std::path::Path>,
+    done: impl FnMut(usize, usize),
+) -> Result<BTreeMap<usize, PhaseMeans>, OfflineError> {
+    let next = AtomicUsize::new(0);
+    let (tx, rx) = mpsc::sync_channel::<Msg>(4 * p.threads.max(1));
+    std::thread::scope(|sc| {
+        for _ in 0..p.threads.max(1) {
+            let tx = tx.clone();
+            let next = &next;
+            sc.spawn(move || {
+                let mut ctl = match Controllers::new(policy) {
+                    Ok(c) => c,
+                    Err(e) => {
+                        let _ = tx.send(Msg::Done(usize::MAX, Some(e)));
+                        return;
+                    }
+                };
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(s) = plans.get(i) else { return };
+                    let c = subject_model(p.cfg, &s.subject);
+                    let r = simulate::subject(
+                        &s.session,
+                        s.first,
+                        &c,
+                        &mut ctl,
+                        p.sample_every,
+                        |rec| {
+                            tx.send(Msg::Trial(i, Box::new(rec)))
+                                .map_err(|_| OfflineError::WriterStopped)
+                        },
+                    );
+                    if tx.send(Msg::Done(i, r.err())).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        write_all(store, p, plans, rx, &next, done)
+    })
+}
+
+/// The writer: every trial into the database as it arrives (one run per subject session).
+fn write_all(
+    store: &mut Store,
+    p: &CohortPlan,
+    plans: &[SubjectSession],
+    rx: mpsc::Receiver<Msg>,
+    next: &AtomicUsize,
+    mut on_done: impl FnMut(usize, usize),
+) -> Result<BTreeMap<usize, PhaseMeans>, OfflineError> {
+    let mut runs = BTreeMap::new();
+    let mut means: BTreeMap<usize, PhaseMeans> = BTreeMap::new();
+    let mut done = 0usize;
+    let session_id = (p.clock)() as u64;
+    for msg in rx {
+        match msg {
+            Msg::Trial(i, rec) => {
+                let s = &plans[i];
+                let run = match runs.get(&i) {
+                    Some(r) => *r,
+                    None => {
+                        let r =
+                            begin_offline_run(store, p.config_toml, s.subject.key, (p.clock)())?;
+                        runs.insert(i, r);
+                        r
+                    }
+                };
+                let r = &s.session.runs[rec.run];
+                write_trial(store, run, session_id, r, &rec, p.sample_every).map_err(|e| {
+                    OfflineError::Writing {
+                        who: s.subject.code.clone(),
+                        trial: rec.run + 1,
+                        source: Box::new(e),
+                    }
+                })?;
+                means.entry(i).or_default().add(&r.trial, &rec);
+            }
+            Msg::Done(i, Some(e)) => {
+                // Stop the workers at their next subject; what was written stays.
+                next.store(usize::MAX / 2, Ordering::Relaxed);
+                let who = plans
+                    .get(i)
+                    .map_or("a worker".into(), |s| s.subject.code.clone());
+                return Err(OfflineError::Failed {
+                    who,
+                    source: Box::new(e),
+                });
+            }
+            Msg::Done(_, None) => {
+                done += 1;
+                on_done(done, plans.len());
+            }
+        }
+    }
+    Ok(means)
+}
