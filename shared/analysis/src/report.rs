@@ -2,6 +2,8 @@
 //! tables, the database's hash and the software version stamped on it), CSV tables and the
 //! analysis as JSON.
 
+mod cohort;
+
 use crate::{Analysis, AnalyzeError, Figures};
 use ar3n_plot::study as fig;
 use base64::Engine;
@@ -440,7 +442,7 @@ pub fn write_report(a: &Analysis, f: &Figures, out: &Path) -> Result<PathBuf, An
     let arm_rows = arms_table(a, &mut h);
     let between_rows = between_text(a, &mut h);
     let mut figs = figs;
-    figs.extend(crate::cohort::report(a, out, &mut h)?);
+    figs.extend(cohort::report(a, out, &mut h)?);
     for n in &a.notes {
         let _ = write!(h, "<p><em>{}</em></p>", esc(n));
     }

@@ -63,19 +63,3 @@ pub fn compare(
         })
         .collect()
 }
-
-pub fn print(onsets: &[OnsetComparison]) {
-    println!(
-        "assistance onset (50 Hz effective gain rises to `on` from below `off`), er − policy in the episode's mean onset error (cm):"
-    );
-    for o in onsets {
-        let label = format!(
-            "κ ≥ {} from < {}: {:.1} vs {:.1} per episode, {} paired",
-            o.on, o.off, o.policy_onsets_per_episode, o.er_onsets_per_episode, o.episodes_paired
-        );
-        match &o.comparison {
-            Some(c) => super::print::paired_row(&label, c),
-            None => println!("  {label}: too few episodes with onsets in both to test"),
-        }
-    }
-}

@@ -1,5 +1,6 @@
 //! The tables `ar3n eval` prints.
 
+use super::onset::OnsetComparison;
 use super::{ALPHA, MeanCi, POLICY_NAME, SetReport};
 use ar3n_stats::PairedComparison;
 
@@ -84,7 +85,7 @@ pub fn print_set(r: &SetReport) {
     for m in &r.paired_other {
         paired_row(m.what, &m.comparison);
     }
-    super::onset::print(&r.onset);
+    print_onsets(&r.onset);
     let t = &r.targets;
     let mark = |b: bool| if b { "yes" } else { "NO" };
     println!(
@@ -96,4 +97,20 @@ pub fn print_set(r: &SetReport) {
         mark(t.error_no_worse_than_none),
         mark(t.reward_above_every_schedule),
     );
+}
+
+fn print_onsets(onsets: &[OnsetComparison]) {
+    println!(
+        "assistance onset (50 Hz effective gain rises to `on` from below `off`), er − policy in the episode's mean onset error (cm):"
+    );
+    for o in onsets {
+        let label = format!(
+            "κ ≥ {} from < {}: {:.1} vs {:.1} per episode, {} paired",
+            o.on, o.off, o.policy_onsets_per_episode, o.er_onsets_per_episode, o.episodes_paired
+        );
+        match &o.comparison {
+            Some(c) => paired_row(&label, c),
+            None => println!("  {label}: too few episodes with onsets in both to test"),
+        }
+    }
 }
