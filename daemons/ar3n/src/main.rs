@@ -4,7 +4,6 @@ mod analyze;
 mod bench;
 mod device;
 mod eval;
-mod machine;
 mod offline;
 mod policy;
 mod recording;

@@ -331,7 +331,7 @@ fn write_card(
         steps_per_s: trained.steps as f64 / trained.wall_s,
         machine: Machine {
             cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
-            kernel: crate::machine::kernel(),
+            kernel: ar3n_system::measure::kernel(),
         },
         training_shapes: job.shapes.iter().map(|s| s.name.clone()).collect(),
         sac: job.params,

@@ -6,7 +6,7 @@ mod report;
 
 use anyhow::bail;
 use ar3n_msg::Daemon;
-use ar3n_system::{DEFAULT_POLICY, Plan, describe_exit, prepare, start_all, stop_on_signals};
+use ar3n_system::{DEFAULT_POLICY, describe_exit, prepare, start_all, stop_on_signals};
 pub use report::{print_summaries, print_timing, print_web_addresses};
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
@@ -37,26 +37,14 @@ pub struct SystemArgs {
 }
 
 impl SystemArgs {
-    /// What to start on `instance`: this configuration and these binaries, with `session`
-    /// and `policy` (each command chooses its own).
-    pub fn plan<'a>(
-        &'a self,
-        instance: &'a str,
-        session: Option<&'a Path>,
-        policy: Option<&'a Path>,
-    ) -> Plan<'a> {
-        Plan {
-            config: self.config.as_deref(),
-            session,
-            policy,
-            instance,
-            bin_dir: self.bin_dir.as_deref(),
+    /// The options as the launcher takes them.
+    pub fn options(&self) -> ar3n_system::SystemOptions {
+        ar3n_system::SystemOptions {
+            config: self.config.clone(),
+            policy: self.policy.clone(),
+            bin_dir: self.bin_dir.clone(),
             device: self.device,
-            db: None,
-            subject: None,
-            start_at: None,
-            web_listen: self.web_listen.as_deref(),
-            console: false,
+            web_listen: self.web_listen.clone(),
         }
     }
 
@@ -121,9 +109,8 @@ fn startup_policy(args: &Args) -> Option<PathBuf> {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let policy = startup_policy(&args);
-    let mut plan = args
-        .system
-        .plan(&args.instance, args.session.as_deref(), policy.as_deref());
+    let options = args.system.options();
+    let mut plan = options.plan(&args.instance, args.session.as_deref(), policy.as_deref());
     plan.db = args.db.as_deref();
     plan.console = args.console;
     let prepared = prepare(&plan)?;

@@ -21,6 +21,48 @@ pub const DEFAULT_POLICY: &str = "policies/ar3n-default.onnx";
 /// The console on any free port (headless tools; the address is in `<run dir>/web.addr`).
 pub const ANY_PORT: &str = "127.0.0.1:0";
 
+/// What every command that starts the system takes (`ar3n up`, `soak`, `bench`, `study
+/// run`): the configuration, the policy the policy daemon starts with, where the daemons
+/// are, the device and the console's address.
+#[derive(Debug, Clone, Default)]
+pub struct SystemOptions {
+    pub config: Option<PathBuf>,
+    pub policy: Option<PathBuf>,
+    pub bin_dir: Option<PathBuf>,
+    pub device: Option<ar3n_config::DeviceKind>,
+    pub web_listen: Option<String>,
+}
+
+impl SystemOptions {
+    /// What to start on `instance`: these options, with `session` and `policy` (each
+    /// command chooses its own).
+    pub fn plan<'a>(
+        &'a self,
+        instance: &'a str,
+        session: Option<&'a Path>,
+        policy: Option<&'a Path>,
+    ) -> Plan<'a> {
+        Plan {
+            config: self.config.as_deref(),
+            session,
+            policy,
+            instance,
+            bin_dir: self.bin_dir.as_deref(),
+            device: self.device,
+            db: None,
+            subject: None,
+            start_at: None,
+            web_listen: self.web_listen.as_deref(),
+            console: false,
+        }
+    }
+
+    /// The policy, or the shipped one; an error naming both when it is not a file.
+    pub fn policy_or_shipped(&self) -> anyhow::Result<PathBuf> {
+        policy_or_shipped(self.policy.as_deref())
+    }
+}
+
 /// `policy`, or the shipped policy; an error naming both when it is not a file.
 pub fn policy_or_shipped(policy: Option<&Path>) -> anyhow::Result<PathBuf> {
     let policy = policy.map_or_else(|| PathBuf::from(DEFAULT_POLICY), Path::to_path_buf);

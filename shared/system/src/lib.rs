@@ -13,12 +13,13 @@
 
 pub mod launch;
 pub mod lock;
+pub mod measure;
 pub mod process;
 pub mod supervise;
 
 pub use launch::{
-    ANY_PORT, DEFAULT_POLICY, Plan, Prepared, policy_or_shipped, prepare, read_stats, start_all,
-    start_system, stats_file, stop_on_signals, supervise_until_done,
+    ANY_PORT, DEFAULT_POLICY, Plan, Prepared, SystemOptions, policy_or_shipped, prepare,
+    read_stats, start_all, start_system, stats_file, stop_on_signals, supervise_until_done,
 };
 pub use lock::{InstanceLock, lock_instance};
 pub use supervise::{

@@ -15,7 +15,8 @@ mod rt;
 
 use crate::up::SystemArgs;
 use anyhow::Context;
-use ar3n_msg::{Percentiles, monotonic_ns};
+use ar3n_msg::monotonic_ns;
+pub use ar3n_system::measure::Quantiles;
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -52,47 +53,9 @@ pub struct Args {
     instance: String,
 }
 
-/// p50, p99, p99.9 and max of a distribution in one unit (µs or ms), and its sample count:
-/// a row of the bench's tables and of the soak's windows.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
-pub struct Quantiles {
-    pub p50: f64,
-    pub p99: f64,
-    pub p999: f64,
-    pub max: f64,
-    pub count: u64,
-}
-
-impl Quantiles {
-    /// A daemon's percentiles (ns), in µs.
-    pub fn from_percentiles(p: &Percentiles) -> Quantiles {
-        Quantiles {
-            p50: p.p50 as f64 / 1e3,
-            p99: p.p99 as f64 / 1e3,
-            p999: p.p999 as f64 / 1e3,
-            max: p.max as f64 / 1e3,
-            count: p.count,
-        }
-    }
-
-    /// A histogram's quantiles, each divided by `scale`; all zero when it is empty.
-    pub fn from_histogram(h: &Histogram<u64>, scale: f64) -> Quantiles {
-        if h.is_empty() {
-            return Quantiles::default();
-        }
-        Quantiles {
-            p50: h.value_at_quantile(0.5) as f64 / scale,
-            p99: h.value_at_quantile(0.99) as f64 / scale,
-            p999: h.value_at_quantile(0.999) as f64 / scale,
-            max: h.max() as f64 / scale,
-            count: h.len(),
-        }
-    }
-}
-
 #[derive(Debug, Serialize)]
 struct Report {
-    machine: crate::machine::Machine,
+    machine: ar3n_system::measure::Machine,
     rt: rt::RtResult,
     inference_us: Quantiles,
     inference_mean_us: f64,
@@ -164,7 +127,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let out = std::fs::canonicalize(&args.out)?;
-    let machine = crate::machine::Machine::describe();
+    let machine = ar3n_system::measure::Machine::describe();
     eprintln!("machine: {}", machine.line());
     eprintln!(
         "1/4 the system beside cyclictest for {:?}, with {} hot-swaps",

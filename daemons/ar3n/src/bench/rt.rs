@@ -279,9 +279,8 @@ pub fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult
     instance.create_dirs()?;
     let session = out.join("bench-session.toml");
     std::fs::write(&session, BENCH_SESSION)?;
-    let mut plan = args
-        .system
-        .plan(&args.instance, Some(&session), Some(policy));
+    let options = args.system.options();
+    let mut plan = options.plan(&args.instance, Some(&session), Some(policy));
     plan.web_listen = plan.web_listen.or(Some(ar3n_system::ANY_PORT));
     let prepared = prepare(&plan)?;
     let priority = prepared.cfg.servo.rt.fifo_priority;

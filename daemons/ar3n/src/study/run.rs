@@ -145,9 +145,8 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
         true => Some(a.system.policy_or_shipped()?),
         false => a.system.policy.clone(),
     };
-    let mut plan = a
-        .system
-        .plan(&a.instance, Some(&session_file), policy.as_deref());
+    let options = a.system.options();
+    let mut plan = options.plan(&a.instance, Some(&session_file), policy.as_deref());
     plan.config = Some(&config_file);
     let db = std::path::absolute(&a.study.db)?;
     plan.db = Some(&db);

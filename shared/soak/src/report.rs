@@ -1,22 +1,17 @@
 //! The soak's records and report: per-window rows, per-fault records, sessions, swaps and
 //! invariants; `soak.json` and the text of `summary.txt`.
 
-use super::faults::FaultKind;
-use crate::bench::Quantiles;
+use crate::invariants::InvariantResult;
+use crate::types::FaultKind;
 use ar3n_msg::Daemon;
+use ar3n_system::measure::Quantiles;
 use ar3n_system::{Event, EventKind};
 use serde::{Serialize, Serializer};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::time::Instant;
 
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct Resources {
-    pub pid: u32,
-    pub rss_kib: u64,
-    pub fds: u64,
-    pub threads: u64,
-}
+pub use crate::types::Resources;
 
 /// A process's RSS, open descriptors and threads, from /proc.
 pub fn resources(pid: u32) -> Option<Resources> {
@@ -106,22 +101,9 @@ pub struct SwapRecord {
     pub message: String,
 }
 
-/// One invariant in the report: held or broken, with its examples.
-#[derive(Debug, Clone, Serialize)]
-pub struct InvariantResult {
-    pub name: &'static str,
-    pub ok: bool,
-    /// `held`, or the examples kept, with how many more there were.
-    pub detail: String,
-    /// Every violation counted.
-    pub violations: u64,
-    /// Violations counted but not kept as examples.
-    pub dropped: u64,
-}
-
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
-    pub machine: crate::machine::Machine,
+    pub machine: ar3n_system::measure::Machine,
     pub instance: String,
     pub duration_s: f64,
     pub window_s: f64,

@@ -2,8 +2,8 @@
 //! policy state at 1 ms, accumulates the window's timing, timestamps the watched fault's
 //! safe state and recovery by the samples' own clocks, and records what breaks an invariant.
 
-use super::faults::{BAD_FILES, FaultKind};
 use super::invariants::{NonFinite, PolicyViolation, Violation, Violations};
+use crate::types::{BAD_FILES, FaultKind};
 use ar3n_msg::{
     Assistance, Daemon, DeviceState, Instance, LoopStatus, Phase, PolicyState, ServoFlags,
     ServoTelemetry, Trial, monotonic_ns, services,

@@ -1,7 +1,7 @@
 use super::growth::{Grown, Resource, grows};
 use super::sessions::{SessionProblem, check_summaries};
 use super::*;
-use crate::soak::report::Resources;
+use crate::types::Resources;
 use ar3n_core::EpisodeMetrics;
 use ar3n_session::{Interruption, TrialSummary};
 use std::path::Path;

@@ -2,7 +2,7 @@
 //! interruption with its reason; and the trials a kill hit, which must be marked.
 
 use super::SummaryViolation;
-use crate::soak::faults::FaultKind;
+use crate::types::FaultKind;
 use ar3n_session::TrialSummary;
 use std::fmt;
 use std::path::{Path, PathBuf};

@@ -8,10 +8,10 @@ use super::invariants::{
 use super::monitor::WindowAcc;
 use super::report::{self, SessionRecord, SwapRecord, WindowRow, resources};
 use super::{SAMPLE_EVERY, Soak, restarts};
-use crate::bench::Quantiles;
 use anyhow::Context;
 use ar3n_msg::Daemon;
 use ar3n_system::Poll;
+use ar3n_system::measure::Quantiles;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -125,7 +125,7 @@ impl Soak {
             &self.files.a
         };
         let t = Instant::now();
-        let r = crate::policy::request_activation(file, &self.instance, Duration::from_secs(10));
+        let r = ar3n_daemon::request_activation(file, &self.instance, Duration::from_secs(10));
         let ms = t.elapsed().as_secs_f64() * 1e3;
         let (ok, message) = match r {
             Ok((_, m)) => (true, m),

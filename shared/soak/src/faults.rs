@@ -5,150 +5,14 @@ use super::Soak;
 use super::invariants::{FaultViolation, Hit};
 use super::monitor::Watch;
 use super::report::FaultRecord;
+pub use super::types::{BAD_FILES, FaultKind};
 use anyhow::Context;
-use ar3n_config::SystemConfig;
 use ar3n_msg::{Assistance, Daemon, Phase, ServoFlags, monotonic_ns};
-use serde::Serialize;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 /// How long a fault may take to reach its safe state and recover.
 const FAULT_TIMEOUT: Duration = Duration::from_secs(30);
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum FaultKind {
-    KillServo,
-    StopPolicy,
-    KillDevice,
-    BadPolicy,
-    KillTask,
-    CpuLoad,
-    KillPolicy,
-    KillRecorder,
-    /// Two faults at once: every core busy, and the recorder killed as the load starts.
-    KillRecorderLoaded,
-}
-
-impl FaultKind {
-    pub const ALL: [FaultKind; 9] = [
-        FaultKind::KillServo,
-        FaultKind::StopPolicy,
-        FaultKind::KillDevice,
-        FaultKind::BadPolicy,
-        FaultKind::KillRecorder,
-        FaultKind::KillTask,
-        FaultKind::CpuLoad,
-        FaultKind::KillPolicy,
-        FaultKind::KillRecorderLoaded,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            FaultKind::KillServo => "kill-servo",
-            FaultKind::StopPolicy => "stop-policy",
-            FaultKind::KillDevice => "kill-device",
-            FaultKind::BadPolicy => "bad-policy",
-            FaultKind::KillTask => "kill-task",
-            FaultKind::CpuLoad => "cpu-load",
-            FaultKind::KillPolicy => "kill-policy",
-            FaultKind::KillRecorder => "kill-recorder",
-            FaultKind::KillRecorderLoaded => "kill-recorder-loaded",
-        }
-    }
-
-    pub fn parse(s: &str) -> anyhow::Result<FaultKind> {
-        FaultKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s.trim())
-            .with_context(|| {
-                format!(
-                    "unknown fault `{s}`; the faults are {}",
-                    FaultKind::ALL.map(|k| k.name()).join(", ")
-                )
-            })
-    }
-
-    /// `--faults`: a comma-separated list, `none` or empty for none; absent for all.
-    pub fn parse_list(list: Option<&str>) -> anyhow::Result<Vec<FaultKind>> {
-        match list {
-            Some(l) if l.trim().is_empty() || l.trim() == "none" => Ok(Vec::new()),
-            Some(l) => l.split(',').map(FaultKind::parse).collect(),
-            None => Ok(FaultKind::ALL.to_vec()),
-        }
-    }
-
-    /// The daemon the fault strikes.
-    pub fn daemon(self) -> Option<Daemon> {
-        match self {
-            FaultKind::KillServo => Some(Daemon::Servo),
-            FaultKind::KillDevice => Some(Daemon::Device),
-            FaultKind::KillTask => Some(Daemon::Task),
-            FaultKind::KillPolicy | FaultKind::StopPolicy | FaultKind::BadPolicy => {
-                Some(Daemon::Policy)
-            }
-            FaultKind::KillRecorder | FaultKind::KillRecorderLoaded => Some(Daemon::Recorder),
-            FaultKind::CpuLoad => None,
-        }
-    }
-
-    /// Faults whose recovery is the struck daemon back, and nothing the monitor sees.
-    fn recovers_when_back(self) -> bool {
-        matches!(
-            self,
-            FaultKind::KillRecorder | FaultKind::KillRecorderLoaded
-        )
-    }
-
-    /// What "safe" means after this fault.
-    pub fn safe_state(self) -> &'static str {
-        match self {
-            FaultKind::KillServo => "the device applies zero force (its commands expired)",
-            FaultKind::KillDevice => "the servo commands zero force (stale device)",
-            FaultKind::KillTask => "the servo commands zero force (no live task)",
-            FaultKind::KillPolicy | FaultKind::StopPolicy => {
-                "κ ramping to zero in a policy trial (the gain is stale)"
-            }
-            FaultKind::BadPolicy => "every bad file refused, the running policy kept",
-            FaultKind::KillRecorder | FaultKind::KillRecorderLoaded => {
-                "the servo assists on, without a fault (recording is never on its path)"
-            }
-            FaultKind::CpuLoad => "—",
-        }
-    }
-
-    /// The bound the safety chain promises for the safe state, ms (`expiry_ms`: the
-    /// device's command expiry with one device period).
-    pub fn safe_limit_ms(self, cfg: &SystemConfig, expiry_ms: f64) -> Option<f64> {
-        match self {
-            FaultKind::KillServo => Some(expiry_ms),
-            FaultKind::KillDevice => Some(cfg.servo.state_timeout_ms + 2.0),
-            // The servo notices the task gone one history period late at most.
-            FaultKind::KillTask => Some(cfg.servo.task_stale_ms + 25.0),
-            FaultKind::KillPolicy | FaultKind::StopPolicy => Some(cfg.servo.gain_stale_ms + 25.0),
-            FaultKind::BadPolicy
-            | FaultKind::CpuLoad
-            | FaultKind::KillRecorder
-            | FaultKind::KillRecorderLoaded => None,
-        }
-    }
-
-    /// A kill the hit trial must record as interrupted (the policy's is not: a policy
-    /// outage interrupts only a policy trial, and by the task's own rule).
-    fn interrupts_trial(self) -> bool {
-        matches!(
-            self,
-            FaultKind::KillServo | FaultKind::KillDevice | FaultKind::KillTask
-        )
-    }
-}
-
-/// Bad policy files the fault drops into the watched directory: each must be refused.
-pub const BAD_FILES: [&str; 3] = [
-    "soak-garbage.onnx",
-    "soak-truncated.onnx",
-    "soak-writable.onnx",
-];
 
 fn drop_bad_policies(dir: &Path, good: &[u8]) -> anyhow::Result<()> {
     use std::os::unix::fs::PermissionsExt;
@@ -171,9 +35,9 @@ pub fn remove_bad_policies(dir: &Path) {
 }
 
 /// Keeps every core busy for `d` in a child process of its own (SCHED_OTHER).
-fn cpu_load(d: Duration) -> anyhow::Result<std::process::Child> {
+fn cpu_load(burner: &Path, d: Duration) -> anyhow::Result<std::process::Child> {
     let n = std::thread::available_parallelism().map_or(2, |n| n.get());
-    std::process::Command::new(std::env::current_exe()?)
+    std::process::Command::new(burner)
         .args([
             "burn",
             "--threads",
@@ -348,7 +212,7 @@ impl Soak {
                 String::new()
             }
             FaultKind::KillRecorderLoaded => {
-                self.load = Some(cpu_load(self.args.load_for)?);
+                self.load = Some(cpu_load(&self.args.burner, self.args.load_for)?);
                 if let Some(p) = pid {
                     signal(p, libc::SIGKILL);
                 }
@@ -372,7 +236,7 @@ impl Soak {
                 )
             }
             FaultKind::CpuLoad => {
-                self.load = Some(cpu_load(self.args.load_for)?);
+                self.load = Some(cpu_load(&self.args.burner, self.args.load_for)?);
                 format!("every core busy for {:?}", self.args.load_for)
             }
         })

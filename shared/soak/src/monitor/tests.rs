@@ -1,5 +1,5 @@
 use super::*;
-use crate::soak::invariants::Invariant;
+use crate::invariants::Invariant;
 
 const MS: u64 = 1_000_000;
 

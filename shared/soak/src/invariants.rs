@@ -2,12 +2,25 @@
 //! with a bounded number of examples kept; the invariants computed from them; and the pure
 //! checks of the sessions' summaries and the resources' growth.
 
-use super::faults::FaultKind;
-use super::report::InvariantResult;
+use crate::types::FaultKind;
 use ar3n_msg::{Daemon, DeviceState, ServoTelemetry};
+use serde::Serialize;
 use std::fmt;
 use std::path::PathBuf;
 use std::process::ExitStatus;
+
+/// One invariant in the report: held or broken, with its examples.
+#[derive(Debug, Clone, Serialize)]
+pub struct InvariantResult {
+    pub name: &'static str,
+    pub ok: bool,
+    /// `held`, or the examples kept, with how many more there were.
+    pub detail: String,
+    /// Every violation counted.
+    pub violations: u64,
+    /// Violations counted but not kept as examples.
+    pub dropped: u64,
+}
 
 /// Examples kept per invariant; past that, violations are only counted.
 pub const EXAMPLES_KEPT: usize = 20;

@@ -1,4 +1,5 @@
-//! `ar3n soak`: the whole system under fire, headless, with a report and invariants.
+//! The soak: the whole system under fire, headless, with a report and invariants (what
+//! `ar3n soak` runs).
 //!
 //! Sessions run in a loop on the simulated device while a schedule injects faults one at
 //! a time (kill -9 of each daemon in turn, SIGSTOP/SIGCONT of the policy daemon, bad
@@ -13,15 +14,16 @@ mod invariants;
 mod monitor;
 mod report;
 mod steps;
+mod types;
 
 pub use faults::burn;
+pub use types::FaultKind;
 
-use crate::up::SystemArgs;
 use anyhow::{Context, bail};
 use ar3n_msg::{Daemon, Instance};
 use ar3n_system::Supervisor;
 use ar3n_system::{ANY_PORT, Prepared, prepare, start_system, stop_on_signals};
-use faults::{ActiveFault, FaultKind, remove_bad_policies};
+use faults::{ActiveFault, remove_bad_policies};
 use invariants::{
     Hit, OtherViolation, RecordedSession, RecordingTotals, Series, SummaryViolation, Violation,
     Violations, check_recording, growth,
@@ -35,48 +37,34 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// `--policy` as this command uses it.
-const POLICY_HELP: &str =
-    "The policy to start with (a copy of it is the swap partner); default: the shipped one";
-
-#[derive(clap::Args)]
-#[command(mut_arg("policy", |a| a.help(POLICY_HELP)))]
-pub struct Args {
-    #[command(flatten)]
-    system: SystemArgs,
-    /// How long to run (e.g. `10m`, `1h`).
-    #[arg(long, value_parser = humantime::parse_duration, default_value = "10m")]
-    duration: Duration,
-    /// Length of one report window.
-    #[arg(long, value_parser = humantime::parse_duration, default_value = "30s")]
-    window: Duration,
+/// What a soak runs: the system and the schedule (`ar3n soak`'s options).
+#[derive(Debug, Clone)]
+pub struct SoakParams {
+    /// The configuration, the start-up policy (a copy of it is the swap partner), the
+    /// daemons' directory, the device and the console's address.
+    pub system: ar3n_system::SystemOptions,
+    /// How long to run.
+    pub duration: Duration,
+    /// Length of one report window (at least 1 s).
+    pub window: Duration,
     /// Time from one fault's recovery to the next fault.
-    #[arg(long, value_parser = humantime::parse_duration, default_value = "20s")]
-    fault_every: Duration,
+    pub fault_every: Duration,
     /// Interval between policy swaps.
-    #[arg(long, value_parser = humantime::parse_duration, default_value = "45s")]
-    swap_every: Duration,
+    pub swap_every: Duration,
     /// How long the policy daemon stays stopped (SIGSTOP) before SIGCONT.
-    #[arg(long, value_parser = humantime::parse_duration, default_value = "1s")]
-    stop_for: Duration,
+    pub stop_for: Duration,
     /// How long the CPU-load fault keeps every core busy.
-    #[arg(long, value_parser = humantime::parse_duration, default_value = "15s")]
-    load_for: Duration,
-    /// The faults to rotate through, comma-separated (default: all, in this order):
-    /// kill-servo, stop-policy, kill-device, bad-policy, kill-recorder, kill-task, cpu-load,
-    /// kill-policy, kill-recorder-loaded (the recorder killed during a CPU load).
-    #[arg(long)]
-    faults: Option<String>,
-    /// Where to write `soak.json`, `summary.txt`, the sessions' summaries and the recording
-    /// (`recording.sqlite`).
-    #[arg(long, default_value = "soak-report")]
-    out: PathBuf,
-    /// Session file run in a loop; default: policy, ER and constant-gain trials.
-    #[arg(long)]
-    session: Option<PathBuf>,
-    /// The instance name.
-    #[arg(long, default_value = "soak")]
-    instance: String,
+    pub load_for: Duration,
+    /// The faults to rotate through, comma-separated; `None`: all ([`FaultKind::ALL`]).
+    pub faults: Option<String>,
+    /// Where `soak.json`, `summary.txt`, the sessions' summaries and the recording go.
+    pub out: PathBuf,
+    /// Session file run in a loop; `None`: policy, ER and constant-gain trials.
+    pub session: Option<PathBuf>,
+    pub instance: String,
+    /// An executable with a `burn --threads N --seconds S` subcommand ([`burn`]): the CPU
+    /// load runs in a process of its own (`ar3n` passes itself).
+    pub burner: PathBuf,
 }
 
 const SOAK_SESSION: &str = r#"
@@ -106,7 +94,8 @@ assistance = "const:0.5"
 /// Resources are sampled this often, in steady state.
 const SAMPLE_EVERY: Duration = Duration::from_secs(5);
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+/// Runs the soak to its end and writes its report; an error when an invariant broke.
+pub fn run(args: SoakParams) -> anyhow::Result<()> {
     let mut soak = Soak::start(args)?;
     soak.run_until_end()?;
     let leftover = soak.shut_down();
@@ -158,9 +147,9 @@ struct OpenWindow {
 
 /// Everything the soak's loop keeps.
 struct Soak {
-    args: Args,
+    args: SoakParams,
     kinds: Vec<FaultKind>,
-    machine: crate::machine::Machine,
+    machine: ar3n_system::measure::Machine,
     instance: Instance,
     files: PolicyFiles,
     prepared: Prepared,
@@ -199,7 +188,7 @@ struct Soak {
 impl Soak {
     /// Checks the arguments, writes the policies and the session, starts the system and
     /// the monitor.
-    fn start(args: Args) -> anyhow::Result<Soak> {
+    fn start(args: SoakParams) -> anyhow::Result<Soak> {
         let kinds = FaultKind::parse_list(args.faults.as_deref())?;
         if args.window < Duration::from_secs(1) {
             bail!("--window must be at least 1 s");
@@ -208,7 +197,7 @@ impl Soak {
         std::fs::create_dir_all(args.out.join("sessions")).with_context(|| {
             format!("cannot create the report directory {}", args.out.display())
         })?;
-        let machine = crate::machine::Machine::describe();
+        let machine = ar3n_system::measure::Machine::describe();
         let instance = Instance::new(&args.instance)?;
         instance.create_dirs()?;
         let files = PolicyFiles::write(&instance, &policy)?;

@@ -1,6 +1,6 @@
 //! Steady growth of a resource: per process in steady state, and the instance's shm files.
 
-use crate::soak::report::Resources;
+use crate::types::Resources;
 use ar3n_msg::Daemon;
 use std::fmt;
 
