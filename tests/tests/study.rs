@@ -297,16 +297,19 @@ fn a_live_session_survives_killing_the_recorder_and_the_task_and_matches_offline
     for r in &rows {
         assert_eq!(r.5 + r.6, r.7, "trial {} not accounted: {r:?}", r.2);
     }
+    let task_stopped = |r: &Row| {
+        let v: serde_json::Value = serde_json::from_str(&r.8).unwrap();
+        ar3n_system_tests::interruption(&v) == Some(ar3n_system_tests::Interruption::TaskStopped)
+    };
     assert!(
-        rows.iter()
-            .any(|r| r.4 && r.8.contains("the task daemon stopped during the trial")),
+        rows.iter().any(|r| r.4 && task_stopped(r)),
         "the task's kill interrupted no trial: {rows:?}"
     );
     let c = rusqlite::Connection::open(&db).unwrap();
     let restarted: i64 = c
         .query_row(
-            "SELECT COUNT(*) FROM gaps WHERE reason LIKE 'the recorder was not running%'",
-            [],
+            "SELECT COUNT(*) FROM gaps WHERE reason = ?1",
+            [ar3n_store::RESTARTED],
             |r| r.get(0),
         )
         .unwrap();
