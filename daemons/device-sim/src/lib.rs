@@ -38,7 +38,13 @@ pub struct SimDevice {
 impl SimDevice {
     pub fn new(model: Config) -> SimDevice {
         SimDevice {
-            plant: Plant::new(&model, Vec2::zeros(), 0),
+            plant: Plant::new(
+                &model.patient,
+                model.dynamics,
+                model.env.physics_hz as f64,
+                Vec2::zeros(),
+                0,
+            ),
             tracker: Tracker::new(&model.tracking),
             model,
             path: Path::with_capacity(MAX_PATH_SAMPLES),

@@ -24,7 +24,7 @@ pub struct TrialTracker {
 impl TrialTracker {
     pub fn new(cfg: &Config, run: &Run) -> TrialTracker {
         TrialTracker {
-            window: DecisionWindow::new(cfg),
+            window: DecisionWindow::new(&cfg.window_params()),
             metrics: MetricsAccumulator::default(),
             expected: 0,
             lost: 0,

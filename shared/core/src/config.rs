@@ -2,11 +2,11 @@
 
 use crate::assist::AssistParams;
 use crate::dynamics::DynamicsParams;
-use crate::env::{EnvParams, MAX_COMMAND_DELAY_TICKS};
 use crate::geometry::TrackingParams;
 use crate::patient::PatientParams;
 use crate::reward::RewardParams;
-use crate::shapes::{MAX_EXTENT_CM, ShapeParams};
+use crate::shapes::{MAX_EXTENT_CM, ShapeParams, ShapeSettings};
+use crate::timing::{EnvParams, MAX_COMMAND_DELAY_TICKS};
 use ar3n_types::HISTORY_LEN;
 use serde::{Deserialize, Serialize};
 
@@ -269,6 +269,28 @@ impl Validator<'_> {
                 format!("must be finite and ≥ {lo_key} ({lo})"),
             );
         }
+    }
+}
+
+impl Config {
+    /// What the 50 Hz decision window needs.
+    pub fn window_params(&self) -> crate::window::WindowParams {
+        crate::window::WindowParams {
+            history_len: self.env.history_len,
+            substeps: self.env.substeps(),
+            control_dt: self.env.control_dt(),
+            rho_n_per_cm: self.assist.rho_n_per_cm,
+            reward: self.reward,
+        }
+    }
+}
+
+impl ShapeSettings for Config {
+    fn size_cm(&self) -> f64 {
+        self.shapes.size_cm
+    }
+    fn spacing_cm(&self) -> f64 {
+        self.tracking.spacing_cm
     }
 }
 

@@ -11,57 +11,10 @@ use crate::patient::Plant;
 use crate::reward::RewardTerms;
 use crate::shapes::Shape;
 use crate::window::DecisionWindow;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::VecDeque;
 
-/// Timing and episode parameters.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct EnvParams {
-    /// Physics and assistance rate, Hz. Geomagic Touch: 1000.
-    pub physics_hz: u32,
-    /// Decision rate of the gain, Hz. Paper: 50.
-    pub control_hz: u32,
-    /// n: length of the error history (the state) and of the reward's window. Paper: 25.
-    pub history_len: usize,
-    /// An episode that has not reached the end of the path stops after this long, s.
-    pub time_limit_s: f64,
-    /// The episode is complete when progress is this close to the end of the path, cm.
-    pub end_tolerance_cm: f64,
-    /// Extra ticks between computing a force command and the device applying it. 0 is the
-    /// live pipeline when the servo answers within the tick: the command computed from the
-    /// state at tick k acts over the interval k → k + 1, as here.
-    pub command_delay_ticks: u32,
-}
-
-/// Longest command delay the model supports, ticks.
-pub const MAX_COMMAND_DELAY_TICKS: u32 = 10;
-
-impl Default for EnvParams {
-    fn default() -> Self {
-        EnvParams {
-            physics_hz: 1000,
-            control_hz: 50,
-            history_len: crate::HISTORY_LEN,
-            time_limit_s: 60.0,
-            end_tolerance_cm: 0.1,
-            command_delay_ticks: 0,
-        }
-    }
-}
-
-impl EnvParams {
-    pub fn physics_dt(&self) -> f64 {
-        1.0 / self.physics_hz as f64
-    }
-    pub fn control_dt(&self) -> f64 {
-        1.0 / self.control_hz as f64
-    }
-    /// Physics ticks per decision (20 at the defaults).
-    pub fn substeps(&self) -> u32 {
-        self.physics_hz / self.control_hz
-    }
-}
+pub use crate::timing::{EnvParams, MAX_COMMAND_DELAY_TICKS};
 
 /// The result of one 50 Hz decision.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -146,7 +99,13 @@ impl Env {
             cfg: cfg.clone(),
             shape: shape.clone(),
             seed,
-            plant: Plant::new(cfg, start, seed),
+            plant: Plant::new(
+                &cfg.patient,
+                cfg.dynamics,
+                cfg.env.physics_hz as f64,
+                start,
+                seed,
+            ),
             tracker: Tracker::new(&cfg.tracking),
             assistant: Assistant::new(
                 law,
@@ -154,7 +113,7 @@ impl Env {
                 cfg.env.physics_hz as f64,
                 cfg.assist.force_limit_n,
             ),
-            window: DecisionWindow::new(cfg),
+            window: DecisionWindow::new(&cfg.window_params()),
             last_proj: shape.path.project(start),
             pending: VecDeque::with_capacity(MAX_COMMAND_DELAY_TICKS as usize + 2),
             tick: 0,

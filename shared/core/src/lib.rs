@@ -18,6 +18,7 @@ pub mod patient;
 pub mod reward;
 pub mod rng;
 pub mod shapes;
+pub mod timing;
 pub mod window;
 
 pub use ar3n_types::{Assistance, HISTORY_LEN, MAX_PATH_SAMPLES};

@@ -1,7 +1,6 @@
 //! The virtual patient of the paper's eq. 1: F_P1 = λ_T F_T + λ_N F_N + λ_W F_W.
 
 use crate::Vec2;
-use crate::config::Config;
 use crate::dynamics::{BodyState, DynamicsParams};
 use crate::geometry::Projection;
 use crate::learning::{Learner, LearnerState, LearningParams, SlackingParams};
@@ -245,12 +244,19 @@ pub struct Plant {
 }
 
 impl Plant {
-    pub fn new(cfg: &Config, start: Vec2, seed: u64) -> Plant {
-        let physics_hz = cfg.env.physics_hz as f64;
+    /// The patient `patient` (seeded by `seed`) holding a body of `dynamics` at rest at
+    /// `start`, stepped at `physics_hz`.
+    pub fn new(
+        patient: &PatientParams,
+        dynamics: DynamicsParams,
+        physics_hz: f64,
+        start: Vec2,
+        seed: u64,
+    ) -> Plant {
         Plant {
-            patient: VirtualPatient::new(&cfg.patient, physics_hz, seed),
+            patient: VirtualPatient::new(patient, physics_hz, seed),
             body: BodyState::at_rest(start),
-            dynamics: cfg.dynamics,
+            dynamics,
             physics_hz,
         }
     }

@@ -2,11 +2,26 @@
 //! testing, as in the paper) and shapes loaded from a user's CSV file.
 
 use crate::Vec2;
-use crate::config::Config;
 use crate::geometry::{Path, PathError};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
 use std::sync::Arc;
+
+/// What building a shape needs of the configuration: its size and the path's resampling
+/// step. `Config` has both (`[shapes] size_cm`, `[tracking] spacing_cm`).
+pub trait ShapeSettings {
+    fn size_cm(&self) -> f64;
+    fn spacing_cm(&self) -> f64;
+}
+
+impl<T: ShapeSettings + ?Sized> ShapeSettings for &T {
+    fn size_cm(&self) -> f64 {
+        (**self).size_cm()
+    }
+    fn spacing_cm(&self) -> f64 {
+        (**self).spacing_cm()
+    }
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -208,7 +223,7 @@ pub struct Shape {
 }
 
 impl Shape {
-    pub fn builtin(name: &str, cfg: &Config) -> Result<Shape, ShapeError> {
+    pub fn builtin(name: &str, cfg: &impl ShapeSettings) -> Result<Shape, ShapeError> {
         let b = BUILTINS
             .iter()
             .find(|b| b.name == name)
@@ -216,10 +231,12 @@ impl Shape {
                 name: name.to_owned(),
                 known: BUILTINS.map(|b| b.name).join(", "),
             })?;
-        let path = Path::from_points(&generate(b, cfg.shapes.size_cm), cfg.tracking.spacing_cm)
-            .map_err(|source| ShapeError::Builtin {
-                name: name.to_owned(),
-                source,
+        let path =
+            Path::from_points(&generate(b, cfg.size_cm()), cfg.spacing_cm()).map_err(|source| {
+                ShapeError::Builtin {
+                    name: name.to_owned(),
+                    source,
+                }
             })?;
         Ok(Shape {
             name: b.name.to_owned(),
@@ -228,7 +245,7 @@ impl Shape {
     }
 
     /// The built-in shapes of one split, in their fixed order.
-    pub fn split(split: Split, cfg: &Config) -> Result<Vec<Shape>, ShapeError> {
+    pub fn split(split: Split, cfg: &impl ShapeSettings) -> Result<Vec<Shape>, ShapeError> {
         BUILTINS
             .iter()
             .filter(|b| b.split == split)
@@ -237,7 +254,7 @@ impl Shape {
     }
 
     /// All eight built-in shapes, training ones first.
-    pub fn all(cfg: &Config) -> Result<Vec<Shape>, ShapeError> {
+    pub fn all(cfg: &impl ShapeSettings) -> Result<Vec<Shape>, ShapeError> {
         BUILTINS
             .iter()
             .map(|b| Shape::builtin(b.name, cfg))
@@ -249,7 +266,7 @@ impl Shape {
     /// Blank lines and lines starting with `#` are skipped; the first line may be the
     /// header `x,y`. The shape is used as given (not moved or scaled); its name is the
     /// file's stem.
-    pub fn load_csv(file: &std::path::Path, cfg: &Config) -> Result<Shape, ShapeError> {
+    pub fn load_csv(file: &std::path::Path, cfg: &impl ShapeSettings) -> Result<Shape, ShapeError> {
         let shown = file.display().to_string();
         let io = |source| ShapeError::Io {
             file: shown.clone(),
@@ -281,12 +298,21 @@ impl Shape {
 
     /// Parses a shape from CSV text, exactly as [`Shape::load_csv`] reads a file's
     /// contents; `name` is the shape's name and names it in errors.
-    pub fn from_csv_str(name: &str, text: &str, cfg: &Config) -> Result<Shape, ShapeError> {
+    pub fn from_csv_str(
+        name: &str,
+        text: &str,
+        cfg: &impl ShapeSettings,
+    ) -> Result<Shape, ShapeError> {
         Shape::from_csv(name, name, text, cfg)
     }
 
     /// The one code path of CSV shapes: `shown` names the source in errors.
-    fn from_csv(name: &str, shown: &str, text: &str, cfg: &Config) -> Result<Shape, ShapeError> {
+    fn from_csv(
+        name: &str,
+        shown: &str,
+        text: &str,
+        cfg: &impl ShapeSettings,
+    ) -> Result<Shape, ShapeError> {
         if text.len() as u64 > MAX_FILE_BYTES {
             return Err(ShapeError::TooLarge {
                 file: shown.to_owned(),
@@ -305,12 +331,11 @@ impl Shape {
                 ),
             });
         }
-        let path = Path::from_points(&points, cfg.tracking.spacing_cm).map_err(|source| {
-            ShapeError::Path {
+        let path =
+            Path::from_points(&points, cfg.spacing_cm()).map_err(|source| ShapeError::Path {
                 file: shown.to_owned(),
                 source,
-            }
-        })?;
+            })?;
         Ok(Shape {
             name: name.to_owned(),
             path: Arc::new(path),
@@ -370,6 +395,7 @@ fn parse_csv(text: &str, file: &str) -> Result<Vec<Vec2>, ShapeError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Config;
     use crate::geometry::Tracker;
     use std::io::Write;
 

@@ -2,8 +2,21 @@
 //! and scores each decision with the reward. The environment and the live task process
 //! both feed it tick by tick, so the history and the reward are computed once, one way.
 
-use crate::config::Config;
 use crate::reward::{RewardParams, RewardTerms};
+
+/// What the window needs of the configuration (`Config::window_params` gives it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowParams {
+    /// Samples in the history (`env.history_len`).
+    pub history_len: usize,
+    /// Physics ticks per decision.
+    pub substeps: u32,
+    /// One decision period, s.
+    pub control_dt: f64,
+    /// The proportional law's ρ, N/cm (the effective gain is the law's gain / ρ).
+    pub rho_n_per_cm: f64,
+    pub reward: RewardParams,
+}
 
 /// The outcome of one completed decision (one control period of ticks).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,8 +45,8 @@ pub struct DecisionWindow {
 }
 
 impl DecisionWindow {
-    pub fn new(cfg: &Config) -> DecisionWindow {
-        let n = cfg.env.history_len;
+    pub fn new(p: &WindowParams) -> DecisionWindow {
+        let n = p.history_len;
         DecisionWindow {
             errors: vec![0.0; n],
             forces: vec![0.0; n],
@@ -41,10 +54,10 @@ impl DecisionWindow {
             sum_u: 0.0,
             sum_gain: 0.0,
             ticks: 0,
-            substeps: cfg.env.substeps(),
-            rho: cfg.assist.rho_n_per_cm,
-            reward: cfg.reward,
-            control_dt: cfg.env.control_dt(),
+            substeps: p.substeps,
+            rho: p.rho_n_per_cm,
+            reward: p.reward,
+            control_dt: p.control_dt,
         }
     }
 
@@ -109,8 +122,8 @@ mod tests {
 
     #[test]
     fn samples_the_last_tick_and_averages_force() {
-        let cfg = Config::default();
-        let mut w = DecisionWindow::new(&cfg);
+        let cfg = crate::config::Config::default();
+        let mut w = DecisionWindow::new(&cfg.window_params());
         for i in 0..19 {
             assert!(w.tick(0.01 * i as f64, 1.0, 1.5).is_none());
         }
