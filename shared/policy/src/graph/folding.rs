@@ -18,8 +18,8 @@
 //! (`Shape → ConstantOfShape` for `ones_like`, `Shape → Expand` for `broadcast_tensors`):
 //! with the static `[1, 25]` input they evaluate a `[1, 1]` tensor each.
 
-use super::shapes::{self, Fact, Node, volume};
-use super::{shown, values};
+use super::fact::{self, DType, Fact, Node, volume};
+use super::{shapes, shown, values};
 use crate::{INPUT_LEN, MAX_FOLDED_FMAS, MAX_FOLDED_VALUES};
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::rc::Rc;
@@ -117,25 +117,25 @@ fn given_facts(graph: &pb::GraphProto) -> HashMap<&str, Fact> {
             i.name.as_str(),
             Fact {
                 constant: false,
-                dtype: Some(values::DType::Float),
+                dtype: Some(DType::Float),
                 shape: Some(Rc::from([1, INPUT_LEN as u64].as_slice())),
                 values: None,
             },
         );
     }
-    let dims = |d: &[i64]| -> Option<shapes::Dims> {
+    let dims = |d: &[i64]| -> Option<fact::Dims> {
         let d: Vec<u64> = d
             .iter()
             .map(|&x| u64::try_from(x).ok())
             .collect::<Option<_>>()?;
-        (d.len() <= shapes::MAX_RANK).then(|| d.into())
+        (d.len() <= fact::MAX_RANK).then(|| d.into())
     };
     for t in &graph.initializer {
         facts.insert(
             t.name.as_str(),
             Fact {
                 constant: true,
-                dtype: values::DType::try_from(t.data_type).ok(),
+                dtype: DType::try_from(t.data_type).ok(),
                 shape: dims(&t.dims),
                 values: values::tensor_values(t).map(Into::into),
             },
@@ -147,7 +147,7 @@ fn given_facts(graph: &pb::GraphProto) -> HashMap<&str, Fact> {
                 v.name.as_str(),
                 Fact {
                     constant: true,
-                    dtype: values::DType::try_from(v.data_type).ok(),
+                    dtype: DType::try_from(v.data_type).ok(),
                     shape: dims(&s.dims),
                     values: None,
                 },

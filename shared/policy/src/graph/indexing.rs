@@ -2,7 +2,7 @@
 //! `Gather`, `Slice`, `Shape`, `Tile`, `Range`, the reductions and `Constant`, as the ONNX
 //! operator definitions give them (see [`super::shapes`]).
 
-use super::shapes::{Node, dims_of, norm_axis};
+use super::fact::{DType, Node, dims_of, norm_axis};
 
 /// `Slice`'s output shape and, per axis, its first index and its step.
 pub(super) type SlicePlan = (Vec<u64>, Vec<(i128, i128)>);
@@ -133,7 +133,7 @@ pub(super) fn range_len(node: &Node) -> Option<u64> {
         _ => None,
     };
     let (start, limit, delta) = (scalar(0)?, scalar(1)?, scalar(2)?);
-    let n = if node.input(0)?.dtype == Some(super::values::DType::Float) {
+    let n = if node.input(0)?.dtype == Some(DType::Float) {
         // In f32, as tract computes it.
         ((limit as f32 - start as f32) / delta as f32).ceil() as f64
     } else {

@@ -2,6 +2,7 @@
 //! finite constants, no control flow, a bound on what tract evaluates while loading) and on
 //! the optimised model before anything runs (intermediate tensors, multiply-adds).
 
+mod fact;
 mod finite;
 mod folding;
 mod indexing;

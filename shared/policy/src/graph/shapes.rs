@@ -10,34 +10,9 @@
 //! [`TRACKED`] elements, are not tracked at all: what this costs is bounded by what the
 //! folding bound charges, whatever the file.
 
+use super::fact::{DType, Dims, Fact, MAX_RANK, Node, TRACKED, dims_of, norm_axis, volume};
 use super::indexing;
-use super::values::{self, DType};
-use std::rc::Rc;
-use tract_onnx::pb;
-
-/// Most dimensions of a shape that is tracked.
-pub(super) const MAX_RANK: usize = 64;
-/// Most values of a tensor that are tracked.
-pub(super) const TRACKED: u64 = 1024;
-
-pub(super) type Dims = Rc<[u64]>;
-pub(super) type Values = Rc<[f64]>;
-
-/// What is known of one tensor.
-#[derive(Clone, Debug, Default)]
-pub(super) struct Fact {
-    /// Tract knows its value while loading (so evaluates it then).
-    pub constant: bool,
-    pub dtype: Option<DType>,
-    pub shape: Option<Dims>,
-    /// Row-major, `shape`'s volume of them; only for constants.
-    pub values: Option<Values>,
-}
-
-/// The number of elements of a shape, `None` past `u64`.
-pub(super) fn volume(shape: &[u64]) -> Option<u64> {
-    shape.iter().try_fold(1u64, |a, &d| a.checked_mul(d))
-}
+use super::values;
 
 /// Multidirectional (numpy) broadcasting of shapes; `None` when they do not broadcast.
 pub(super) fn broadcast(shapes: &[&[u64]]) -> Option<Vec<u64>> {
@@ -179,57 +154,6 @@ pub(super) fn known_op(op: &str) -> bool {
                 | "Transpose"
                 | "Unsqueeze"
         )
-}
-
-/// A node with its input facts (`None` for an absent optional input).
-pub(super) struct Node<'a> {
-    pub n: &'a pb::NodeProto,
-    pub ins: &'a [Option<&'a Fact>],
-}
-
-impl<'a> Node<'a> {
-    pub(super) fn attr(&self, name: &str) -> Option<&'a pb::AttributeProto> {
-        self.n.attribute.iter().find(|a| a.name == name)
-    }
-    pub(super) fn int(&self, name: &str, default: i64) -> i64 {
-        self.attr(name).map(|a| a.i).unwrap_or(default)
-    }
-    pub(super) fn input(&self, k: usize) -> Option<&'a Fact> {
-        self.ins.get(k).copied().flatten()
-    }
-    pub(super) fn shape(&self, k: usize) -> Option<&'a [u64]> {
-        self.input(k)?.shape.as_deref()
-    }
-    pub(super) fn values(&self, k: usize) -> Option<&'a [f64]> {
-        self.input(k)?.values.as_deref()
-    }
-    /// Input `k`'s values as integers.
-    pub(super) fn ints(&self, k: usize) -> Option<Vec<i64>> {
-        values::as_ints(self.values(k)?)
-    }
-    /// Integers from input `k` when present, else from attribute `name`: `Some(None)` when
-    /// neither is given, `None` when the input is given but its values are not known.
-    pub(super) fn ints_or_attr(&self, k: usize, name: &str) -> Option<Option<Vec<i64>>> {
-        if self.input(k).is_some() {
-            return self.ints(k).map(Some);
-        }
-        Some(self.attr(name).map(|a| a.ints.clone()))
-    }
-    /// An axis attribute, made non-negative for `rank`.
-    pub(super) fn axis(&self, name: &str, default: i64, rank: usize) -> Option<usize> {
-        norm_axis(self.int(name, default), rank)
-    }
-}
-
-/// A possibly negative axis made non-negative, `None` outside `[-rank, rank)`.
-pub(super) fn norm_axis(axis: i64, rank: usize) -> Option<usize> {
-    let a = if axis < 0 { axis + rank as i64 } else { axis };
-    (0..rank as i64).contains(&a).then_some(a as usize)
-}
-
-/// Dimensions from integer values: `None` for a negative one.
-pub(super) fn dims_of(v: &[i64]) -> Option<Vec<u64>> {
-    v.iter().map(|&d| u64::try_from(d).ok()).collect()
 }
 
 /// The output facts of a node: shapes where [`known_op`] knows how, values (for a constant

@@ -5,11 +5,9 @@
 //! tract evaluates it. Values are f64 (exact for integers below 2⁵³, beyond any size the
 //! bound lets through); an operator not handled here leaves its output's values unknown.
 
+use super::fact::{DType, Fact, Node, TRACKED, Values, as_ints, volume};
 use super::indexing;
-use super::shapes::{Fact, Node, TRACKED, Values, volume};
 use tract_onnx::pb;
-
-pub(super) type DType = pb::tensor_proto::DataType;
 
 fn is_int(dt: Option<DType>) -> bool {
     use pb::tensor_proto::DataType::*;
@@ -17,13 +15,6 @@ fn is_int(dt: Option<DType>) -> bool {
         dt,
         Some(Uint8 | Int8 | Uint16 | Int16 | Int32 | Int64 | Uint32 | Uint64 | Bool)
     )
-}
-
-/// Integers from values that are all integral.
-pub(super) fn as_ints(v: &[f64]) -> Option<Vec<i64>> {
-    v.iter()
-        .map(|&x| (x.fract() == 0.0 && x.abs() <= 9223372036854775808.0).then_some(x as i64))
-        .collect()
 }
 
 /// The values of a tensor of at most [`TRACKED`] elements held in the file.
