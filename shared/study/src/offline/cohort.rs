@@ -220,3 +220,90 @@ fn write_all(
     }
     Ok(means)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ar3n_store::NewStudy;
+
+    fn clock() -> i64 {
+        1_765_000_000_000
+    }
+
+    /// A study of `arms` on a real SQLite file: no policy arm, so no policy file is needed.
+    fn study(db: &std::path::Path) -> (Store, StudyRow) {
+        let mut store = Store::open(db).unwrap();
+        store
+            .create_study(&NewStudy {
+                name: "c".into(),
+                created_unix_ms: clock(),
+                protocol_toml: crate::PAPER_SHORT.into(),
+                allocation_seed: 5,
+                block_size: 2,
+                arms: vec![("A".into(), "er".into()), ("B".into(), "none".into())],
+            })
+            .unwrap();
+        let row = store.study("c").unwrap();
+        (store, row)
+    }
+
+    #[test]
+    fn a_cohort_enrols_the_same_patients_in_every_arm_records_every_kept_tick_and_goes_on() {
+        let dir = std::env::temp_dir().join(format!("ar3n-cohort-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let (mut store, row) = study(&dir.join("c.sqlite"));
+        let mut cfg = ar3n_core::Config::default();
+        cfg.patient.learning.model = ar3n_core::learning::LearningModel::TwoState;
+        let plan = CohortPlan {
+            subjects: 2,
+            sample_every: 20,
+            threads: 2,
+            config_toml: "# test\n",
+            cfg: &cfg,
+            policy: Err("no policy in this test".into()),
+            clock,
+        };
+        let plans = sessions(&mut store, &row, &plan).unwrap();
+        let codes: Vec<&str> = plans.iter().map(|s| s.subject.code.as_str()).collect();
+        assert_eq!(codes, ["V001-A", "V001-B", "V002-A", "V002-B"]);
+        // The same patient (seed) in each arm.
+        assert_eq!(plans[0].subject.patient_seed, plans[1].subject.patient_seed);
+        assert_ne!(plans[0].subject.patient_seed, plans[2].subject.patient_seed);
+        assert_eq!(policy_for(&plans, &plan).unwrap(), None);
+        let mut done = Vec::new();
+        let means =
+            simulate_all(&mut store, &plan, &plans, None, |n, of| done.push((n, of))).unwrap();
+        assert_eq!(done.last(), Some(&(4, 4)));
+        let by_arm = changes_by_arm(&plans, &means, "T1", "T3");
+        assert_eq!(by_arm.values().map(Vec::len).collect::<Vec<_>>(), [2, 2]);
+        // Every trial of every subject is in the database, each kept tick accounted.
+        for s in &plans {
+            let trials = store.subject_trials(s.subject.key).unwrap();
+            assert_eq!(trials.len(), s.session.runs.len(), "{}", s.subject.code);
+            assert!(
+                trials.iter().all(|t| t.completeness.accounted()),
+                "{trials:?}"
+            );
+        }
+        // Running again finds them done and runs nothing; a new subject count adds only the
+        // new ones.
+        assert!(sessions(&mut store, &row, &plan).unwrap().is_empty());
+        let more = CohortPlan {
+            subjects: 3,
+            ..plan
+        };
+        let left = sessions(&mut store, &row, &more).unwrap();
+        let codes: Vec<&str> = left.iter().map(|s| s.subject.code.as_str()).collect();
+        assert_eq!(codes, ["V003-A", "V003-B"]);
+        let none = CohortPlan {
+            subjects: 0,
+            ..more
+        };
+        assert!(matches!(
+            sessions(&mut store, &row, &none),
+            Err(OfflineError::BadRequest(_))
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
