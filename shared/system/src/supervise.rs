@@ -497,3 +497,133 @@ pub fn bin_dir(arg: Option<&Path>) -> anyhow::Result<PathBuf> {
             .to_path_buf()),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::net::UnixDatagram;
+
+    const FAKE: &str = "supervise::tests::fake_daemon";
+
+    /// Not a test of its own: the daemon the supervisor tests start (this test binary, run
+    /// with this test's name and `--ignored`). It reports ready on its `$NOTIFY_SOCKET`;
+    /// first started, it dies with exit code 1 after 200 ms; restarted (its restart
+    /// argument), it pings the watchdog until it is killed.
+    #[test]
+    #[ignore = "the fake daemon of the supervisor tests, which start it"]
+    fn fake_daemon() {
+        let Some(socket) = std::env::var_os("NOTIFY_SOCKET") else {
+            return;
+        };
+        let tx = UnixDatagram::unbound().unwrap();
+        tx.send_to(b"READY=1", &socket).unwrap();
+        if std::env::args().any(|a| a == "restarted") {
+            loop {
+                let _ = tx.send_to(b"WATCHDOG=1", &socket);
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        std::process::exit(1);
+    }
+
+    /// Supervision steps until `until` says what it waited for; panics after 20 s.
+    fn poll_until<T>(
+        sup: &mut Supervisor,
+        what: &str,
+        mut until: impl FnMut(&Supervisor, &Poll) -> Option<T>,
+    ) -> T {
+        let start = Instant::now();
+        loop {
+            let p = sup.poll();
+            if let Some(t) = until(sup, &p) {
+                return t;
+            }
+            if let Poll::Failed(f) = &p {
+                panic!("supervision failed while waiting for {what}: {f}");
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(20),
+                "no {what} in 20 s: {:?}",
+                sup.events
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    #[test]
+    fn a_daemon_that_dies_is_restarted_after_its_delay_and_past_the_limit_supervision_gives_up() {
+        let exe = std::env::current_exe().unwrap();
+        let run_dir = std::env::temp_dir().join(format!("ar3n-supervise-{}", std::process::id()));
+        std::fs::create_dir_all(&run_dir).unwrap();
+        let params = SupervisorParams {
+            restart_limit: 1,
+            restart_window_s: 60.0,
+            restart_delay_ms: 50.0,
+            restart_delay_max_ms: 200.0,
+            watchdog_s: 2.0,
+            ready_timeout_s: 10.0,
+        };
+        let mut sup = Supervisor::new(params, exe.parent().unwrap().to_path_buf(), run_dir.clone());
+        let name: &'static str = Box::leak(
+            exe.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned()
+                .into_boxed_str(),
+        );
+        let spec = Spec {
+            daemon: Daemon::Servo,
+            binary: name,
+            args: ["--exact", FAKE, "--ignored", "--nocapture", "--quiet"]
+                .map(String::from)
+                .to_vec(),
+            restart_args: vec!["restarted".into()],
+            ready_timeout_s: None,
+        };
+        sup.start(spec, &AtomicBool::new(false))
+            .expect("the fake reports ready");
+        assert!(sup.is_ready(Daemon::Servo));
+        // It dies: recorded with how, and restarted after the first delay.
+        let how = poll_until(&mut sup, "its death", |s, _| {
+            s.events.iter().find_map(|e| match &e.kind {
+                EventKind::Died { how, restart_in } => Some((how.clone(), *restart_in)),
+                _ => None,
+            })
+        });
+        assert_eq!(
+            how,
+            ("exited with exit code 1".into(), Duration::from_millis(50))
+        );
+        let down = poll_until(&mut sup, "its restart", |s, _| {
+            s.events.iter().find_map(|e| match e.kind {
+                EventKind::Ready { down } => Some(down),
+                _ => None,
+            })
+        });
+        assert!(
+            down >= Duration::from_millis(50),
+            "ready again after {down:?}"
+        );
+        assert_eq!(sup.restarts(Daemon::Servo), 1);
+        assert!(sup.is_ready(Daemon::Servo));
+        // Killed again within the window: one restart is the limit, so supervision gives up.
+        let pid = sup.pid(Daemon::Servo).unwrap();
+        // SAFETY: our own child.
+        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        let failed = poll_until(&mut sup, "giving up", |_, p| match p {
+            Poll::Failed(f) => Some(f.clone()),
+            _ => None,
+        });
+        assert!(
+            failed.contains("signal 9 (SIGKILL)") && failed.contains("not restarted again"),
+            "{failed}"
+        );
+        assert!(matches!(
+            sup.events.last().unwrap().kind,
+            EventKind::GaveUp { restarts: 1 }
+        ));
+        let _ = sup.stop_all();
+        let _ = std::fs::remove_dir_all(run_dir);
+    }
+}
