@@ -11,7 +11,7 @@ mod recording;
 #[cfg(test)]
 mod tests;
 
-pub use recording::{Counters, Event, Recording};
+pub use recording::{CommitError, Counters, Event, Recording};
 
 use ar3n_daemon::{CommonArgs, Started, StatusReporter};
 use ar3n_msg::{

@@ -46,6 +46,35 @@ pub enum Event {
     },
 }
 
+/// Why a commit did not write; kept and retried at the next commit.
+#[derive(Debug, thiserror::Error)]
+pub enum CommitError {
+    /// The database cannot be opened (yet, or again), or its run's row made.
+    #[error(transparent)]
+    Open(#[from] ar3n_store::OpenError),
+    /// A trial's row, the batch or a trial's end could not be written.
+    #[error(transparent)]
+    Write(#[from] ar3n_store::WriteError),
+}
+
+impl CommitError {
+    /// Whether `other` is the same problem (the same operation failing the same way):
+    /// logged once, however many commits it lasts.
+    pub fn same_problem(&self, other: &CommitError) -> bool {
+        use ar3n_store::WriteError::Other;
+        use std::mem::discriminant;
+        match (self, other) {
+            (CommitError::Open(a), CommitError::Open(b)) => discriminant(a) == discriminant(b),
+            (
+                CommitError::Write(Other { what: a, .. }),
+                CommitError::Write(Other { what: b, .. }),
+            ) => a == b,
+            (CommitError::Write(a), CommitError::Write(b)) => discriminant(a) == discriminant(b),
+            _ => false,
+        }
+    }
+}
+
 /// A trial: its session's id and its id in the session.
 type Trial = (u64, u64);
 
@@ -85,9 +114,9 @@ pub struct Recording {
     batch: Batch,
     ends: Vec<(TrialKey, Summary)>,
     /// Why a trial's row could not be made, for the commit's error.
-    row_error: Option<String>,
-    /// The problem in effect, in words (`None`: recording).
-    pub problem: Option<String>,
+    row_error: Option<CommitError>,
+    /// The problem in effect (`None`: recording).
+    pub problem: Option<CommitError>,
     pub counters: Counters,
 }
 
@@ -159,33 +188,32 @@ impl Recording {
 
     /// Opens the database if it is not open, applies what waited, writes the batch and the
     /// trial ends. A problem is kept in [`problem`](Self::problem) and retried next time.
-    pub fn commit(&mut self) -> Result<(), String> {
-        let r = self.try_commit();
-        match &r {
+    pub fn commit(&mut self) -> Result<(), &CommitError> {
+        match self.try_commit() {
             Ok(()) => {
                 if let Some(p) = self.problem.take() {
                     tracing::info!("recording again into {} (was: {p})", self.db.display());
                 }
+                Ok(())
             }
             Err(e) => {
                 self.counters.write_errors += 1;
-                if self.problem.as_deref() != Some(e) {
+                if !self.problem.as_ref().is_some_and(|p| p.same_problem(&e)) {
                     tracing::error!(
                         "{e}; the system goes on without recording, retrying every commit \
                          (up to {} samples are held, then counted as gaps)",
                         self.max_pending
                     );
                 }
-                self.problem = Some(e.clone());
+                Err(self.problem.insert(e))
             }
         }
-        r
     }
 
-    fn try_commit(&mut self) -> Result<(), String> {
+    fn try_commit(&mut self) -> Result<(), CommitError> {
         if self.open.is_none() {
-            let mut store = Store::open(&self.db).map_err(|e| e.to_string())?;
-            let run = store.begin_run(&self.run_info).map_err(|e| e.to_string())?;
+            let mut store = Store::open(&self.db)?;
+            let run = store.begin_run(&self.run_info)?;
             self.open = Some((store, run));
         }
         while let Some(e) = self.pending.pop_front() {
@@ -202,15 +230,15 @@ impl Recording {
                 return Err(self
                     .row_error
                     .take()
-                    .unwrap_or_else(|| "cannot write a trial's row".into()));
+                    .expect("a row that was not made says why"));
             }
         }
         let (store, _) = self.open.as_mut().expect("opened above");
         let n = self.batch.samples() as u64;
-        store.write(&mut self.batch).map_err(|e| e.to_string())?;
+        store.write(&mut self.batch)?;
         self.counters.samples_written += n;
         while let Some((key, s)) = self.ends.first() {
-            store.finish(*key, s).map_err(|e| e.to_string())?;
+            store.finish(*key, s)?;
             self.ends.remove(0);
             self.counters.trials_finished += 1;
         }
@@ -326,8 +354,8 @@ impl Recording {
 
     /// The run a session's trials go into: this recorder's, or (a session an operator
     /// started for another subject) that subject's run, made on first sight.
-    fn run_of(&mut self, session: u64) -> Result<RunKey, String> {
-        let (store, own) = self.open.as_mut().ok_or("the database is not open")?;
+    fn run_of(&mut self, session: u64) -> Result<RunKey, CommitError> {
+        let (store, own) = self.open.as_mut().expect("applied only when open");
         let subject = match self.subjects.get(&session) {
             Some(k) if Some(*k) != self.run_info.subject.map(|s| s.0) => *k,
             _ => return Ok(*own),
@@ -344,7 +372,7 @@ impl Recording {
             subject: Some(ar3n_store::SubjectKey(subject)),
             ..self.run_info.clone()
         };
-        let run = store.begin_run(&info).map_err(|e| e.to_string())?;
+        let run = store.begin_run(&info)?;
         self.subject_runs.insert(subject, run);
         Ok(run)
     }
@@ -374,11 +402,11 @@ impl Recording {
                     return None;
                 }
             };
-            let (store, _) = self.open.as_mut()?;
+            let (store, _) = self.open.as_mut().expect("applied only when open");
             let (key, last) = match store.trial(run, &info) {
                 Ok(k) => k,
                 Err(e) => {
-                    self.row_error = Some(e.to_string());
+                    self.row_error = Some(e.into());
                     return None;
                 }
             };

@@ -143,7 +143,14 @@ fn a_missing_database_holds_samples_up_to_its_limit_then_counts_them_as_gaps() {
         r.push(sample(1, tick));
     }
     let e = r.commit().unwrap_err();
-    assert!(e.contains("not-yet"), "{e}");
+    assert!(
+        matches!(e, CommitError::Open(ar3n_store::OpenError::Open { .. })),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("not-yet"), "{e}");
+    // The same problem again is the same problem (logged once, by its kind, not its words).
+    let again = CommitError::Open(Store::open(&db).err().unwrap());
+    assert!(r.problem.as_ref().unwrap().same_problem(&again));
     assert!(r.problem.is_some());
     std::fs::create_dir_all(db.parent().unwrap()).unwrap();
     for tick in 800..1000 {
@@ -178,7 +185,10 @@ fn a_full_database_turns_held_samples_into_gaps_and_recovers() {
         }
     }
     assert!(
-        r.problem.as_deref().unwrap().contains("full"),
+        matches!(
+            r.problem,
+            Some(CommitError::Write(ar3n_store::WriteError::Full { .. }))
+        ),
         "{:?}",
         r.problem
     );
