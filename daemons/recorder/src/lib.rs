@@ -291,9 +291,7 @@ fn writer(
 }
 
 fn run_info(s: &Started, args: &Args) -> RunInfo {
-    let unix_ms = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64);
+    let unix_ms = ar3n_rt::unix_ms();
     RunInfo {
         started_unix_ms: unix_ms,
         software_version: format!("ar3n {}", env!("CARGO_PKG_VERSION")),

@@ -45,7 +45,7 @@ impl FromStr for OperatorAction {
 }
 
 /// Why a trial was interrupted.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Interruption {
     /// Shutdown of the task.
@@ -70,6 +70,10 @@ pub enum Interruption {
     /// file of that time) that name none of the kinds above, kept as they were.
     Unrecognised { text: String },
 }
+
+/// What screens, logs and exports show instead of a reason that would tell a blinded
+/// trial's arm ([`Interruption::reveals_arm`]).
+pub const BLINDED_REASON: &str = "interrupted (reason blinded)";
 
 /// A kind (or an operator action) no version of this software writes.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -349,45 +353,22 @@ impl fmt::Display for Interruption {
     }
 }
 
-/// Reads the tagged form, and the words of summaries files written before it.
-impl<'de> Deserialize<'de> for Interruption {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(tag = "kind", rename_all = "snake_case")]
-        enum Tagged {
-            Stopped,
-            TaskStopped,
-            TelemetryGap { ms: f64 },
-            NotRunning { ms: f64 },
-            DeviceRestarted,
-            StaleDevice,
-            ServoFault { code: u32 },
-            PolicyOutage { ms: u64 },
-            Operator { action: OperatorAction },
-            Unrecognised { text: String },
-        }
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Repr {
-            Tagged(Tagged),
-            Words(String),
-        }
-        Ok(match Repr::deserialize(d)? {
-            Repr::Words(w) => Interruption::from_legacy_words(&w),
-            Repr::Tagged(t) => match t {
-                Tagged::Stopped => Interruption::Stopped,
-                Tagged::TaskStopped => Interruption::TaskStopped,
-                Tagged::TelemetryGap { ms } => Interruption::TelemetryGap { ms },
-                Tagged::NotRunning { ms } => Interruption::NotRunning { ms },
-                Tagged::DeviceRestarted => Interruption::DeviceRestarted,
-                Tagged::StaleDevice => Interruption::StaleDevice,
-                Tagged::ServoFault { code } => Interruption::ServoFault { code },
-                Tagged::PolicyOutage { ms } => Interruption::PolicyOutage { ms },
-                Tagged::Operator { action } => Interruption::Operator { action },
-                Tagged::Unrecognised { text } => Interruption::Unrecognised { text },
-            },
-        })
+/// An optional interruption in its tagged form, or in the words of summaries files written
+/// before it was typed: the summary's `interruption` field reads with this
+/// (`#[serde(deserialize_with)]`).
+pub fn tagged_or_words<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<Interruption>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Repr {
+        Tagged(Interruption),
+        Words(String),
     }
+    Ok(Option::<Repr>::deserialize(d)?.map(|r| match r {
+        Repr::Tagged(i) => i,
+        Repr::Words(w) => Interruption::from_legacy_words(&w),
+    }))
 }
 
 #[cfg(test)]
@@ -435,7 +416,8 @@ mod tests {
             let words = i.to_string();
             assert_eq!(Interruption::from_legacy_words(&words), i, "{words}");
             let json = serde_json::to_string(&words).unwrap();
-            assert_eq!(serde_json::from_str::<Interruption>(&json).unwrap(), i);
+            let mut de = serde_json::Deserializer::from_str(&json);
+            assert_eq!(tagged_or_words(&mut de).unwrap(), Some(i));
         }
         assert_eq!(
             Interruption::from_legacy_words("servo fault: unknown"),

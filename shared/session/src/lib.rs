@@ -4,7 +4,9 @@
 
 pub mod interruption;
 pub mod summary;
-pub use interruption::{Interruption, InterruptionColumns, OperatorAction, UnknownKind};
+pub use interruption::{
+    BLINDED_REASON, Interruption, InterruptionColumns, OperatorAction, UnknownKind,
+};
 pub use summary::{Recovered, TrialSummary, partial_file, recover};
 
 use ar3n_core::rng::derive_seed;

@@ -32,8 +32,12 @@ pub struct TrialSummary {
     /// Stopped before its end, or its assistance was degraded on the way (shutdown, a
     /// servo fault or restart, a stale device, the policy down in a policy trial).
     pub interrupted: bool,
-    /// Why it was interrupted.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// Why it was interrupted (summaries written before it was typed hold its words).
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::interruption::tagged_or_words"
+    )]
     pub interruption: Option<Interruption>,
     /// The ticks the trial ran, from its first device state to its last seen, lost ones
     /// included (what a recording of the trial must account for).
@@ -61,7 +65,7 @@ impl TrialSummary {
     pub fn shown_interruption(&self) -> Option<String> {
         let i = self.interruption.as_ref()?;
         Some(if self.blinded && i.reveals_arm() {
-            "interrupted (reason blinded)".to_owned()
+            crate::BLINDED_REASON.to_owned()
         } else {
             i.to_string()
         })

@@ -113,6 +113,65 @@ fn masked_json(json: &str, arm: &str) -> String {
     v.to_string()
 }
 
+/// One table's CSV file being written.
+struct Csv {
+    table: &'static str,
+    file: PathBuf,
+    w: std::io::BufWriter<std::fs::File>,
+    rows: u64,
+}
+
+impl Csv {
+    fn create(
+        dir: &Path,
+        table: &'static str,
+        header: &[impl AsRef<str>],
+    ) -> Result<Csv, StoreError> {
+        let file = dir.join(format!("{table}.csv"));
+        let f = std::fs::File::create(&file).map_err(|source| StoreError::Io {
+            what: "write",
+            path: file.clone(),
+            source,
+        })?;
+        let mut csv = Csv {
+            table,
+            file,
+            w: std::io::BufWriter::new(f),
+            rows: 0,
+        };
+        let names: Vec<&str> = header.iter().map(AsRef::as_ref).collect();
+        writeln!(csv.w, "{}", names.join(",")).map_err(|e| csv.io(e))?;
+        Ok(csv)
+    }
+
+    fn io(&self, source: std::io::Error) -> StoreError {
+        StoreError::Io {
+            what: "write",
+            path: self.file.clone(),
+            source,
+        }
+    }
+
+    fn row<'a>(
+        &mut self,
+        fields: impl IntoIterator<Item = ValueRef<'a>>,
+    ) -> Result<(), StoreError> {
+        let line: Vec<String> = fields.into_iter().map(csv_field).collect();
+        writeln!(self.w, "{}", line.join(",")).map_err(|e| self.io(e))?;
+        self.rows += 1;
+        Ok(())
+    }
+
+    fn finish(mut self) -> Result<Exported, StoreError> {
+        self.w.flush().map_err(|e| self.io(e))?;
+        Ok(Exported {
+            table: self.table,
+            rows: self.rows,
+            file: self.file,
+        })
+    }
+}
+
 impl Store {
     /// Writes every table as `TABLE.csv` into `dir` (made if missing), masked while
     /// `blinded` (a study not yet unblinded).
@@ -132,61 +191,31 @@ impl Store {
         Ok(out)
     }
 
-    fn csv_file(dir: &Path, table: &str) -> Result<(PathBuf, impl Write), StoreError> {
-        let file = dir.join(format!("{table}.csv"));
-        let f = std::fs::File::create(&file).map_err(|source| StoreError::Io {
-            what: "write",
-            path: file.clone(),
-            source,
-        })?;
-        Ok((file, std::io::BufWriter::new(f)))
-    }
-
     fn export_query(
         &self,
         dir: &Path,
         table: &'static str,
         sql: &str,
     ) -> Result<Exported, StoreError> {
-        let (file, mut w) = Store::csv_file(dir, table)?;
-        let io = |source| StoreError::Io {
-            what: "write",
-            path: file.clone(),
-            source,
-        };
-        let mut stmt = self
-            .conn
-            .prepare(sql)
-            .map_err(StoreError::sql("an export"))?;
+        let err = StoreError::sql("an export");
+        let mut stmt = self.conn.prepare(sql).map_err(&err)?;
         let names: Vec<String> = stmt.column_names().iter().map(|s| s.to_string()).collect();
-        writeln!(w, "{}", names.join(",")).map_err(io)?;
-        let mut rows = stmt.query([]).map_err(StoreError::sql("an export"))?;
-        let mut n = 0u64;
-        while let Some(row) = rows.next().map_err(StoreError::sql("an export"))? {
-            let fields: Vec<String> = (0..names.len())
-                .map(|i| row.get_ref(i).map(csv_field))
+        let mut csv = Csv::create(dir, table, &names)?;
+        let mut rows = stmt.query([]).map_err(&err)?;
+        while let Some(row) = rows.next().map_err(&err)? {
+            let fields: Vec<ValueRef> = (0..names.len())
+                .map(|i| row.get_ref(i))
                 .collect::<Result<_, _>>()
-                .map_err(StoreError::sql("an export"))?;
-            writeln!(w, "{}", fields.join(",")).map_err(io)?;
-            n += 1;
+                .map_err(&err)?;
+            csv.row(fields)?;
         }
-        w.flush().map_err(io)?;
-        Ok(Exported {
-            table,
-            rows: n,
-            file,
-        })
+        csv.finish()
     }
 
     /// The summaries, masked in Rust: whether an interruption reveals the arm is its
     /// kind's to say, not a pattern over its words.
     fn export_summaries(&self, dir: &Path, blinded: bool) -> Result<Exported, StoreError> {
-        let (file, mut w) = Store::csv_file(dir, "summaries")?;
-        let io = |source| StoreError::Io {
-            what: "write",
-            path: file.clone(),
-            source,
-        };
+        let mut csv = Csv::create(dir, "summaries", &SUMMARY_COLUMNS)?;
         let mut stmt = self
             .conn
             .prepare(
@@ -197,9 +226,7 @@ impl Store {
                  LEFT JOIN subjects sub ON r.subject = sub.id ORDER BY s.trial",
             )
             .map_err(StoreError::sql("the summaries"))?;
-        writeln!(w, "{}", SUMMARY_COLUMNS.join(",")).map_err(io)?;
         let mut rows = stmt.query([]).map_err(StoreError::sql("the summaries"))?;
-        let mut n = 0u64;
         while let Some(r) = rows.next().map_err(StoreError::sql("the summaries"))? {
             let get = |i| {
                 r.get::<_, Value>(i)
@@ -218,7 +245,7 @@ impl Store {
             let (words, columns) = match (&interruption, hide) {
                 (None, _) => (None, None),
                 (Some(_), true) => (
-                    Some("interrupted (reason blinded)".to_string()),
+                    Some(ar3n_session::BLINDED_REASON.to_string()),
                     Some(InterruptionColumns {
                         kind: BLINDED_KIND.into(),
                         ..Default::default()
@@ -247,15 +274,8 @@ impl Store {
                 get(8)?,
                 Value::Text(json),
             ];
-            let line: Vec<String> = fields.iter().map(|v| csv_field(v.into())).collect();
-            writeln!(w, "{}", line.join(",")).map_err(io)?;
-            n += 1;
+            csv.row(fields.iter().map(ValueRef::from))?;
         }
-        w.flush().map_err(io)?;
-        Ok(Exported {
-            table: "summaries",
-            rows: n,
-            file,
-        })
+        csv.finish()
     }
 }

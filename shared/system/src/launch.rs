@@ -147,9 +147,7 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
     let run_uid = format!(
         "{}-{}-{}",
         instance.name(),
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_millis()),
+        ar3n_rt::unix_ms(),
         std::process::id()
     );
     let mut specs = specs(
