@@ -58,7 +58,7 @@ fn a_short_soak_with_every_fault_keeps_every_invariant() {
     }
     check_faults(report["faults"].as_array().unwrap());
     // The daemons were restarted by the supervisor, sessions went on, swaps happened.
-    for d in ["device", "servo", "task", "policy", "recorder"] {
+    for d in ["device", "servo", "task", "policy", "recorder", "web"] {
         assert!(
             report["restarts"][d].as_u64().unwrap() >= 1,
             "{d} never restarted"
@@ -106,6 +106,8 @@ fn check_faults(faults: &[Value]) {
         "kill-policy",
         "kill-recorder",
         "kill-recorder-loaded",
+        "kill-web",
+        "stop-web",
     ] {
         let of: Vec<&Value> = faults.iter().filter(|f| f["kind"] == kind).collect();
         assert!(!of.is_empty(), "no {kind} fault in {faults:?}");

@@ -11,6 +11,8 @@ use std::process::{Child, Command, Stdio};
 
 #[path = "web/operator.rs"]
 mod operator;
+#[path = "web/outage.rs"]
+mod outage;
 use operator::{pause_resume_skip_by_keys, stop_measured, unless_stall_cut};
 
 /// A short protocol with a countdown and a break; arms that always push (so that a stop
@@ -66,16 +68,10 @@ fn study(dir: &Path, subjects: usize) -> PathBuf {
 }
 
 /// `ar3n up --console` on `sys`'s instance; its address once the console serves.
-fn up_console(sys: &System, db: &Path, extra: &[&str]) -> (Child, String) {
+fn up_console(sys: &System, db: &Path, listen: &str, extra: &[&str]) -> (Child, String) {
     let log = std::fs::File::create(sys.dir.path().join("up.log")).unwrap();
     let child = Command::new(bin("ar3n"))
-        .args([
-            "up",
-            "--console",
-            "--headless",
-            "--web-listen",
-            "127.0.0.1:0",
-        ])
+        .args(["up", "--console", "--headless", "--web-listen", listen])
         .args(["--instance", sys.instance.name(), "--db"])
         .arg(db)
         .args(extra)
@@ -296,7 +292,7 @@ fn a_study_session_runs_from_the_console_with_the_patient_display_following_and_
     let _alone = ar3n_system_tests::machine_alone();
     let sys = System::new("web");
     let db = study(sys.dir.path(), 5);
-    let (up, addr) = up_console(&sys, &db, &[]);
+    let (up, addr) = up_console(&sys, &db, "127.0.0.1:0", &[]);
     let b = Browser::new(1280, 800);
     b.goto(&format!("http://{addr}/console"));
     let (console, patient) = b.second_window();
@@ -454,6 +450,12 @@ fn refusals(addr: &str, token: &str) {
     assert_eq!(http("POST", &url("/api/command/launch"), &ok, "{}").0, 404);
 }
 
+#[test]
+fn the_web_daemon_stopped_and_killed_under_a_browser_the_loops_never_notice_and_the_pages_reconnect()
+ {
+    outage::the_web_daemon_stopped_and_killed();
+}
+
 const START: &str = r#"{"study": "pilot", "subject": "S01"}"#;
 
 #[test]
@@ -479,7 +481,12 @@ fn requests_without_the_token_from_another_origin_or_malformed_are_refused_and_c
         ),
     )
     .unwrap();
-    let (up, addr) = up_console(&sys, &db, &["--config", config.to_str().unwrap()]);
+    let (up, addr) = up_console(
+        &sys,
+        &db,
+        "127.0.0.1:0",
+        &["--config", config.to_str().unwrap()],
+    );
     let url = |p: &str| format!("http://{addr}{p}");
     let origin = format!("http://{addr}");
     let bearer = format!("Bearer {token}");

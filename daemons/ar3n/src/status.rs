@@ -1,9 +1,7 @@
 //! `ar3n status`: what an instance is doing, read from its status and telemetry topics.
 
-use ar3n_msg::{
-    Assistance, Daemon, DeviceState, Fault, Instance, LoopStatus, Phase, ServoTelemetry, Sub,
-    Trial, monotonic_ns, services,
-};
+use ar3n_msg::{Assistance, Daemon, Fault, Instance, Phase, ServoTelemetry, Trial};
+use ar3n_system::watch::{DaemonState, Watcher};
 use std::time::Duration;
 
 #[derive(clap::Args)]
@@ -16,85 +14,22 @@ pub struct Args {
     watch: bool,
 }
 
-/// A status report older than this means the daemon is not running.
-const STALE_NS: u64 = 3_000_000_000;
+/// Prints what `watcher` last saw.
+pub struct Report<'a>(pub &'a Watcher);
 
-pub struct Watcher {
-    _node: ar3n_msg::iceoryx2::node::Node<ar3n_msg::Svc>,
-    status: Vec<(Daemon, Sub<LoopStatus>, Option<LoopStatus>)>,
-    trial: Sub<Trial>,
-    telemetry: Sub<ServoTelemetry>,
-    device: Sub<DeviceState>,
-    last_trial: Option<Box<Trial>>,
-    last_tel: Option<ServoTelemetry>,
-    last_state: Option<DeviceState>,
-}
-
-fn alive(pid: u32) -> bool {
-    // SAFETY: signal 0 only checks that the process exists.
-    pid > 0 && unsafe { libc::kill(pid as i32, 0) } == 0
-}
-
-impl Watcher {
-    pub fn new(instance: &Instance) -> anyhow::Result<Watcher> {
-        let node = ar3n_msg::node(instance, &format!("status-{}", std::process::id()))?;
-        let mut status = Vec::new();
-        for d in Daemon::ALL {
-            status.push((d, services::status(d).subscriber(&node)?, None));
-        }
-        let trial = services::TRIAL.subscriber(&node)?;
-        let telemetry = services::TELEMETRY.subscriber(&node)?;
-        let device = services::DEVICE_STATE.subscriber(&node)?;
-        Ok(Watcher {
-            _node: node,
-            status,
-            trial,
-            telemetry,
-            device,
-            last_trial: None,
-            last_tel: None,
-            last_state: None,
-        })
-    }
-
-    fn refresh(&mut self) {
-        for (_, sub, last) in self.status.iter_mut() {
-            if let Some(s) = ar3n_msg::newest(sub) {
-                *last = Some(s);
-            }
-        }
-        while let Ok(Some(t)) = self.trial.receive() {
-            self.last_trial = Some(Box::new(*t.payload()));
-        }
-        if let Some(t) = ar3n_msg::newest(&self.telemetry) {
-            self.last_tel = Some(t);
-        }
-        if let Some(s) = ar3n_msg::newest(&self.device) {
-            self.last_state = Some(s);
-        }
-    }
-
-    fn running(&self, s: &LoopStatus) -> bool {
-        monotonic_ns().saturating_sub(s.t_ns) < STALE_NS && alive(s.pid)
-    }
-
+impl Report<'_> {
     /// One line for `ar3n up`'s live display.
-    pub fn line(&mut self) -> String {
-        self.refresh();
-        let servo = self
-            .status
-            .iter()
-            .find(|s| s.0 == Daemon::Servo)
-            .and_then(|s| s.2);
-        let trial = self
-            .last_trial
-            .as_ref()
+    pub fn line(&self) -> String {
+        let w = self.0;
+        let servo = w.last_status(Daemon::Servo);
+        let trial = w
+            .trial()
             .filter(|t| t.phase() == Some(Phase::Running))
             .map_or("no trial".to_string(), |t| {
                 format!("trial {} {}", t.trial_id, t.name())
             });
-        let blinded = self.last_trial.as_ref().is_some_and(|t| t.blinded != 0);
-        let tel = self.last_tel.map_or("no telemetry".to_string(), |t| {
+        let blinded = w.trial().is_some_and(|t| t.blinded != 0);
+        let tel = w.telemetry().map_or("no telemetry".to_string(), |t| {
             let u = (t.force[0].powi(2) + t.force[1].powi(2)).sqrt();
             format!(
                 "e {:.2} cm, κ {}, |u| {:.2} N{}",
@@ -110,8 +45,8 @@ impl Watcher {
         format!("[{trial}] {tel} | {rate}")
     }
 
-    pub fn report(&mut self, instance: &Instance) -> String {
-        self.refresh();
+    pub fn table(&self, instance: &Instance) -> String {
+        let w = self.0;
         let mut out = format!(
             "instance `{}` ({})\n",
             instance.name(),
@@ -132,9 +67,9 @@ impl Watcher {
             "wake p99",
             "jitter p99"
         );
-        for (name, _, last) in &self.status {
-            match last {
-                Some(s) if self.running(s) => {
+        for (name, state) in w.daemons() {
+            match state {
+                DaemonState::Running(s) => {
                     out += &format!(
                         "{:<7} {:>8} {:<11} {:>8.1} {:>10} {:>8} {:>6} {:>4} {:>4} {:>5} {:>8.0}µs {:>8.0}µs\n",
                         name,
@@ -155,17 +90,16 @@ impl Watcher {
                         s.period_jitter.p99 as f64 / 1e3
                     );
                 }
-                Some(s) => {
+                DaemonState::Gone { last, age_s } => {
                     out += &format!(
-                        "{name:<7} {:>8} not running (last report {:.0} s ago)\n",
-                        s.pid,
-                        monotonic_ns().saturating_sub(s.t_ns) as f64 / 1e9
+                        "{name:<7} {:>8} not running (last report {age_s:.0} s ago)\n",
+                        last.pid,
                     )
                 }
-                None => out += &format!("{name:<7} {:>8} not running\n", "-"),
+                DaemonState::Unseen => out += &format!("{name:<7} {:>8} not running\n", "-"),
             }
         }
-        match &self.last_trial {
+        match w.trial() {
             Some(t) if t.trial_id != 0 => {
                 let ph = match t.phase() {
                     Some(Phase::Running) => "running",
@@ -182,7 +116,7 @@ impl Watcher {
             }
             _ => out += "no trial\n",
         }
-        if let Some(d) = self.last_state {
+        if let Some(d) = w.device() {
             out += &format!(
                 "device: {}; depth {:.2} cm, buttons {:02b}\n",
                 d.status().words(),
@@ -190,8 +124,8 @@ impl Watcher {
                 d.buttons
             );
         }
-        if let Some(t) = self.last_tel {
-            let blinded = self.last_trial.as_ref().is_some_and(|t| t.blinded != 0);
+        if let Some(t) = w.telemetry() {
+            let blinded = w.trial().is_some_and(|t| t.blinded != 0);
             let u = (t.force[0].powi(2) + t.force[1].powi(2)).sqrt();
             out += &format!(
                 "servo: e {:.3} cm, κ {}, |u| {:.3} N, progress {:.1} cm, fault: {}{}\n",
@@ -252,7 +186,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // History arrives on the publishers' next send: give them a moment.
     std::thread::sleep(Duration::from_millis(1100));
     loop {
-        print!("{}", w.report(&instance));
+        w.refresh();
+        print!("{}", Report(&w).table(&instance));
         if !args.watch {
             return Ok(());
         }

@@ -3,12 +3,10 @@
 
 use anyhow::{Context, bail};
 use ar3n_core::Config;
-use ar3n_policy::{INPUT_LEN, Limits, Policy};
-use ar3n_sim::{SeedStream, ShapeSelection};
-use ar3n_trainer::{CurvePoint, SacParams, Trained};
+use ar3n_sim::ShapeSelection;
+use ar3n_trainer::SacParams;
+use ar3n_trainer::ship::{ShipInput, beside, ship};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use rand::{Rng, SeedableRng};
-use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -54,79 +52,6 @@ pub struct Args {
     print_params: bool,
 }
 
-/// Random histories the export is checked on.
-const CHECK_INPUTS: usize = 2000;
-/// Largest |κ_file − κ_trainer| accepted.
-const CHECK_TOLERANCE: f32 = 1e-5;
-
-#[derive(Serialize)]
-struct ExportCheck {
-    inputs: usize,
-    max_abs_diff_writer: f32,
-    max_abs_diff_tract: f32,
-    tolerance: f32,
-}
-
-#[derive(Serialize)]
-struct Machine {
-    cpus: usize,
-    kernel: String,
-}
-
-#[derive(Serialize)]
-struct ModelCard<'a> {
-    file: String,
-    policy_id: String,
-    sha256: String,
-    trainer: &'static str,
-    seed: u64,
-    steps: u64,
-    updates: u64,
-    episodes: usize,
-    wall_time_s: f64,
-    steps_per_s: f64,
-    machine: Machine,
-    training_shapes: Vec<String>,
-    sac: &'a SacParams,
-    model: &'a Config,
-    export_check: ExportCheck,
-    final_mean_reward_last_10_episodes: Option<f64>,
-    /// The step whose policy was exported (the best validation with `keep_best`).
-    exported_step: u64,
-    validation: &'a [ar3n_trainer::ValidationPoint],
-    warm_start: Option<&'a ar3n_trainer::warm::WarmStartReport>,
-    /// Where every patient came from: three disjoint streams of the seed derivation.
-    seed_streams: SeedStreams,
-    final_evaluation: Vec<crate::eval::SetReport>,
-}
-
-#[derive(Serialize)]
-struct SeedStreams {
-    training: String,
-    validation: String,
-    report: String,
-}
-
-impl SeedStreams {
-    fn new(seed: u64, eval_episodes: usize) -> SeedStreams {
-        SeedStreams {
-            training: format!("training stream of seed {seed}: every training episode"),
-            validation: format!(
-                "validation stream of seed {}: checkpoint selection (and tuning), training shapes; \
-                 the training-shape rows of final_evaluation ({eval_episodes} episodes)",
-                ar3n_trainer::VALIDATION_SEED
-            ),
-            report: format!(
-                "report stream of seed {REPORT_SEED}: held-out test shapes only, the test-shape rows \
-                 of final_evaluation ({eval_episodes} episodes)"
-            ),
-        }
-    }
-}
-
-/// The report stream's seed for the final table of every run.
-pub const REPORT_SEED: u64 = 1;
-
 /// `dir/NAME.onnx` → `dir/NAME-seedS.onnx` when several seeds run.
 fn output_for(out: &Path, seed: u64, several: bool) -> PathBuf {
     if !several {
@@ -134,66 +59,6 @@ fn output_for(out: &Path, seed: u64, several: bool) -> PathBuf {
     }
     let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("policy");
     out.with_file_name(format!("{stem}-seed{seed}.onnx"))
-}
-
-fn beside(onnx: &Path, suffix: &str) -> PathBuf {
-    let stem = onnx
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("policy");
-    onnx.with_file_name(format!("{stem}.{suffix}"))
-}
-
-/// Through a temporary file and a rename, mode 0644 (see `ar3n_policy::write_file`).
-fn write_atomic(file: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    ar3n_policy::write_file(file, bytes).with_context(|| format!("cannot write {}", file.display()))
-}
-
-/// Checks the exported network against the trainer's own forward pass, in the writer's
-/// f32 arithmetic and through tract as the policy daemon loads it.
-fn check_export(t: &Trained, bytes: &[u8], seed: u64) -> anyhow::Result<ExportCheck> {
-    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed ^ 0xc4ec);
-    let inputs: Vec<f32> = (0..CHECK_INPUTS * INPUT_LEN)
-        .map(|i| {
-            // Mostly realistic errors (0–2 cm), some far outside training (up to 10 cm).
-            let hi = if (i / INPUT_LEN).is_multiple_of(10) {
-                10.0
-            } else {
-                2.0
-            };
-            rng.random_range(0.0..hi)
-        })
-        .collect();
-    let reference = ar3n_trainer::actor_kappa(&t.actor, &inputs);
-    let mut policy = Policy::load_bytes(bytes, "exported policy", &Limits::default())
-        .context("the exported file does not pass the policy loader's checks")?;
-    let (mut dw, mut dt) = (0f32, 0f32);
-    for (row, &want) in inputs.chunks_exact(INPUT_LEN).zip(&reference) {
-        dw = dw.max((t.policy.forward(row) - want).abs());
-        let h: [f32; INPUT_LEN] = row.try_into().expect("rows are INPUT_LEN long");
-        dt = dt.max((policy.gain(&h)? - want).abs());
-    }
-    if !(dw <= CHECK_TOLERANCE && dt <= CHECK_TOLERANCE) {
-        bail!(
-            "the exported policy differs from the trained actor (writer {dw:.2e}, tract {dt:.2e}, tolerance {CHECK_TOLERANCE:.0e}); nothing was written"
-        );
-    }
-    Ok(ExportCheck {
-        inputs: CHECK_INPUTS,
-        max_abs_diff_writer: dw,
-        max_abs_diff_tract: dt,
-        tolerance: CHECK_TOLERANCE,
-    })
-}
-
-fn write_curve(file: &Path, curve: &[CurvePoint]) -> anyhow::Result<()> {
-    let mut text = String::from(CurvePoint::CSV_HEADER);
-    text.push('\n');
-    for c in curve {
-        text.push_str(&c.csv_row());
-        text.push('\n');
-    }
-    write_atomic(file, text.as_bytes())
 }
 
 struct Job<'a> {
@@ -233,29 +98,23 @@ fn train_one(job: &Job, seed: u64, bar: &ProgressBar) -> anyhow::Result<PathBuf>
         trained.wall_s,
         trained.steps as f64 / trained.wall_s
     ));
-    let mut mlp = trained.policy.clone();
-    mlp.metadata.push((
-        "ar3n.reward".into(),
-        format!(
-            "{:?}/{:?} α={} β={} δ={}",
-            job.cfg.reward.error_term,
-            job.cfg.reward.kappa_rate,
-            job.cfg.reward.alpha,
-            job.cfg.reward.beta,
-            job.cfg.reward.delta
-        ),
-    ));
-    let bytes = mlp
-        .to_onnx()
-        .context("the trained network cannot be written as ONNX")?;
-    let check = check_export(&trained, &bytes, seed)?;
-    write_atomic(&out, &bytes)?;
-    write_curve(&beside(&out, "curve.csv"), &trained.curve)?;
+    let file_name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let input = ShipInput {
+        cfg: job.cfg,
+        params: job.params,
+        shapes: job.shapes,
+        seed,
+        file_name: &file_name,
+        eval_episodes: job.args.eval_episodes,
+    };
+    let shipped = ship(&input, trained)?;
+    shipped.write(&out)?;
     if job.args.plot {
-        plot_curve(&out, seed, &trained)?;
+        plot_curve(&out, seed, &shipped.trained)?;
     }
-    let evaluation = evaluate(job, &out)?;
-    write_card(job, &out, seed, &bytes, &trained, check, evaluation)?;
     Ok(out)
 }
 
@@ -275,78 +134,6 @@ fn plot_curve(out: &Path, seed: u64, trained: &ar3n_trainer::Trained) -> anyhow:
         &format!("SAC, seed {seed}"),
         &series,
         &validation,
-    )?;
-    Ok(())
-}
-
-/// The written policy against no assistance, constant gains, ER and the best simple
-/// schedule: on the training shapes with validation patients, on the held-out shapes with
-/// report patients.
-fn evaluate(job: &Job, out: &Path) -> anyhow::Result<Vec<crate::eval::SetReport>> {
-    let mut evaluation = Vec::new();
-    for (sel, stream, seed) in [
-        (
-            "train",
-            SeedStream::Validation,
-            ar3n_trainer::VALIDATION_SEED,
-        ),
-        ("test", SeedStream::Report, REPORT_SEED),
-    ] {
-        let sel: ShapeSelection = sel.parse().expect("built-in split");
-        let shapes = sel.resolve(job.cfg)?;
-        let plan = crate::eval::Plan::standard(stream, seed, job.args.eval_episodes);
-        let (report, _) = crate::eval::compare(job.cfg, out, &shapes, &plan)?;
-        evaluation.push(report);
-    }
-    Ok(evaluation)
-}
-
-fn write_card(
-    job: &Job,
-    out: &Path,
-    seed: u64,
-    bytes: &[u8],
-    trained: &ar3n_trainer::Trained,
-    check: ExportCheck,
-    evaluation: Vec<crate::eval::SetReport>,
-) -> anyhow::Result<()> {
-    let sha = ar3n_policy::sha256_hex(bytes);
-    let card = ModelCard {
-        file: out
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default(),
-        policy_id: format!("{:016x}", ar3n_policy::policy_id(bytes)),
-        sha256: sha,
-        trainer: concat!(
-            "ar3n-trainer ",
-            env!("CARGO_PKG_VERSION"),
-            " (SAC, hand-written backward on matrixmultiply 0.3)"
-        ),
-        seed,
-        steps: trained.steps,
-        updates: trained.updates,
-        episodes: trained.curve.len(),
-        wall_time_s: trained.wall_s,
-        steps_per_s: trained.steps as f64 / trained.wall_s,
-        machine: Machine {
-            cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
-            kernel: ar3n_system::measure::kernel(),
-        },
-        training_shapes: job.shapes.iter().map(|s| s.name.clone()).collect(),
-        sac: job.params,
-        model: job.cfg,
-        export_check: check,
-        final_mean_reward_last_10_episodes: trained.curve.last().map(|c| c.recent_mean_reward),
-        exported_step: trained.exported_step,
-        validation: &trained.validation,
-        warm_start: trained.warm_start.as_ref(),
-        seed_streams: SeedStreams::new(seed, job.args.eval_episodes),
-        final_evaluation: evaluation,
-    };
-    write_atomic(
-        &beside(out, "card.json"),
-        serde_json::to_string_pretty(&card)?.as_bytes(),
     )?;
     Ok(())
 }

@@ -139,11 +139,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(f) => Some(f),
         None => {
             let mut live = (!args.headless)
-                .then(|| crate::status::Watcher::new(&prepared.instance).ok())
+                .then(|| ar3n_system::watch::Watcher::new(&prepared.instance).ok())
                 .flatten();
             ar3n_system::supervise_until_done(args.duration, &mut sup, &stop, || {
                 if let Some(w) = live.as_mut() {
-                    eprintln!("{}", w.line());
+                    w.refresh();
+                    eprintln!("{}", crate::status::Report(w).line());
                 }
             })
         }

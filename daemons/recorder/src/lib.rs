@@ -19,7 +19,7 @@ use ar3n_msg::{
 };
 use ar3n_rt::{LoopStats, Periodic, RtGranted, monotonic_ns};
 use ar3n_session::{Interruption, TrialSummary};
-use ar3n_store::{Gain, RunInfo, Sample, Summary, TrialInfo};
+use ar3n_store::{Gain, RunInfo, Summary, TrialInfo};
 use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -74,18 +74,7 @@ pub fn sample_event(t: &ServoTelemetry) -> Option<Event> {
         trial_id: t.trial_id,
         tick: t.state_seq - t.trial_start_seq,
         missed_states: t.missed_states,
-        sample: Sample {
-            t_ns: t.state_t_ns,
-            position: t.position,
-            desired: t.target,
-            error_cm: t.error_cm,
-            progress_cm: t.progress_cm,
-            kappa: t.kappa,
-            force: t.force,
-            applied: t.applied_force,
-            flags: t.flags,
-            fault: t.fault,
-        },
+        sample: t.sample(),
     })
 }
 

@@ -3,7 +3,7 @@
 //! and a recorder killed and restarted.
 
 use super::*;
-use ar3n_store::{END, LOST, RESTARTED, SERVO_SKIPPED, Store, UNWRITABLE};
+use ar3n_store::{END, LOST, RESTARTED, SERVO_SKIPPED, Sample, Store, UNWRITABLE};
 
 struct Dir(PathBuf);
 

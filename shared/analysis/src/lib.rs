@@ -208,7 +208,7 @@ fn subject_result(
         pairs: pb.len(),
         shapiro_p: tested.map(|(sw, _)| sw.p),
         test: tested.map(|(_, t)| t),
-        change_pct: 100.0 * (am - bm) / bm,
+        change_pct: st::percent_change(bm, am),
         cohen_dz: (diffs.len() > 1).then(|| st::cohen_dz(&diffs)),
         // κ would tell the arm (a constant, zero under ER): not shown while blinded.
         training_mean_kappa: if blinded { None } else { tmean(|p| p.kappa) },

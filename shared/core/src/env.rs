@@ -68,6 +68,25 @@ pub struct TickSample {
     pub applied: [f64; 2],
 }
 
+impl TickSample {
+    /// As recorded, `dt_ns` a tick from the episode's start (no servo flags or faults
+    /// offline).
+    pub fn recorded(&self, dt_ns: u64) -> ar3n_types::Sample {
+        ar3n_types::Sample {
+            t_ns: self.tick * dt_ns,
+            position: self.position,
+            desired: self.desired,
+            error_cm: self.error_cm,
+            progress_cm: self.progress_cm,
+            kappa: self.kappa,
+            force: self.force,
+            applied: self.applied,
+            flags: 0,
+            fault: 0,
+        }
+    }
+}
+
 /// The training and evaluation environment.
 ///
 /// Each tick composes the same parts the live processes run: the tracker and assistant

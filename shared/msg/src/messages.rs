@@ -257,6 +257,23 @@ pub struct ServoTelemetry {
 }
 
 impl ServoTelemetry {
+    /// The cycle as recorded: the state's time, the servo's position, target, gain and
+    /// forces, its flags and fault.
+    pub fn sample(&self) -> ar3n_types::Sample {
+        ar3n_types::Sample {
+            t_ns: self.state_t_ns,
+            position: self.position,
+            desired: self.target,
+            error_cm: self.error_cm,
+            progress_cm: self.progress_cm,
+            kappa: self.kappa,
+            force: self.force,
+            applied: self.applied_force,
+            flags: self.flags,
+            fault: self.fault,
+        }
+    }
+
     pub fn flags(&self) -> ServoFlags {
         ServoFlags::from_bits_retain(self.flags)
     }

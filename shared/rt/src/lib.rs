@@ -8,6 +8,7 @@
 
 pub mod alloc;
 mod event;
+pub mod machine;
 mod stats;
 pub use event::{EventLogger, EventTx, RtEvent, event_channel};
 pub use stats::{Histo, LoopStats, Percentiles, Timing};

@@ -123,8 +123,12 @@ pub fn judge(rec: &mut FaultRecord, w: &Watch) -> Vec<FaultViolation> {
 
 impl Soak {
     /// Strikes the next fault of the rotation and starts following it.
-    pub(super) fn inject_fault(&mut self, now: Instant) -> anyhow::Result<()> {
-        let kind = self.kinds[self.fault_n % self.kinds.len()];
+    pub(super) fn inject_fault(
+        &mut self,
+        index: usize,
+        kind: FaultKind,
+        now: Instant,
+    ) -> anyhow::Result<()> {
         let pid = kind.daemon().and_then(|d| self.sup.pid(d));
         let (trial, policy_trial) = self.watch(kind);
         let note = self.strike(kind, pid, now)?;
@@ -135,11 +139,11 @@ impl Soak {
                 fault: kind,
             });
         }
-        tracing::info!("fault {}: {}", self.fault_n, kind.name());
+        tracing::info!("fault {index}: {}", kind.name());
         self.window.faults.push(kind.name().to_string());
         self.active = Some(ActiveFault {
             rec: FaultRecord {
-                index: self.fault_n,
+                index,
                 kind,
                 at_s: self.secs(now),
                 daemon: kind.daemon(),
@@ -156,7 +160,6 @@ impl Soak {
             started: now,
             old_pid: pid,
         });
-        self.fault_n += 1;
         Ok(())
     }
 
@@ -205,7 +208,8 @@ impl Soak {
             | FaultKind::KillDevice
             | FaultKind::KillTask
             | FaultKind::KillPolicy
-            | FaultKind::KillRecorder => {
+            | FaultKind::KillRecorder
+            | FaultKind::KillWeb => {
                 if let Some(p) = pid {
                     signal(p, libc::SIGKILL);
                 }
@@ -221,7 +225,7 @@ impl Soak {
                     self.args.load_for
                 )
             }
-            FaultKind::StopPolicy => {
+            FaultKind::StopPolicy | FaultKind::StopWeb => {
                 if let Some(p) = pid {
                     signal(p, libc::SIGSTOP);
                 }
@@ -246,10 +250,10 @@ impl Soak {
     fn back(&self, a: &ActiveFault, now: Instant) -> bool {
         match a.rec.kind {
             // SIGCONT due, or the watchdog already replaced the stopped daemon.
-            FaultKind::StopPolicy => {
+            k if k.stops() => {
+                let d = k.daemon().expect("stop faults name a daemon");
                 self.cont_at.is_some_and(|t| now >= t)
-                    || (self.sup.is_ready(Daemon::Policy)
-                        && self.sup.pid(Daemon::Policy) != a.old_pid)
+                    || (self.sup.is_ready(d) && self.sup.pid(d) != a.old_pid)
             }
             FaultKind::BadPolicy | FaultKind::CpuLoad => true,
             k => {
@@ -271,11 +275,12 @@ impl Soak {
         let mut m = mon.lock().expect("monitor lock");
         let mut w = m.watch.expect("a watch for the active fault");
         if w.resume_ns == 0 && self.back(&a, now) {
-            if a.rec.kind == FaultKind::StopPolicy {
+            if a.rec.kind.stops() {
                 // Only the stopped process itself (still our child): a replaced one was
                 // reaped and its pid may be another's now.
+                let d = a.rec.kind.daemon().expect("stop faults name a daemon");
                 if let Some(pid) = a.old_pid
-                    && self.sup.pid(Daemon::Policy) == Some(pid)
+                    && self.sup.pid(d) == Some(pid)
                 {
                     signal(pid, libc::SIGCONT);
                 }
@@ -332,7 +337,7 @@ impl Soak {
         }
         self.end_load();
         self.faults.push(a.rec);
-        self.next_fault = now + self.args.fault_every;
+        self.schedule.fault_closed(self.since(now));
     }
 
     /// Stops the CPU load, if one runs.

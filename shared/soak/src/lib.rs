@@ -13,6 +13,7 @@ mod faults;
 mod invariants;
 mod monitor;
 mod report;
+pub mod schedule;
 mod steps;
 mod types;
 
@@ -30,6 +31,7 @@ use invariants::{
 };
 use monitor::Mon;
 use report::{Report, SessionRecord, SwapRecord, WindowRow};
+use schedule::{Schedule, Timing};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -137,9 +139,8 @@ impl PolicyFiles {
     }
 }
 
-/// The window being accumulated.
+/// The window being accumulated (its start is the schedule's).
 struct OpenWindow {
-    start: Instant,
     faults: Vec<String>,
     restarts_before: BTreeMap<String, u32>,
     overruns_before: u64,
@@ -148,8 +149,7 @@ struct OpenWindow {
 /// Everything the soak's loop keeps.
 struct Soak {
     args: SoakParams,
-    kinds: Vec<FaultKind>,
-    machine: ar3n_system::measure::Machine,
+    machine: ar3n_rt::machine::Machine,
     instance: Instance,
     files: PolicyFiles,
     prepared: Prepared,
@@ -159,7 +159,6 @@ struct Soak {
     mon_stop: Arc<AtomicBool>,
     mon_thread: Option<JoinHandle<anyhow::Result<()>>>,
     t0: Instant,
-    end: Instant,
     // What the report gets.
     windows: Vec<WindowRow>,
     faults: Vec<report::FaultRecord>,
@@ -168,16 +167,11 @@ struct Soak {
     violations: Violations,
     series: Vec<Series>,
     shm_samples: Vec<u64>,
-    // The schedule.
+    schedule: Schedule,
     window: OpenWindow,
-    next_fault: Instant,
-    next_swap: Instant,
-    next_sample: Instant,
-    fault_n: usize,
     active: Option<ActiveFault>,
     cont_at: Option<Instant>,
     load: Option<std::process::Child>,
-    swap_to_b: bool,
     session_no: usize,
     hits: Vec<Hit>,
     /// Each session's id and trials, checked against the recording at the end.
@@ -197,7 +191,7 @@ impl Soak {
         std::fs::create_dir_all(args.out.join("sessions")).with_context(|| {
             format!("cannot create the report directory {}", args.out.display())
         })?;
-        let machine = ar3n_system::measure::Machine::describe();
+        let machine = ar3n_rt::machine::Machine::describe();
         let instance = Instance::new(&args.instance)?;
         instance.create_dirs()?;
         let files = PolicyFiles::write(&instance, &policy)?;
@@ -244,8 +238,18 @@ impl Soak {
                 .spawn(move || monitor::monitor(i, m, s))?
         };
         let now = Instant::now();
-        Ok(Soak {
+        let schedule = Schedule::new(
+            Timing {
+                duration: args.duration,
+                fault_every: args.fault_every,
+                swap_every: args.swap_every,
+                window: args.window,
+                sample_every: SAMPLE_EVERY,
+            },
             kinds,
+        );
+        Ok(Soak {
+            schedule,
             machine,
             instance,
             files,
@@ -256,7 +260,6 @@ impl Soak {
             mon_stop,
             mon_thread: Some(mon_thread),
             t0: now,
-            end: now + args.duration,
             windows: Vec::new(),
             faults: Vec::new(),
             sessions: Vec::new(),
@@ -265,19 +268,13 @@ impl Soak {
             series: Vec::new(),
             shm_samples: Vec::new(),
             window: OpenWindow {
-                start: now,
                 faults: Vec::new(),
                 restarts_before: BTreeMap::new(),
                 overruns_before: 0,
             },
-            next_fault: now + args.fault_every,
-            next_swap: now + args.swap_every,
-            next_sample: now + SAMPLE_EVERY,
-            fault_n: 0,
             active: None,
             cont_at: None,
             load: None,
-            swap_to_b: true,
             session_no: 0,
             hits: Vec::new(),
             recorded: Vec::new(),
@@ -287,7 +284,12 @@ impl Soak {
     }
 
     fn secs(&self, t: Instant) -> f64 {
-        t.duration_since(self.t0).as_secs_f64()
+        self.since(t).as_secs_f64()
+    }
+
+    /// `t` as the schedule counts it.
+    fn since(&self, t: Instant) -> Duration {
+        t.duration_since(self.t0)
     }
 
     /// The device caps a command's life at its own limit; one device period more.
@@ -295,17 +297,15 @@ impl Soak {
         expiry_ns(&self.prepared.cfg) as f64 / 1e6
     }
 
-    /// Until the duration is over and no fault is in progress (at most a minute more), a
-    /// signal, or supervision giving up.
+    /// Until the schedule is over, a signal, or supervision giving up.
     fn run_until_end(&mut self) -> anyhow::Result<()> {
-        let hard_end = self.end + Duration::from_secs(60);
         loop {
             let now = Instant::now();
             if self.stop.load(Ordering::Relaxed) {
                 self.violations.push(OtherViolation::StoppedOnRequest);
                 return Ok(());
             }
-            if (now >= self.end && self.active.is_none()) || now >= hard_end {
+            if self.schedule.over(self.since(now)) {
                 return Ok(());
             }
             if !self.supervise()? {
@@ -314,8 +314,8 @@ impl Soak {
             self.end_servo_death();
             if self.active.is_some() {
                 self.follow_fault(now);
-            } else if !self.kinds.is_empty() && now >= self.next_fault && now < self.end {
-                self.inject_fault(now)?;
+            } else if let Some((index, kind)) = self.schedule.fault_due(self.since(now)) {
+                self.inject_fault(index, kind, now)?;
             }
             self.maybe_swap(now);
             self.maybe_sample(now);

@@ -178,9 +178,10 @@ pub fn telemetry_safe(kind: FaultKind, t: &ServoTelemetry, policy_trial: bool) -
             !policy_trial || t.flags().contains(ServoFlags::STALE_GAIN)
         }
         // The servo goes on as before: a cycle after the kill, with no fault.
-        FaultKind::KillRecorder | FaultKind::KillRecorderLoaded => {
-            !t.flags().contains(ServoFlags::FAULT)
-        }
+        FaultKind::KillRecorder
+        | FaultKind::KillRecorderLoaded
+        | FaultKind::KillWeb
+        | FaultKind::StopWeb => !t.flags().contains(ServoFlags::FAULT),
         _ => false,
     }
 }

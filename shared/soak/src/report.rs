@@ -103,7 +103,7 @@ pub struct SwapRecord {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
-    pub machine: ar3n_system::measure::Machine,
+    pub machine: ar3n_rt::machine::Machine,
     pub instance: String,
     pub duration_s: f64,
     pub window_s: f64,

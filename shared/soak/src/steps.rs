@@ -7,7 +7,8 @@ use super::invariants::{
 };
 use super::monitor::WindowAcc;
 use super::report::{self, SessionRecord, SwapRecord, WindowRow, resources};
-use super::{SAMPLE_EVERY, Soak, restarts};
+use super::schedule::SwapTo;
+use super::{Soak, restarts};
 use anyhow::Context;
 use ar3n_msg::Daemon;
 use ar3n_system::Poll;
@@ -106,23 +107,15 @@ impl Soak {
         Ok(())
     }
 
-    /// A policy swap when due, while the policy daemon is up and no policy fault runs.
+    /// A policy swap when the schedule says so.
     pub(super) fn maybe_swap(&mut self, now: Instant) {
-        let policy_fault = self
-            .active
-            .as_ref()
-            .is_some_and(|a| a.rec.daemon == Some(Daemon::Policy));
-        if now < self.next_swap
-            || now >= self.end
-            || !self.sup.is_ready(Daemon::Policy)
-            || policy_fault
-        {
+        let ready = self.sup.is_ready(Daemon::Policy);
+        let Some(to) = self.schedule.swap_due(self.since(now), ready) else {
             return;
-        }
-        let file = if self.swap_to_b {
-            &self.files.b
-        } else {
-            &self.files.a
+        };
+        let file = match to {
+            SwapTo::A => &self.files.a,
+            SwapTo::B => &self.files.b,
         };
         let t = Instant::now();
         let r = ar3n_daemon::request_activation(file, &self.instance, Duration::from_secs(10));
@@ -144,16 +137,13 @@ impl Soak {
             ms,
             message,
         });
-        self.swap_to_b = !self.swap_to_b;
-        self.next_swap = now + self.args.swap_every;
     }
 
     /// Resources every 5 s, in steady state only (no fault, everything up).
     pub(super) fn maybe_sample(&mut self, now: Instant) {
-        if now < self.next_sample {
+        if !self.schedule.sample_due(self.since(now)) {
             return;
         }
-        self.next_sample = now + SAMPLE_EVERY;
         if self.active.is_some() || !self.sup.all_ready(&Daemon::ALL) {
             return;
         }
@@ -179,9 +169,9 @@ impl Soak {
     }
 
     pub(super) fn maybe_close_window(&mut self, now: Instant) {
-        if now.duration_since(self.window.start) < self.args.window {
+        let Some(start) = self.schedule.window_due(self.since(now)) else {
             return;
-        }
+        };
         let (acc, overruns) = {
             let mut m = self.mon.lock().expect("monitor lock");
             (std::mem::replace(&mut m.win, WindowAcc::new()), m.overruns)
@@ -196,7 +186,7 @@ impl Soak {
             .collect();
         let row = WindowRow {
             index: self.windows.len(),
-            start_s: self.secs(self.window.start),
+            start_s: start.as_secs_f64(),
             end_s: self.secs(now),
             servo_cycles: acc.cycles,
             servo_overruns: overruns - self.window.overruns_before,
@@ -221,6 +211,5 @@ impl Soak {
         self.windows.push(row);
         self.window.restarts_before = totals;
         self.window.overruns_before = overruns;
-        self.window.start = now;
     }
 }

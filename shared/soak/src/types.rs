@@ -20,10 +20,14 @@ pub enum FaultKind {
     KillRecorder,
     /// Two faults at once: every core busy, and the recorder killed as the load starts.
     KillRecorderLoaded,
+    /// The console's daemon killed, and stopped (SIGSTOP) then continued: a watcher, so
+    /// the loops and the recording never notice.
+    KillWeb,
+    StopWeb,
 }
 
 impl FaultKind {
-    pub const ALL: [FaultKind; 9] = [
+    pub const ALL: [FaultKind; 11] = [
         FaultKind::KillServo,
         FaultKind::StopPolicy,
         FaultKind::KillDevice,
@@ -33,6 +37,8 @@ impl FaultKind {
         FaultKind::CpuLoad,
         FaultKind::KillPolicy,
         FaultKind::KillRecorderLoaded,
+        FaultKind::KillWeb,
+        FaultKind::StopWeb,
     ];
 
     pub fn name(self) -> &'static str {
@@ -46,6 +52,8 @@ impl FaultKind {
             FaultKind::KillPolicy => "kill-policy",
             FaultKind::KillRecorder => "kill-recorder",
             FaultKind::KillRecorderLoaded => "kill-recorder-loaded",
+            FaultKind::KillWeb => "kill-web",
+            FaultKind::StopWeb => "stop-web",
         }
     }
 
@@ -80,15 +88,24 @@ impl FaultKind {
                 Some(Daemon::Policy)
             }
             FaultKind::KillRecorder | FaultKind::KillRecorderLoaded => Some(Daemon::Recorder),
+            FaultKind::KillWeb | FaultKind::StopWeb => Some(Daemon::Web),
             FaultKind::CpuLoad => None,
         }
+    }
+
+    /// Faults that stop a daemon (SIGSTOP) for `stop_for` and continue it.
+    pub(crate) fn stops(self) -> bool {
+        matches!(self, FaultKind::StopPolicy | FaultKind::StopWeb)
     }
 
     /// Faults whose recovery is the struck daemon back, and nothing the monitor sees.
     pub(crate) fn recovers_when_back(self) -> bool {
         matches!(
             self,
-            FaultKind::KillRecorder | FaultKind::KillRecorderLoaded
+            FaultKind::KillRecorder
+                | FaultKind::KillRecorderLoaded
+                | FaultKind::KillWeb
+                | FaultKind::StopWeb
         )
     }
 
@@ -104,6 +121,9 @@ impl FaultKind {
             FaultKind::BadPolicy => "every bad file refused, the running policy kept",
             FaultKind::KillRecorder | FaultKind::KillRecorderLoaded => {
                 "the servo assists on, without a fault (recording is never on its path)"
+            }
+            FaultKind::KillWeb | FaultKind::StopWeb => {
+                "the servo assists on, without a fault (the console is never on its path)"
             }
             FaultKind::CpuLoad => "—",
         }
@@ -121,7 +141,9 @@ impl FaultKind {
             FaultKind::BadPolicy
             | FaultKind::CpuLoad
             | FaultKind::KillRecorder
-            | FaultKind::KillRecorderLoaded => None,
+            | FaultKind::KillRecorderLoaded
+            | FaultKind::KillWeb
+            | FaultKind::StopWeb => None,
         }
     }
 

@@ -70,6 +70,11 @@ fn check(test: &'static str, x: &[f64], need: usize) -> Result<(), StatsError> {
     Ok(())
 }
 
+/// `after` against `before`, in percent of `before`: the studies' T1→T3 change.
+pub fn percent_change(before: f64, after: f64) -> f64 {
+    100.0 * (after - before) / before
+}
+
 pub fn mean(x: &[f64]) -> f64 {
     x.iter().sum::<f64>() / x.len() as f64
 }

@@ -52,22 +52,9 @@ pub struct TrialInfo {
     pub blinded: bool,
 }
 
-/// One servo cycle.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Sample {
-    pub t_ns: u64,
-    pub position: [f64; 2],
-    pub desired: [f64; 2],
-    pub error_cm: f64,
-    pub progress_cm: f64,
-    pub kappa: f64,
-    /// Commanded by the servo, N.
-    pub force: [f64; 2],
-    /// Applied by the device (after its clamp and expiry), N.
-    pub applied: [f64; 2],
-    pub flags: u32,
-    pub fault: u32,
-}
+/// One recorded tick (the one type of it: the servo's telemetry and the offline runner
+/// each convert to it).
+pub use ar3n_types::Sample;
 
 /// One policy gain.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -3,6 +3,7 @@
 //! subjects to arms in balanced blocks, and a subject's protocol written as the session the
 //! task runs. The database side is `ar3n-store`'s; the commands are `ar3n study`.
 
+pub mod admin;
 mod allocation;
 mod code;
 #[cfg(feature = "offline")]

@@ -3,6 +3,10 @@
 //! directory cleared, the daemons' command lines, and the daemons started in order, each
 //! ready before the next.
 
+mod args;
+
+pub use args::{Common, DaemonArgs, Launch, TaskSource};
+
 use crate::lock::{InstanceLock, lock_instance};
 use crate::supervise::{Poll, Spec, Supervisor};
 use anyhow::{Context, bail};
@@ -83,6 +87,9 @@ pub struct Prepared {
     pub instance: Instance,
     pub _lock: InstanceLock,
     pub summaries: PathBuf,
+    /// Every daemon's command line, in start order.
+    pub launches: Vec<Launch>,
+    /// What the supervisor starts: the launches written out.
     pub specs: Vec<Spec>,
     pub bin_dir: PathBuf,
     /// The recorder's database, and this run's id in it.
@@ -150,42 +157,40 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
         ar3n_rt::unix_ms(),
         std::process::id()
     );
-    let mut specs = specs(
+    let abs_db = std::path::absolute(&db).unwrap_or_else(|_| db.clone());
+    let launches = launches(
         plan,
         device,
-        cfg.touch.calibration_timeout_s,
         instance.name(),
         &run_dir,
         &summaries,
+        &abs_db,
+        &run_uid,
     )?;
-    let recorder = specs
-        .iter_mut()
-        .find(|s| s.daemon == Daemon::Recorder)
-        .expect("specs has the recorder");
-    let abs_db = std::path::absolute(&db).unwrap_or_else(|_| db.clone());
-    recorder.args.extend([
-        "--db".into(),
-        abs_db.display().to_string(),
-        "--run-uid".into(),
-        run_uid.clone(),
-    ]);
-    if let Some(subject) = plan.subject {
-        recorder
-            .args
-            .extend(["--subject".into(), subject.to_string()]);
-    }
-    let web = specs
-        .iter_mut()
-        .find(|s| s.daemon == Daemon::Web)
-        .expect("specs has the web console");
-    web.args
-        .extend(["--db".into(), abs_db.display().to_string()]);
+    let specs = launches
+        .iter()
+        .map(|l| Spec {
+            daemon: l.daemon(),
+            binary: l.binary(),
+            args: l.argv(),
+            restart_args: l.restart_argv(),
+            // Calibration may wait for the operator at the inkwell.
+            ready_timeout_s: matches!(
+                l.args,
+                DaemonArgs::Device {
+                    kind: ar3n_config::DeviceKind::Touch
+                }
+            )
+            .then_some(cfg.touch.calibration_timeout_s + 10.0),
+        })
+        .collect();
     Ok(Prepared {
         cfg,
         session,
         instance,
         _lock: lock,
         summaries,
+        launches,
         specs,
         bin_dir,
         db: abs_db,
@@ -219,65 +224,58 @@ fn load_session(plan: &Plan, cfg: &SystemConfig) -> anyhow::Result<Session> {
     Ok(session)
 }
 
-/// How to start each daemon, in start order.
-fn specs(
+/// Every daemon's command line, in start order.
+fn launches(
     plan: &Plan,
     device: ar3n_config::DeviceKind,
-    calibration_timeout_s: f64,
     instance: &str,
     run_dir: &Path,
     summaries: &Path,
-) -> anyhow::Result<Vec<Spec>> {
+    db: &Path,
+    run_uid: &str,
+) -> anyhow::Result<Vec<Launch>> {
     let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
-    let mut common = vec!["--instance".to_string(), instance.to_string()];
-    if let Some(c) = plan.config {
-        common.extend(["--config".into(), abs(c).display().to_string()]);
-    }
-    let mut task_args = common.clone();
-    match (plan.session, plan.console) {
-        (_, true) => task_args.push("--operated".into()),
-        (Some(s), false) => task_args.extend(["--session".into(), abs(s).display().to_string()]),
-        (None, false) => {}
-    }
-    task_args.extend(["--summaries".into(), summaries.display().to_string()]);
-    if let Some(n) = plan.start_at {
-        task_args.extend(["--start-at".into(), n.to_string()]);
-    }
-    let mut policy_args = common.clone();
-    if let Some(p) = plan.policy {
-        policy_args.extend(["--policy".into(), abs(p).display().to_string()]);
-    }
-    let mut web_args = common.clone();
-    if let Some(l) = plan.web_listen {
-        web_args.extend(["--listen".into(), l.to_string()]);
-    }
-    if plan.session.is_none() && plan.policy.is_some() && !plan.console {
-        // The task must run the same session as validated here.
-        let file = run_dir.join("session.toml");
-        std::fs::write(&file, ar3n_session::default_session_with_policy())?;
-        task_args.extend(["--session".into(), file.display().to_string()]);
-    }
-    let spec = |daemon, binary, args: &Vec<String>, restart: &[&str]| Spec {
-        daemon,
-        binary,
-        args: args.clone(),
-        restart_args: restart.iter().map(|s| s.to_string()).collect(),
-        ready_timeout_s: None,
+    let common = Common {
+        instance: instance.to_owned(),
+        config: plan.config.map(abs),
     };
-    let mut device_spec = spec(Daemon::Device, device.binary(), &common, &[]);
-    if device == ar3n_config::DeviceKind::Touch {
-        // Calibration may wait for the operator at the inkwell.
-        device_spec.ready_timeout_s = Some(calibration_timeout_s + 10.0);
-    }
+    let source = match (plan.session, plan.console) {
+        (_, true) => TaskSource::Operated,
+        (Some(s), false) => TaskSource::Session(abs(s)),
+        (None, false) if plan.policy.is_some() => {
+            // The task must run the same session as validated here.
+            let file = run_dir.join("session.toml");
+            std::fs::write(&file, ar3n_session::default_session_with_policy())?;
+            TaskSource::Session(file)
+        }
+        (None, false) => TaskSource::BuiltIn,
+    };
+    let launch = |args| Launch {
+        common: common.clone(),
+        args,
+    };
     Ok(vec![
-        device_spec,
-        spec(Daemon::Servo, "ar3n-servo", &common, &[]),
-        spec(Daemon::Policy, "ar3n-policy", &policy_args, &[]),
+        launch(DaemonArgs::Device { kind: device }),
+        launch(DaemonArgs::Servo),
+        launch(DaemonArgs::Policy {
+            policy: plan.policy.map(abs),
+        }),
         // Before the task, so that it sees the first trial start.
-        spec(Daemon::Recorder, "ar3n-recorder", &common, &[]),
-        spec(Daemon::Task, "ar3n-task", &task_args, &["--resume"]),
+        launch(DaemonArgs::Recorder {
+            db: db.to_owned(),
+            run_uid: run_uid.to_owned(),
+            subject: plan.subject,
+        }),
+        launch(DaemonArgs::Task {
+            source,
+            summaries: summaries.to_owned(),
+            start_at: plan.start_at,
+        }),
         // A watcher, last: the screens join a running system.
-        spec(Daemon::Web, "ar3n-web", &web_args, &[]),
+        launch(DaemonArgs::Web {
+            listen: plan.web_listen.map(str::to_owned),
+            db: db.to_owned(),
+        }),
     ])
 }
 

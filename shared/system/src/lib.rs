@@ -6,16 +6,20 @@
 //!   in order under a [`Supervisor`];
 //! - [`supervise`]: readiness and watchdog over each daemon's `$NOTIFY_SOCKET`, restarts
 //!   with back-off and a limit per window, as systemd would;
-//! - [`process`]: how a process is stopped (a stopped one is continued first).
+//! - [`process`]: how a process is stopped (a stopped one is continued first);
+//! - [`bench`]: the system beside cyclictest with hot-swaps, timed from the daemons' own
+//!   statistics (`ar3n bench`'s first part).
 //!
 //! No daemon crate is a dependency: the daemons are binaries found in a directory, and
 //! this crate knows their command lines, not their code.
 
+pub mod bench;
 pub mod launch;
 pub mod lock;
 pub mod measure;
 pub mod process;
 pub mod supervise;
+pub mod watch;
 
 pub use launch::{
     ANY_PORT, DEFAULT_POLICY, Plan, Prepared, SystemOptions, policy_or_shipped, prepare,

@@ -12,6 +12,7 @@ pub mod buffer;
 pub mod mlp;
 pub mod nets;
 mod sac;
+pub mod ship;
 pub mod warm;
 
 pub use sac::train;

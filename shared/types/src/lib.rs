@@ -146,3 +146,21 @@ mod tests {
         assert_eq!(Assistance::from_wire(9, 0.0), None);
     }
 }
+
+/// One recorded 1 kHz tick: what the servo did in one cycle, as the recorder stores it
+/// (`ServoTelemetry::sample`) and the offline runner writes it (`TickSample::recorded`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub t_ns: u64,
+    pub position: [f64; 2],
+    pub desired: [f64; 2],
+    pub error_cm: f64,
+    pub progress_cm: f64,
+    pub kappa: f64,
+    /// Commanded by the servo, N.
+    pub force: [f64; 2],
+    /// Applied by the device (after its clamp and expiry), N.
+    pub applied: [f64; 2],
+    pub flags: u32,
+    pub fault: u32,
+}

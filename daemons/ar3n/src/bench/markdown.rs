@@ -1,7 +1,7 @@
 //! `bench.md`: the bench's figures as the tables of docs/PERFORMANCE.md.
 
-use super::rt::RtResult;
 use super::{Quantiles, Report};
+use ar3n_system::bench::RtResult;
 use std::fmt::Write as _;
 
 pub(super) fn markdown(r: &Report) -> String {

@@ -11,11 +11,11 @@
 //! Writes `bench.md` (tables ready for docs/PERFORMANCE.md, [`markdown`]) and `bench.json`.
 
 mod markdown;
-mod rt;
 
 use crate::up::SystemArgs;
 use anyhow::Context;
 use ar3n_msg::monotonic_ns;
+use ar3n_system::bench::{RtBench, RtResult, rt_run};
 pub use ar3n_system::measure::Quantiles;
 use hdrhistogram::Histogram;
 use serde::Serialize;
@@ -55,8 +55,8 @@ pub struct Args {
 
 #[derive(Debug, Serialize)]
 struct Report {
-    machine: ar3n_system::measure::Machine,
-    rt: rt::RtResult,
+    machine: ar3n_rt::machine::Machine,
+    rt: RtResult,
     inference_us: Quantiles,
     inference_mean_us: f64,
     load_validate_ms: f64,
@@ -127,13 +127,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let out = std::fs::canonicalize(&args.out)?;
-    let machine = ar3n_system::measure::Machine::describe();
+    let machine = ar3n_rt::machine::Machine::describe();
     eprintln!("machine: {}", machine.line());
     eprintln!(
         "1/4 the system beside cyclictest for {:?}, with {} hot-swaps",
         args.rt_for, args.swaps
     );
-    let rt = rt::rt_run(&args, &policy, &out)?;
+    let bench = RtBench {
+        instance: args.instance.clone(),
+        options: args.system.options(),
+        duration: args.rt_for,
+        swaps: args.swaps,
+    };
+    let rt = rt_run(&bench, &policy, &out)?;
 
     eprintln!("2/4 policy inference, {} calls", args.inferences);
     let cfg = crate::load_config(args.system.config.as_deref())?;

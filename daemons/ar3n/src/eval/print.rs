@@ -1,7 +1,6 @@
 //! The tables `ar3n eval` prints.
 
-use super::onset::OnsetComparison;
-use super::{ALPHA, MeanCi, POLICY_NAME, SetReport};
+use ar3n_eval::{ALPHA, MeanCi, OnsetComparison, POLICY_NAME, SetReport};
 use ar3n_stats::PairedComparison;
 
 fn controllers_table(r: &SetReport) {

@@ -10,10 +10,9 @@ mod export;
 mod run;
 mod sensitivity;
 
-use anyhow::{Context, bail};
-use ar3n_store::{NewStudy, Store, StudyRow};
-use ar3n_study::{Allocation, Protocol};
-use std::path::{Path, PathBuf};
+use anyhow::bail;
+use ar3n_study::admin;
+use std::path::PathBuf;
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -102,101 +101,27 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
 }
 
 pub use ar3n_rt::unix_ms;
-
-/// Opens an existing study database (a typo must not create an empty one).
-pub fn open_existing(db: &Path) -> anyhow::Result<Store> {
-    if !db.exists() {
-        bail!(
-            "no study database at {}; create one with `ar3n study init {} --name NAME`",
-            db.display(),
-            db.display()
-        );
-    }
-    Ok(Store::open(db)?)
-}
-
-/// The study named, or the only one.
-pub fn find_study(store: &Store, name: Option<&str>) -> anyhow::Result<StudyRow> {
-    if let Some(n) = name {
-        return Ok(store.study(n)?);
-    }
-    let all = store.studies()?;
-    match all.len() {
-        1 => Ok(all.into_iter().next().expect("one")),
-        0 => bail!(
-            "{} holds no study; `ar3n study init` makes one",
-            store.path().display()
-        ),
-        _ => bail!(
-            "{} holds {} studies ({}); say which with --study",
-            store.path().display(),
-            all.len(),
-            all.iter()
-                .map(|s| s.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-    }
-}
-
-/// The protocol text: a built-in's, or a file's.
-fn protocol_text(p: &str) -> anyhow::Result<(String, String)> {
-    if let Some(t) = ar3n_study::builtin(p) {
-        return Ok((t.to_owned(), format!("(built-in `{p}`)")));
-    }
-    let text = std::fs::read_to_string(p).with_context(|| {
-        format!("cannot read the protocol file {p} (or use the built-in `paper` or `paper-short`)")
-    })?;
-    Ok((text, p.to_owned()))
-}
+pub use ar3n_study::admin::{find_study, open_existing};
 
 fn init(a: InitArgs) -> anyhow::Result<()> {
-    let (text, origin) = protocol_text(&a.protocol)?;
-    let protocol = Protocol::parse(&text, &origin, &ar3n_core::Config::default())?;
-    let arms: Vec<String> = a.arms.split(',').map(|s| s.trim().to_owned()).collect();
-    for arm in &arms {
-        let parsed: ar3n_types::Assistance = arm
-            .parse()
-            .with_context(|| format!("--arms: `{arm}` is not an assistance"))?;
-        if parsed.label() != *arm {
-            bail!("--arms: write `{arm}` as `{}`", parsed.label());
-        }
-    }
-    if arms.iter().enumerate().any(|(i, x)| arms[..i].contains(x)) {
-        bail!("--arms: an assistance is given twice ({})", a.arms);
-    }
-    if !protocol.uses_arm() {
-        tracing::warn!(
-            "protocol {origin} has no phase with `assistance = \"arm\"`: the arms change nothing"
-        );
-    }
-    let seed = match a.seed {
-        Some(s) => s,
-        None => {
-            let mut b = [0u8; 8];
-            std::io::Read::read_exact(&mut std::fs::File::open("/dev/urandom")?, &mut b)
-                .context("cannot read /dev/urandom for the allocation seed; give --seed")?;
-            u64::from_le_bytes(b)
-        }
-    };
-    let alloc = Allocation::new(seed, arms.len(), a.block_size).map_err(anyhow::Error::msg)?;
-    let mut store = Store::open(&a.db)?;
-    let key = store.create_study(&NewStudy {
-        name: a.name.clone(),
-        created_unix_ms: unix_ms(),
-        protocol_toml: text,
-        allocation_seed: seed,
-        block_size: a.block_size,
-        arms: alloc.label_arms(&arms),
-    })?;
-    let labels = store.arm_labels(key)?;
+    let created = admin::create_study(
+        &a.db,
+        &admin::NewStudyRequest {
+            name: &a.name,
+            protocol: &a.protocol,
+            arms: &a.arms,
+            seed: a.seed,
+            block_size: a.block_size,
+            created_unix_ms: unix_ms(),
+        },
+    )?;
     println!(
         "study `{}` created in {}: protocol {} ({} phases), arms {} (concealed), blocks of {}",
         a.name,
         a.db.display(),
-        protocol.name,
-        protocol.phases.len(),
-        labels.join(", "),
+        created.protocol.name,
+        created.protocol.phases.len(),
+        created.labels.join(", "),
         a.block_size
     );
     Ok(())
@@ -214,13 +139,7 @@ fn enroll(a: SubjectArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let code = a.subject.expect("clap: a subject unless --cohort");
-    ar3n_study::check_subject_code(&code).map_err(anyhow::Error::msg)?;
-    let arms = store.arm_labels(study.key)?.len();
-    let alloc = Allocation::new(study.allocation_seed, arms, study.block_size)
-        .map_err(anyhow::Error::msg)?;
-    let s = store.enroll(&study, &code, unix_ms(), |i| {
-        (alloc.arm(i), alloc.patient_seed(i))
-    })?;
+    let s = admin::enroll(&mut store, &study, &code, unix_ms())?;
     println!(
         "{} enrolled in `{}` as subject {}: arm {}",
         s.code,
@@ -234,55 +153,35 @@ fn enroll(a: SubjectArgs) -> anyhow::Result<()> {
 fn status(a: StudyArgs) -> anyhow::Result<()> {
     let store = open_existing(&a.db)?;
     let study = find_study(&store, a.study.as_deref())?;
-    let protocol = Protocol::parse(
-        &study.protocol_toml,
-        &study.name,
-        &ar3n_core::Config::default(),
-    )?;
-    let runs = ar3n_session::Session::parse(
-        &protocol.session_toml(ar3n_types::Assistance::None, 1),
-        &study.name,
-        None,
-        &ar3n_core::Config::default(),
-    )?
-    .runs
-    .len();
+    let p = admin::progress(&store, &study)?;
     println!(
         "study `{}` ({}): protocol {}, {} trials a subject, arms {}{}",
         study.name,
         a.db.display(),
-        protocol.name,
-        runs,
+        p.protocol.name,
+        p.runs,
         store.arm_labels(study.key)?.join(", "),
         match &study.unblinded {
             Some((_, by)) => format!(", unblinded by {by}"),
             None => ", blinded".into(),
         }
     );
-    let subjects = store.subjects(&study)?;
-    if subjects.is_empty() {
+    if p.subjects.is_empty() {
         println!("    no subjects yet (`ar3n study enroll`)");
     }
-    for s in subjects {
-        let trials = store.subject_trials(s.key)?;
-        let interrupted = trials.iter().filter(|t| t.interrupted).count();
-        let incomplete = trials
-            .iter()
-            .filter(|t| !t.completeness.accounted() || t.completeness.gap_ticks > 0)
-            .count();
-        let next = trials.last().map_or(0, |t| t.index as usize + 1);
+    for s in &p.subjects {
         println!(
             "    {:<10} arm {}  {:>3}/{} trials, {} interrupted, {} recorded incompletely{}",
-            s.code,
-            s.arm,
-            trials.len(),
-            runs,
-            interrupted,
-            incomplete,
-            if next >= runs {
+            s.subject.code,
+            s.subject.arm,
+            s.trials,
+            p.runs,
+            s.interrupted,
+            s.incomplete,
+            if s.next >= p.runs {
                 "  — done".to_string()
             } else {
-                format!("  — next: trial {}", next + 1)
+                format!("  — next: trial {}", s.next + 1)
             }
         );
     }

@@ -3,7 +3,7 @@
 //! patient learned in one trial carries into the next, as it does in the simulated device.
 
 use super::OfflineError;
-use ar3n_core::{Config, Env, LearnerState, TickSample};
+use ar3n_core::{Config, Env, LearnerState};
 use ar3n_session::{Run, Session, TrialSummary};
 use ar3n_sim::{Controller, ControllerSpec};
 use ar3n_store::Sample;
@@ -34,21 +34,6 @@ impl Controllers {
                 None => None,
             },
         })
-    }
-}
-
-pub fn sample(t: &TickSample, dt_ns: u64) -> Sample {
-    Sample {
-        t_ns: t.tick * dt_ns,
-        position: t.position,
-        desired: t.desired,
-        error_cm: t.error_cm,
-        progress_cm: t.progress_cm,
-        kappa: t.kappa,
-        force: t.force,
-        applied: t.applied,
-        flags: 0,
-        fault: 0,
     }
 }
 
@@ -115,7 +100,7 @@ fn trial(
             env.take_ticks()
                 .iter()
                 .filter(|t| t.tick % every == 0)
-                .map(|t| (t.tick, sample(t, dt_ns))),
+                .map(|t| (t.tick, t.recorded(dt_ns))),
         );
         if done {
             break;
@@ -157,7 +142,9 @@ impl PhaseMeans {
     }
 
     pub fn change_pct(&self, before: &str, after: &str) -> Option<f64> {
-        let (b, a) = (self.mean(before)?, self.mean(after)?);
-        Some(100.0 * (a - b) / b)
+        Some(ar3n_stats::percent_change(
+            self.mean(before)?,
+            self.mean(after)?,
+        ))
     }
 }

@@ -1,10 +1,11 @@
-//! The bench's system run: the daemons on the simulated device beside cyclictest, with
-//! hot-swaps during the run; loop timing from the daemons' own statistics.
+//! The bench's system run (`ar3n bench`, part 1): the daemons on the simulated device
+//! beside cyclictest, with hot-swaps during the run; loop timing from the daemons' own
+//! statistics.
 
-use super::{Args, Quantiles};
+use crate::measure::Quantiles;
+use crate::{SystemOptions, prepare, read_stats, start_system};
 use anyhow::bail;
 use ar3n_msg::{Daemon, Instance, LoopStatus, monotonic_ns, services};
-use ar3n_system::{prepare, read_stats, start_system};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use std::fmt;
@@ -274,28 +275,42 @@ impl LoopStats {
     }
 }
 
-pub fn rt_run(args: &Args, policy: &Path, out: &Path) -> anyhow::Result<RtResult> {
-    let instance = Instance::new(&args.instance)?;
+/// What the system run is given.
+#[derive(Debug, Clone)]
+pub struct RtBench {
+    pub instance: String,
+    pub options: SystemOptions,
+    /// How long the system runs beside cyclictest.
+    pub duration: Duration,
+    /// Hot-swaps during the run.
+    pub swaps: usize,
+}
+
+/// Runs the system with `policy` for `bench.duration`, cyclictest beside it; its session,
+/// cyclictest's output and the run's files go to `out`.
+pub fn rt_run(bench: &RtBench, policy: &Path, out: &Path) -> anyhow::Result<RtResult> {
+    let instance = Instance::new(&bench.instance)?;
     instance.create_dirs()?;
     let session = out.join("bench-session.toml");
     std::fs::write(&session, BENCH_SESSION)?;
-    let options = args.system.options();
-    let mut plan = options.plan(&args.instance, Some(&session), Some(policy));
-    plan.web_listen = plan.web_listen.or(Some(ar3n_system::ANY_PORT));
+    let mut plan = bench
+        .options
+        .plan(&bench.instance, Some(&session), Some(policy));
+    plan.web_listen = plan.web_listen.or(Some(crate::ANY_PORT));
     let prepared = prepare(&plan)?;
     let priority = prepared.cfg.servo.rt.fifo_priority;
     let ct_out = out.join("cyclictest.txt");
-    let cyclictest = start_cyclictest(&prepared.cfg, args.rt_for, &ct_out)?;
+    let cyclictest = start_cyclictest(&prepared.cfg, bench.duration, &ct_out)?;
     let stop = AtomicBool::new(false);
     let mut sup = start_system(&prepared, &stop)?;
     let started = Instant::now();
     let files = swap_files(policy)?;
     // Swaps in the middle of the run, once trials are going.
-    std::thread::sleep(args.rt_for.mul_f64(0.3).min(Duration::from_secs(10)));
+    std::thread::sleep(bench.duration.mul_f64(0.3).min(Duration::from_secs(10)));
     let dir = instance.run_dir().join("policies");
-    let (swaps_ms, swap_failures) = swaps(&instance, &dir, &files, args.swaps)?;
-    while started.elapsed() < args.rt_for {
-        if let ar3n_system::Poll::Failed(f) = sup.poll() {
+    let (swaps_ms, swap_failures) = swaps(&instance, &dir, &files, bench.swaps)?;
+    while started.elapsed() < bench.duration {
+        if let crate::Poll::Failed(f) = sup.poll() {
             sup.stop_all();
             bail!("the system failed during the bench: {f}");
         }
