@@ -109,32 +109,27 @@ fn trials(db: &Path, code: &str) -> Vec<Row> {
     read_trials(db, code).unwrap()
 }
 
-fn read_trials(db: &Path, code: &str) -> rusqlite::Result<Vec<Row>> {
-    let c = rusqlite::Connection::open(db)?;
-    let mut q = c.prepare(
-        "SELECT t.trial_id, s.interrupted, s.interruption_kind, s.interruption_ms,
-           s.interruption_fault, s.interruption_action, s.interruption_text,
-           (SELECT COUNT(*) FROM samples x WHERE x.trial = t.id AND x.tick < s.ticks)
-           + (SELECT COALESCE(SUM(MIN(g.ticks, s.ticks - g.first_tick)), 0) FROM gaps g
-              WHERE g.trial = t.id AND g.first_tick < s.ticks), s.ticks
-         FROM trials t JOIN summaries s ON s.trial = t.id JOIN runs r ON t.run = r.id
-         JOIN subjects sub ON r.subject = sub.id WHERE sub.code = ?1 ORDER BY t.trial_id",
-    )?;
-    q.query_map([code], |r| {
-        let kind: Option<String> = r.get(2)?;
-        let why = kind.map(|kind| {
-            let c = ar3n_session::InterruptionColumns {
-                kind,
-                ms: r.get(3).unwrap(),
-                fault: r.get(4).unwrap(),
-                action: r.get(5).unwrap(),
-                text: r.get(6).unwrap(),
-            };
-            Interruption::from_columns(&c).expect("a known kind")
-        });
-        Ok((r.get(0)?, r.get(1)?, why, r.get(7)?, r.get(8)?))
-    })?
-    .collect()
+/// Through the store, as `ar3n study status` reads them.
+fn read_trials(db: &Path, code: &str) -> Result<Vec<Row>, Box<dyn std::error::Error>> {
+    let store = ar3n_store::Store::open(db)?;
+    let study = store.study("pilot")?;
+    let Some(subject) = store.subjects(&study)?.into_iter().find(|s| s.code == code) else {
+        return Ok(Vec::new());
+    };
+    Ok(store
+        .subject_trials(subject.key)?
+        .into_iter()
+        .map(|t| {
+            let c = t.completeness;
+            (
+                i64::from(t.index) + 1,
+                t.interrupted,
+                t.interruption,
+                (c.samples + c.gap_ticks) as i64,
+                c.ticks.map_or(-1, |t| t as i64),
+            )
+        })
+        .collect())
 }
 
 /// The recorded trials of `code` once the recorder has written the summaries of the

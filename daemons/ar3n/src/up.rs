@@ -50,7 +50,7 @@ impl SystemArgs {
 
     /// `--policy`, or the shipped policy; an error naming both when it is not a file.
     pub fn policy_or_shipped(&self) -> anyhow::Result<PathBuf> {
-        ar3n_system::policy_or_shipped(self.policy.as_deref())
+        Ok(ar3n_system::policy_or_shipped(self.policy.as_deref())?)
     }
 }
 
@@ -136,7 +136,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         print_web_addresses(&run_dir);
     }
     let failure = match failure {
-        Some(f) => Some(f),
+        Some(f) => Some(f.to_string()),
         None => {
             let mut live = (!args.headless)
                 .then(|| ar3n_system::watch::Watcher::new(&prepared.instance).ok())

@@ -145,7 +145,7 @@ pub enum PolicyViolation {
 #[derive(Debug)]
 pub enum OtherViolation {
     StoppedOnRequest,
-    NextSession(anyhow::Error),
+    NextSession(ar3n_system::StartError),
     MonitorFailed(anyhow::Error),
     MonitorPanicked,
     MonitorNeverRan,
@@ -274,7 +274,7 @@ impl fmt::Display for OtherViolation {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             OtherViolation::StoppedOnRequest => f.write_str("stopped on request before the end"),
-            OtherViolation::NextSession(e) => write!(f, "cannot start the next session: {e:#}"),
+            OtherViolation::NextSession(e) => write!(f, "cannot start the next session: {e}"),
             OtherViolation::MonitorFailed(e) => write!(f, "the monitor failed: {e:#}"),
             OtherViolation::MonitorPanicked => f.write_str("the monitor panicked"),
             OtherViolation::MonitorNeverRan => f.write_str("the monitor never ran"),

@@ -50,6 +50,7 @@ pub struct SubjectTrial {
     pub name: String,
     pub shape: String,
     pub interrupted: bool,
+    pub interruption: Option<ar3n_session::Interruption>,
     pub completeness: crate::Completeness,
 }
 
@@ -341,23 +342,41 @@ impl Store {
 
     fn subject_trials_q(&self, subject: SubjectKey) -> rusqlite::Result<Vec<SubjectTrial>> {
         let mut q = self.conn.prepare(
-            "SELECT t.id, t.trial_id, t.name, t.shape, s.interrupted
+            "SELECT t.id, t.trial_id, t.name, t.shape, s.interrupted, s.interruption_kind,
+                    s.interruption_ms, s.interruption_fault, s.interruption_action,
+                    s.interruption_text
              FROM trials t JOIN runs r ON t.run = r.id JOIN summaries s ON s.trial = t.id
              WHERE r.subject = ?1 ORDER BY t.trial_id, t.id",
         )?;
-        let rows: Vec<(i64, i64, String, String, bool)> = q
+        type Row = (
+            i64,
+            i64,
+            String,
+            String,
+            bool,
+            Option<ar3n_session::Interruption>,
+        );
+        let rows: Vec<Row> = q
             .query_map([subject.0], |r| {
-                Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?))
+                Ok((
+                    r.get(0)?,
+                    r.get(1)?,
+                    r.get(2)?,
+                    r.get(3)?,
+                    r.get(4)?,
+                    crate::read::interruption(r, 5)?,
+                ))
             })?
             .collect::<Result<_, _>>()?;
         let mut out: Vec<SubjectTrial> = Vec::new();
-        for (id, trial_id, name, shape, interrupted) in rows {
+        for (id, trial_id, name, shape, interrupted, interruption) in rows {
             let t = SubjectTrial {
                 trial: crate::TrialKey(id),
                 index: (trial_id - 1).max(0) as u32,
                 name,
                 shape,
                 interrupted,
+                interruption,
                 completeness: self.completeness_q(crate::TrialKey(id))?,
             };
             match out.last_mut() {

@@ -7,9 +7,8 @@ mod args;
 
 pub use args::{Common, DaemonArgs, Launch, TaskSource};
 
-use crate::lock::{InstanceLock, lock_instance};
-use crate::supervise::{Poll, Spec, Supervisor};
-use anyhow::{Context, bail};
+use crate::lock::{InstanceLock, LockError, lock_instance};
+use crate::supervise::{Poll, Spec, StartError, Supervisor};
 use ar3n_config::SystemConfig;
 use ar3n_msg::{Daemon, Instance, LoopStatus};
 use ar3n_session::Session;
@@ -17,6 +16,36 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// Why a plan could not be prepared. Nothing was started; the instance is not locked by a
+/// plan that failed before [`PrepareError::Lock`].
+#[derive(Debug, thiserror::Error)]
+pub enum PrepareError {
+    #[error(transparent)]
+    Config(#[from] ar3n_core::config::ConfigError),
+    #[error(transparent)]
+    Session(#[from] ar3n_session::SessionError),
+    #[error(transparent)]
+    Policy(#[from] ar3n_policy::PolicyError),
+    #[error(transparent)]
+    Instance(#[from] ar3n_msg::InstanceError),
+    #[error(transparent)]
+    Lock(#[from] LockError),
+    #[error(transparent)]
+    BinDir(#[from] StartError),
+    #[error("cannot write {}: {source}", file.display())]
+    Write {
+        file: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("no policy at {}; run from the repository (it ships {DEFAULT_POLICY}) or pass --policy", .0.display())]
+    NoPolicy(PathBuf),
+}
+
+/// The daemons did not all start; those that did were stopped.
+#[derive(Debug, thiserror::Error)]
+#[error("the system did not start: {0}")]
+pub struct NotStarted(pub StartError);
 
 /// The policy shipped with the system, relative to the working directory (the
 /// repository, or the installed data directory).
@@ -62,20 +91,16 @@ impl SystemOptions {
     }
 
     /// The policy, or the shipped one; an error naming both when it is not a file.
-    pub fn policy_or_shipped(&self) -> anyhow::Result<PathBuf> {
+    pub fn policy_or_shipped(&self) -> Result<PathBuf, PrepareError> {
         policy_or_shipped(self.policy.as_deref())
     }
 }
 
 /// `policy`, or the shipped policy; an error naming both when it is not a file.
-pub fn policy_or_shipped(policy: Option<&Path>) -> anyhow::Result<PathBuf> {
+pub fn policy_or_shipped(policy: Option<&Path>) -> Result<PathBuf, PrepareError> {
     let policy = policy.map_or_else(|| PathBuf::from(DEFAULT_POLICY), Path::to_path_buf);
     if !policy.is_file() {
-        bail!(
-            "no policy at {}; run from the repository (it ships {}) or pass --policy",
-            policy.display(),
-            DEFAULT_POLICY
-        );
+        return Err(PrepareError::NoPolicy(policy));
     }
     Ok(policy)
 }
@@ -129,7 +154,7 @@ pub fn read_stats(run_dir: &Path, daemon: Daemon) -> Option<LoopStatus> {
 
 /// Validates everything before anything starts, so a bad file costs nothing; locks the
 /// instance and clears what a previous run of it left in its run directory.
-pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
+pub fn prepare(plan: &Plan) -> Result<Prepared, PrepareError> {
     let cfg = SystemConfig::load_or_default(plan.config)?;
     let session = load_session(plan, &cfg)?;
     let instance = Instance::new(plan.instance)?;
@@ -137,8 +162,10 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
     let lock = lock_instance(&instance)?;
     let run_dir = instance.run_dir().to_path_buf();
     let summaries = run_dir.join("summaries.jsonl");
-    std::fs::write(&summaries, "")
-        .with_context(|| format!("cannot write {}", summaries.display()))?;
+    std::fs::write(&summaries, "").map_err(|source| PrepareError::Write {
+        file: summaries.clone(),
+        source,
+    })?;
     let _ = std::fs::remove_file(ar3n_session::partial_file(&summaries));
     let _ = std::fs::remove_file(run_dir.join(ar3n_msg::ACTIVE_POLICY_FILE));
     for d in Daemon::ALL {
@@ -200,7 +227,7 @@ pub fn prepare(plan: &Plan) -> anyhow::Result<Prepared> {
 
 /// The session to run, checked; and the start-up policy, refused with the daemon's own
 /// checks if it is bad.
-fn load_session(plan: &Plan, cfg: &SystemConfig) -> anyhow::Result<Session> {
+fn load_session(plan: &Plan, cfg: &SystemConfig) -> Result<Session, PrepareError> {
     let model = cfg.model();
     let session = match (plan.session, plan.policy) {
         (Some(f), _) => Session::load(f, &model)?,
@@ -233,7 +260,7 @@ fn launches(
     summaries: &Path,
     db: &Path,
     run_uid: &str,
-) -> anyhow::Result<Vec<Launch>> {
+) -> Result<Vec<Launch>, PrepareError> {
     let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
     let common = Common {
         instance: instance.to_owned(),
@@ -245,7 +272,12 @@ fn launches(
         (None, false) if plan.policy.is_some() => {
             // The task must run the same session as validated here.
             let file = run_dir.join("session.toml");
-            std::fs::write(&file, ar3n_session::default_session_with_policy())?;
+            std::fs::write(&file, ar3n_session::default_session_with_policy()).map_err(
+                |source| PrepareError::Write {
+                    file: file.clone(),
+                    source,
+                },
+            )?;
             TaskSource::Session(file)
         }
         (None, false) => TaskSource::BuiltIn,
@@ -280,7 +312,7 @@ fn launches(
 }
 
 /// Starts the daemons in order, each ready before the next.
-pub fn start_all(p: &Prepared, stop: &AtomicBool) -> (Supervisor, Option<String>) {
+pub fn start_all(p: &Prepared, stop: &AtomicBool) -> (Supervisor, Option<StartError>) {
     let mut sup = Supervisor::new(
         p.cfg.supervisor,
         p.bin_dir.clone(),
@@ -290,24 +322,24 @@ pub fn start_all(p: &Prepared, stop: &AtomicBool) -> (Supervisor, Option<String>
         let daemon = spec.daemon;
         match sup.start(spec, stop) {
             Ok(()) => tracing::info!("{daemon} ready"),
-            Err(e) => return (sup, Some(format!("{e:#}"))),
+            Err(e) => return (sup, Some(e)),
         }
     }
     (sup, None)
 }
 
 /// `start_all`, or an error after stopping what did start.
-pub fn start_system(p: &Prepared, stop: &AtomicBool) -> anyhow::Result<Supervisor> {
+pub fn start_system(p: &Prepared, stop: &AtomicBool) -> Result<Supervisor, NotStarted> {
     let (mut sup, failure) = start_all(p, stop);
     if let Some(f) = failure {
         sup.stop_all();
-        bail!("the system did not start: {f}");
+        return Err(NotStarted(f));
     }
     Ok(sup)
 }
 
 /// A flag that SIGINT and SIGTERM set: the run stops cleanly at its next step.
-pub fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
+pub fn stop_on_signals() -> std::io::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, stop.clone())?;
     signal_hook::flag::register(signal_hook::consts::SIGTERM, stop.clone())?;

@@ -22,11 +22,12 @@ pub mod supervise;
 pub mod watch;
 
 pub use launch::{
-    ANY_PORT, DEFAULT_POLICY, Plan, Prepared, SystemOptions, policy_or_shipped, prepare,
-    read_stats, start_all, start_system, stats_file, stop_on_signals, supervise_until_done,
+    ANY_PORT, DEFAULT_POLICY, NotStarted, Plan, PrepareError, Prepared, SystemOptions,
+    policy_or_shipped, prepare, read_stats, start_all, start_system, stats_file, stop_on_signals,
+    supervise_until_done,
 };
-pub use lock::{InstanceLock, lock_instance};
+pub use lock::{InstanceLock, LockError, lock_instance};
 pub use supervise::{
-    Event, EventKind, Poll, RestartPolicy, RestartSchedule, Spec, Supervisor, bin_dir,
+    Event, EventKind, Poll, RestartPolicy, RestartSchedule, Spec, StartError, Supervisor, bin_dir,
     describe_exit,
 };

@@ -8,7 +8,6 @@
 //! gains, the task marks the trial interrupted). The supervisor only brings the daemon
 //! back; the task restarts with `--resume`, so the session goes on where it stopped.
 
-use anyhow::{Context, bail};
 use ar3n_config::SupervisorParams;
 use ar3n_msg::Daemon;
 use std::os::unix::net::UnixDatagram;
@@ -23,6 +22,39 @@ mod restart;
 pub use restart::{RestartPolicy, RestartSchedule};
 
 /// How to start one daemon.
+/// Why a daemon could not be started.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(
+        "{} not found; build the workspace (`cargo build --release --workspace`) or pass --bin-dir",
+        .0.display()
+    )]
+    NotFound(PathBuf),
+    #[error("cannot create the notify socket {}: {source}", path.display())]
+    Socket {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("cannot start {}: {source}", path.display())]
+    Spawn {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{daemon} exited during start-up ({status})")]
+    Exited { daemon: Daemon, status: String },
+    #[error("{daemon} did not become ready within {timeout:?}")]
+    NotReady { daemon: Daemon, timeout: Duration },
+    #[error("waiting for {daemon}: {source}")]
+    Wait {
+        daemon: Daemon,
+        source: std::io::Error,
+    },
+    #[error("no daemon {0} is supervised")]
+    Unknown(Daemon),
+    #[error("the directory of the ar3n executable: {0}; pass --bin-dir")]
+    BinDir(String),
+}
+
 #[derive(Debug, Clone)]
 pub struct Spec {
     pub daemon: Daemon,
@@ -133,19 +165,19 @@ impl Supervisor {
         Duration::from_secs_f64(self.params.ready_timeout_s)
     }
 
-    fn spawn(&self, spec: &Spec, restart: bool) -> anyhow::Result<(Child, UnixDatagram)> {
+    fn spawn(&self, spec: &Spec, restart: bool) -> Result<(Child, UnixDatagram), StartError> {
         let path = self.bin_dir.join(spec.binary);
         if !path.exists() {
-            bail!(
-                "{} not found; build the workspace (`cargo build --release --workspace`) or pass --bin-dir",
-                path.display()
-            );
+            return Err(StartError::NotFound(path));
         }
         let sock_path = self.run_dir.join(format!("{}.notify", spec.daemon));
         let _ = std::fs::remove_file(&sock_path);
         let socket = UnixDatagram::bind(&sock_path)
-            .with_context(|| format!("cannot create the notify socket {}", sock_path.display()))?;
-        socket.set_nonblocking(true)?;
+            .and_then(|s| s.set_nonblocking(true).map(|()| s))
+            .map_err(|source| StartError::Socket {
+                path: sock_path.clone(),
+                source,
+            })?;
         let mut cmd = Command::new(&path);
         cmd.args(&spec.args);
         if restart {
@@ -156,12 +188,15 @@ impl Supervisor {
             .env("WATCHDOG_USEC", self.watchdog().as_micros().to_string())
             .stdin(Stdio::null())
             .spawn()
-            .with_context(|| format!("cannot start {}", path.display()))?;
+            .map_err(|source| StartError::Spawn {
+                path: path.clone(),
+                source,
+            })?;
         Ok((child, socket))
     }
 
     /// Starts `spec` and waits until it is ready (start-up: no restarts yet).
-    pub fn start(&mut self, spec: Spec, stop: &AtomicBool) -> anyhow::Result<()> {
+    pub fn start(&mut self, spec: Spec, stop: &AtomicBool) -> Result<(), StartError> {
         let (child, socket) = self.spawn(&spec, false)?;
         let spec_timeout = spec.ready_timeout_s;
         self.slots.push(Slot {
@@ -185,20 +220,20 @@ impl Supervisor {
                 return Ok(());
             }
             let child = slot.child.as_mut().expect("spawned");
-            if let Some(s) = child.try_wait()? {
+            let daemon = slot.spec.daemon;
+            let exited = child
+                .try_wait()
+                .map_err(|source| StartError::Wait { daemon, source })?;
+            if let Some(s) = exited {
                 slot.phase = Phase::Done(s);
                 slot.child = None;
-                bail!(
-                    "{} exited during start-up ({})",
-                    slot.spec.daemon,
-                    describe_exit(s)
-                );
+                return Err(StartError::Exited {
+                    daemon,
+                    status: describe_exit(s),
+                });
             }
             if start.elapsed() > timeout || stop.load(Ordering::Relaxed) {
-                bail!(
-                    "{} did not become ready within {timeout:?}",
-                    slot.spec.daemon
-                );
+                return Err(StartError::NotReady { daemon, timeout });
             }
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -410,12 +445,12 @@ impl Supervisor {
     }
 
     /// Starts the daemon afresh (the task: a new session) after it completed.
-    pub fn restart_fresh(&mut self, daemon: Daemon) -> anyhow::Result<()> {
+    pub fn restart_fresh(&mut self, daemon: Daemon) -> Result<(), StartError> {
         let i = self
             .slots
             .iter()
             .position(|s| s.spec.daemon == daemon)
-            .with_context(|| format!("no daemon {daemon}"))?;
+            .ok_or(StartError::Unknown(daemon))?;
         if let Some(c) = self.slots[i].child.as_mut() {
             stop_child(daemon, c);
         }
@@ -488,13 +523,15 @@ fn stop_child(daemon: Daemon, c: &mut Child) -> Option<ExitStatus> {
 }
 
 /// Where the daemon binaries are: `--bin-dir`, or beside this executable.
-pub fn bin_dir(arg: Option<&Path>) -> anyhow::Result<PathBuf> {
+pub fn bin_dir(arg: Option<&Path>) -> Result<PathBuf, StartError> {
     match arg {
         Some(d) => Ok(d.to_path_buf()),
-        None => Ok(std::env::current_exe()?
-            .parent()
-            .context("the ar3n executable has no directory")?
-            .to_path_buf()),
+        None => {
+            let exe = std::env::current_exe().map_err(|e| StartError::BinDir(e.to_string()))?;
+            exe.parent()
+                .map(Path::to_path_buf)
+                .ok_or_else(|| StartError::BinDir(format!("{} has none", exe.display())))
+        }
     }
 }
 

@@ -155,8 +155,9 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
     let prepared = ar3n_system::prepare(&plan)?;
     let stop = ar3n_system::stop_on_signals()?;
     let (mut sup, failure) = ar3n_system::start_all(&prepared, &stop);
-    let failure =
-        failure.or_else(|| ar3n_system::supervise_until_done(None, &mut sup, &stop, || {}));
+    let failure = failure
+        .map(|e| e.to_string())
+        .or_else(|| ar3n_system::supervise_until_done(None, &mut sup, &stop, || {}));
     sup.stop_all();
     up::print_summaries(&prepared.summaries);
     crate::recording::print(&prepared.db, &prepared.run_uid);

@@ -170,9 +170,10 @@ fn policy_and_the_rest() -> Vec<Example> {
             "stopped on request before the end".into(),
         ),
         (
-            OtherViolation::NextSession(anyhow::anyhow!("no task")).into(),
+            OtherViolation::NextSession(ar3n_system::StartError::Unknown(ar3n_msg::Daemon::Task))
+                .into(),
             Invariant::NothingElse,
-            "cannot start the next session: no task".into(),
+            "cannot start the next session: no daemon task is supervised".into(),
         ),
         (
             OtherViolation::MonitorFailed(anyhow::anyhow!("no node")).into(),
