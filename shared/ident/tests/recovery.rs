@@ -1,0 +1,163 @@
+//! Recovery of known parameters: virtual patients simulated by the core's own environment
+//! (the paper's patient and ones outside its distribution), recorded as the offline runner
+//! records them, and fitted back.
+
+use ar3n_core::{AssistLaw, Config, Env, PatientParams, Shape, Split};
+use ar3n_ident::{Profile, TrialInput, identify};
+use ar3n_types::Sample;
+use std::f64::consts::FRAC_PI_3;
+
+/// `episodes` tracings of the training shapes by `patient`, under `law` at gain `kappa`,
+/// every tick recorded.
+fn record(
+    patient: PatientParams,
+    law: fn(&ar3n_core::AssistParams) -> AssistLaw,
+    kappa: f64,
+    episodes: u64,
+) -> (Config, Vec<Recorded>) {
+    let cfg = Config {
+        patient,
+        ..Config::default()
+    };
+    let shapes = Shape::split(Split::Train, &cfg).unwrap();
+    let dt_ns = (1e9 / cfg.env.physics_hz as f64) as u64;
+    let mut env = Env::new(&cfg, law(&cfg.assist), &shapes[0], 0);
+    env.set_tick_recording(true);
+    let mut out = Vec::new();
+    for e in 0..episodes {
+        let shape = &shapes[e as usize % shapes.len()];
+        env.reset(shape, 1000 + e);
+        while !env.done() {
+            env.step(kappa);
+        }
+        let samples = env
+            .take_ticks()
+            .iter()
+            .map(|t| (t.tick, t.recorded(dt_ns)))
+            .collect();
+        out.push((shape.clone(), samples));
+    }
+    (cfg, out)
+}
+
+type Recorded = (Shape, Vec<(u64, Sample)>);
+
+fn fit(cfg: &Config, recorded: &[Recorded]) -> Profile {
+    let trials: Vec<TrialInput> = recorded
+        .iter()
+        .map(|(shape, samples)| TrialInput { shape, samples })
+        .collect();
+    identify(&trials, cfg).unwrap()
+}
+
+/// Each fitted value within `tol` of the truth, and within four standard errors of it when
+/// its error is not negligible.
+fn check(p: &Profile, truth: &PatientParams, tol: &[(&str, f64)]) {
+    let got = [
+        ("lambda_t", p.lambda_t, truth.lambda_t),
+        ("lambda_n", p.lambda_n, truth.lambda_n),
+        ("lambda_w_min", p.lambda_w_min, truth.lambda_w_min),
+        ("lambda_w_max", p.lambda_w_max, truth.lambda_w_max),
+        (
+            "wind_angle_min_rad",
+            p.wind_angle_min_rad,
+            truth.wind_angle_min_rad,
+        ),
+        (
+            "wind_angle_max_rad",
+            p.wind_angle_max_rad,
+            truth.wind_angle_max_rad,
+        ),
+        (
+            "wind_interval_min_s",
+            p.wind_interval_min_s,
+            truth.wind_interval_min_s,
+        ),
+        (
+            "wind_interval_max_s",
+            p.wind_interval_max_s,
+            truth.wind_interval_max_s,
+        ),
+    ];
+    for (name, est, want) in got {
+        let t = tol.iter().find(|t| t.0 == name).map_or(0.05, |t| t.1);
+        eprintln!(
+            "{name:>20}: fitted {:.4} ± {:.4}, true {want:.4}",
+            est.value, est.se
+        );
+        assert!(
+            (est.value - want).abs() <= t,
+            "{name}: {est:?} against {want}"
+        );
+        assert!(
+            est.se < 1e-6 || (est.value - want).abs() <= 4.0 * est.se + 1e-3,
+            "{name}: {est:?} is more than four standard errors from {want}"
+        );
+    }
+}
+
+#[test]
+fn the_papers_patient_is_recovered_unassisted_and_under_error_reduction() {
+    let truth = PatientParams::default();
+    for (law, kappa) in [
+        (AssistLaw::proportional as fn(&_) -> _, 0.0),
+        (AssistLaw::error_reduction, 1.0),
+    ] {
+        let (cfg, rec) = record(truth, law, kappa, 24);
+        let p = fit(&cfg, &rec);
+        eprintln!("{} draws in {} trials", p.draws, p.trials);
+        check(&p, &truth, &[]);
+        assert_eq!(
+            p.patient.normal_stiffness_n_per_cm,
+            truth.normal_stiffness_n_per_cm
+        );
+    }
+}
+
+#[test]
+fn patients_outside_the_training_distribution_are_recovered() {
+    // Weak correction, a strong wind biased to one side, slower travel, long intervals.
+    let truth = PatientParams {
+        lambda_t: 0.7,
+        lambda_n: 0.2,
+        lambda_w_min: 2.4,
+        lambda_w_max: 3.0,
+        wind_angle_min_rad: -0.2,
+        wind_angle_max_rad: FRAC_PI_3 + 0.3,
+        wind_interval_min_s: 1.0,
+        wind_interval_max_s: 2.5,
+        ..PatientParams::default()
+    };
+    let (cfg, rec) = record(truth, AssistLaw::error_reduction, 1.0, 30);
+    let p = fit(&cfg, &rec);
+    check(&p, &truth, &[("wind_interval_max_s", 0.1)]);
+}
+
+#[test]
+fn too_little_tracing_is_refused_with_what_it_needs() {
+    let (cfg, rec) = record(PatientParams::default(), AssistLaw::proportional, 0.0, 1);
+    let trials: Vec<TrialInput> = rec
+        .iter()
+        .map(|(shape, samples)| TrialInput { shape, samples })
+        .collect();
+    let e = identify(&trials, &cfg).unwrap_err();
+    assert!(
+        matches!(e, ar3n_ident::IdentError::TooFewDraws { .. }),
+        "{e}"
+    );
+    // Every tenth tick only: refused, naming the tick.
+    let thinned: Vec<(u64, Sample)> = rec[0].1.iter().step_by(10).copied().collect();
+    let e = identify(
+        &[TrialInput {
+            shape: &rec[0].0,
+            samples: &thinned,
+        }],
+        &cfg,
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("the recording is not every tick: tick 10 follows tick 0"),
+        "{e}"
+    );
+}
