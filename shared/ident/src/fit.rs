@@ -39,9 +39,20 @@ pub struct Stretch {
     pub g: [f64; 2],
 }
 
+/// The corrective stiffness of one trial, and how well it explains the force's changes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stiffness {
+    /// s, N/cm.
+    pub s: f64,
+    /// The fraction of tick-to-tick changes it explains to within [`JUMP_N`] (all but the
+    /// wind's draws when the model holds).
+    pub explained: f64,
+}
+
 /// The corrective stiffness s of one trial: the least-squares slope of Δf on Δe over both
-/// components, refitted twice without the ticks whose residual is an outlier (the draws).
-pub fn stiffness(forces: &[FrameForce]) -> Result<f64, IdentError> {
+/// components, refitted three times without the ticks whose residual is an outlier (the
+/// draws).
+pub fn stiffness(forces: &[FrameForce]) -> Result<Stiffness, IdentError> {
     // (Δe, Δf) of consecutive ticks.
     type Pair = ([f64; 2], [f64; 2]);
     let pairs: Vec<Pair> = forces
@@ -64,12 +75,14 @@ pub fn stiffness(forces: &[FrameForce]) -> Result<f64, IdentError> {
         }
         (xx > 0.0).then(|| xy / xx)
     };
+    let resid = |s: f64, p: &Pair| (p.1[0] - s * p.0[0]).hypot(p.1[1] - s * p.0[1]);
     let mut s = fit(&|_| true).ok_or(IdentError::NoMotion)?;
     for _ in 0..3 {
-        let resid = |p: &([f64; 2], [f64; 2])| (p.1[0] - s * p.0[0]).hypot(p.1[1] - s * p.0[1]);
-        s = fit(&|p| resid(p) < JUMP_N).ok_or(IdentError::NoMotion)?;
+        s = fit(&|p| resid(s, p) < JUMP_N).ok_or(IdentError::NoMotion)?;
     }
-    Ok(s)
+    let explained =
+        pairs.iter().filter(|p| resid(s, p) < JUMP_N).count() as f64 / pairs.len().max(1) as f64;
+    Ok(Stiffness { s, explained })
 }
 
 /// The stretches of constant f − s·e in one trial's forces.
@@ -225,7 +238,10 @@ mod tests {
             .collect();
         let f = synthetic(1.0, 1.0, &winds);
         let s = stiffness(&f).unwrap();
-        assert!((s - 1.0).abs() < 1e-9, "{s}");
+        assert!((s.s - 1.0).abs() < 1e-9, "{s:?}");
+        // Every change but the 39 draws is explained.
+        assert!((s.explained - (1.0 - 39.0 / (f.len() - 1) as f64)).abs() < 1e-12);
+        let s = s.s;
         let st = stretches(&f, s, 0);
         assert_eq!(st.len(), 40);
         assert_eq!(st.iter().filter(|s| s.whole).count(), 38);

@@ -19,66 +19,68 @@ pub struct FrameForce {
     pub e: [f64; 2],
 }
 
-/// The patient's force at every tick of one trial but the first and the last (their
-/// velocity or acceleration needs a neighbour). `samples` are the trial's `(tick, sample)`,
-/// every tick from its start, each `applied` the force of the step from its tick to the
-/// next (as the offline runner records it); a missing tick ends the recovery with an error
-/// naming it, since a stroke across a gap has no acceleration.
+/// Which sample's `applied` is the force of the step from tick k to k + 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AppliedAt {
+    /// Tick k's own (the offline runner records the force it is about to apply).
+    ThisTick,
+    /// Tick k + 1's (the live servo records the force the device reports it applied during
+    /// the tick that led to the state it acts on).
+    NextTick,
+}
+
+/// The patient's force at every tick of one trial whose velocity and acceleration the
+/// recording gives: `samples` are the trial's `(tick, sample)` in order; a tick needs its
+/// neighbours on both sides, so a missing tick (a gap in the recording) costs the ticks
+/// beside it, and a trial kept at every k-th tick gives nothing.
 pub fn patient_forces(
     samples: &[(u64, Sample)],
     shape: &Shape,
     cfg: &Config,
+    applied_at: AppliedAt,
 ) -> Result<Vec<FrameForce>, IdentError> {
     let dt = 1.0 / cfg.env.physics_hz as f64;
-    if samples.len() < 3 {
-        return Err(IdentError::TooShort {
-            ticks: samples.len(),
-        });
-    }
-    if samples[0].0 != 0 {
-        return Err(IdentError::NotEveryTick {
-            after: None,
-            next: samples[0].0,
-        });
-    }
-    for w in samples.windows(2) {
-        if w[1].0 != w[0].0 + 1 {
-            return Err(IdentError::NotEveryTick {
-                after: Some(w[0].0),
-                next: w[1].0,
-            });
-        }
-    }
-    let samples: Vec<Sample> = samples.iter().map(|s| s.1).collect();
     let m = cfg.dynamics.mass_kg;
     let b = cfg.dynamics.damping_n_s_per_m;
     let pos = |s: &Sample| Vec2::new(s.position[0], s.position[1]);
     let mut tracker = Tracker::new(&cfg.tracking);
     let mut out = Vec::with_capacity(samples.len());
-    let mut v_prev = Vec2::zeros();
-    for k in 0..samples.len() - 1 {
-        let x = pos(&samples[k]);
+    for k in 0..samples.len() {
+        let (tick, s) = &samples[k];
+        let x = pos(s);
         let proj = tracker.update(&shape.path, x);
-        // The step from k to k + 1 ran on x_k, v_k: v_{k+1} = (x_{k+1} − x_k)/dt.
-        let v_next = (pos(&samples[k + 1]) - x) / dt;
-        if k > 0 {
-            // accel (cm/s²) = (F − v·b/100)·100/m, so F = accel·m/100 + v·b/100 (N).
-            let accel = (v_next - v_prev) / dt;
-            let total = accel * (m / 100.0) + v_prev * (b / 100.0);
-            let applied = Vec2::new(samples[k].applied[0], samples[k].applied[1]);
-            let p = total - applied;
-            let e = proj.point - x;
-            out.push(FrameForce {
-                tick: k as u64,
-                f: [p.dot(&proj.tangent), p.dot(&proj.normal)],
-                e: [e.dot(&proj.tangent), e.dot(&proj.normal)],
-            });
+        let (Some(prev), Some(next)) = (k.checked_sub(1).map(|i| &samples[i]), samples.get(k + 1))
+        else {
+            continue;
+        };
+        if prev.0 + 1 != *tick || next.0 != tick + 1 {
+            continue;
         }
-        v_prev = v_next;
+        // The step from k to k + 1 ran on x_k and v_k = (x_k − x_{k−1})/dt, and gave
+        // v_{k+1} = (x_{k+1} − x_k)/dt; its acceleration (cm/s²) is (F − v_k·b/100)·100/m.
+        let v = (x - pos(&prev.1)) / dt;
+        let v_next = (pos(&next.1) - x) / dt;
+        let total = (v_next - v) / dt * (m / 100.0) + v * (b / 100.0);
+        let a = match applied_at {
+            AppliedAt::ThisTick => s.applied,
+            AppliedAt::NextTick => next.1.applied,
+        };
+        let p = total - Vec2::new(a[0], a[1]);
+        let e = proj.point - x;
+        out.push(FrameForce {
+            tick: *tick,
+            f: [p.dot(&proj.tangent), p.dot(&proj.normal)],
+            e: [e.dot(&proj.tangent), e.dot(&proj.normal)],
+        });
+    }
+    if out.len() < 2 {
+        return Err(IdentError::NotEveryTick {
+            ticks: samples.len(),
+        });
     }
     if out
         .iter()
-        .any(|f| !(f.f.iter().chain(&f.e)).all(|v| v.is_finite()))
+        .any(|f| !f.f.iter().chain(&f.e).all(|v| v.is_finite()))
     {
         return Err(IdentError::NotFinite);
     }

@@ -18,13 +18,10 @@ use serde::{Deserialize, Serialize};
 /// Why a patient could not be identified.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum IdentError {
-    #[error("a trial of {ticks} ticks is too short to recover forces from (3 at least)")]
-    TooShort { ticks: usize },
     #[error(
-        "the recording is not every tick: tick {next} follows {} (forces need every tick from the trial's start; fit trials recorded whole, `sample_every = 1`, without gaps)",
-        after.map_or("the trial's start".to_string(), |t| format!("tick {t}"))
+        "a trial's {ticks} samples hold no three consecutive ticks: forces need every tick; fit trials recorded whole (`sample_every = 1`)"
     )]
-    NotEveryTick { after: Option<u64>, next: u64 },
+    NotEveryTick { ticks: usize },
     #[error("the recovered forces are not finite: the recording is corrupt")]
     NotFinite,
     #[error("the pen never moved relative to the path: nothing to fit")]
@@ -104,9 +101,19 @@ pub fn identify(trials: &[TrialInput], cfg: &Config) -> Result<Profile, IdentErr
     let mut stiff = Vec::new();
     let mut ticks = 0;
     for (i, t) in trials.iter().enumerate() {
-        let f = forces::patient_forces(t.samples, t.shape, cfg)?;
+        // Which tick's applied force is the step's is read from the data: the timing whose
+        // stiffness explains more of the force's changes (the same without assistance).
+        let mut best: Option<(f64, fit::Stiffness, Vec<forces::FrameForce>)> = None;
+        for at in [forces::AppliedAt::ThisTick, forces::AppliedAt::NextTick] {
+            let f = forces::patient_forces(t.samples, t.shape, cfg, at)?;
+            let k = fit::stiffness(&f)?;
+            if best.as_ref().is_none_or(|b| k.explained > b.0 + 1e-9) {
+                best = Some((k.explained, k, f));
+            }
+        }
+        let (_, k, f) = best.expect("two timings tried");
         ticks += t.samples.len() as u64;
-        let s = fit::stiffness(&f)?;
+        let s = k.s;
         let st = fit::stretches(&f, s, i);
         stiff.push((s, f.len()));
         per_trial.push((s, st.len()));

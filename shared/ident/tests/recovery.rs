@@ -156,8 +156,28 @@ fn too_little_tracing_is_refused_with_what_it_needs() {
     )
     .unwrap_err();
     assert!(
-        e.to_string()
-            .starts_with("the recording is not every tick: tick 10 follows tick 0"),
+        matches!(e, ar3n_ident::IdentError::NotEveryTick { .. }),
         "{e}"
+    );
+}
+
+#[test]
+fn the_applied_force_s_timing_is_read_from_the_data() {
+    // The live servo records the force applied in the step that led to a state, one tick
+    // later than the offline runner: the same patient, recorded that way, fits the same.
+    let truth = PatientParams::default();
+    let (cfg, mut rec) = record(truth, AssistLaw::error_reduction, 1.0, 24);
+    for (_, samples) in &mut rec {
+        for k in (1..samples.len()).rev() {
+            samples[k].1.applied = samples[k - 1].1.applied;
+        }
+        samples[0].1.applied = [0.0; 2];
+    }
+    let p = fit(&cfg, &rec);
+    check(&p, &truth, &[]);
+    assert!(
+        (p.lambda_n.value - truth.lambda_n).abs() < 1e-6,
+        "{:?}",
+        p.lambda_n
     );
 }
