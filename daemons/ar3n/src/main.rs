@@ -5,6 +5,7 @@ mod bench;
 mod device;
 mod eval;
 mod offline;
+mod patient;
 mod policy;
 mod recording;
 mod simulate;
@@ -73,6 +74,9 @@ enum Command {
     Study(study::Command),
     /// The paper's analysis of a study database: an HTML report with figures, CSV tables.
     Analyze(analyze::Args),
+    /// A subject's patient: `fit` identifies it from the subject's recorded trials.
+    #[command(subcommand)]
+    Patient(patient::Command),
     /// Print the effective configuration (defaults, or a file merged over them) as TOML.
     Config {
         /// Model configuration file (TOML).
@@ -87,6 +91,20 @@ pub fn load_config(file: Option<&std::path::Path>) -> anyhow::Result<Config> {
     ar3n_config::SystemConfig::load_or_default(file)
         .map(|c| c.model())
         .context("the configuration is not usable")
+}
+
+/// The error and its causes, each cause once: a typed error that names its source in its
+/// own words is not followed by the source's words again.
+fn error_text(e: &anyhow::Error) -> String {
+    let mut text = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !text.contains(&c) {
+            text.push_str(": ");
+            text.push_str(&c);
+        }
+    }
+    text
 }
 
 fn main() -> ExitCode {
@@ -105,6 +123,7 @@ fn main() -> ExitCode {
         Command::Simulate(args) => simulate::run(args),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Patient(cmd) => patient::run(cmd),
         Command::Device(cmd) => device::run(cmd),
         Command::Study(cmd) => study::run(cmd),
         Command::Analyze(args) => analyze::run(args),
@@ -115,8 +134,33 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_text(&e));
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[derive(Debug, thiserror::Error)]
+    #[error("cannot read {file}: {source}")]
+    struct Named {
+        file: &'static str,
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn a_cause_already_in_the_words_is_not_repeated_and_others_are_added() {
+        let named = Named {
+            file: "a.toml",
+            source: std::io::Error::other("gone"),
+        };
+        let e = anyhow::Error::new(named).context("the configuration");
+        assert_eq!(
+            super::error_text(&e),
+            "the configuration: cannot read a.toml: gone"
+        );
+        let e = anyhow::Error::new(std::io::Error::other("gone")).context("reading");
+        assert_eq!(super::error_text(&e), "reading: gone");
     }
 }

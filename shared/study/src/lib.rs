@@ -8,6 +8,7 @@ mod allocation;
 mod code;
 #[cfg(feature = "offline")]
 pub mod offline;
+pub mod profile;
 mod protocol;
 mod subject;
 
