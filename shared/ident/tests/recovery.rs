@@ -181,3 +181,54 @@ fn the_applied_force_s_timing_is_read_from_the_data() {
         p.lambda_n
     );
 }
+
+/// The mean error and mean force of each episode of `rec`.
+fn outcomes(rec: &[Recorded]) -> (f64, f64) {
+    let (mut e, mut f, mut n) = (0.0, 0.0, 0.0);
+    for (_, samples) in rec {
+        for (_, s) in samples {
+            e += s.error_cm;
+            f += s.applied[0].hypot(s.applied[1]);
+            n += 1.0;
+        }
+    }
+    (e / n, f / n)
+}
+
+#[test]
+fn the_fitted_model_predicts_held_out_tracings() {
+    // Fitted on 16 tracings of a patient outside the training distribution; the fitted
+    // model's error and force on 16 new tracings (other winds) against the patient's own.
+    let truth = PatientParams {
+        lambda_n: 0.25,
+        lambda_w_min: 2.3,
+        lambda_w_max: 2.8,
+        ..PatientParams::default()
+    };
+    let (cfg, fit_on) = record(truth, AssistLaw::error_reduction, 1.0, 16);
+    let p = fit(&cfg, &fit_on);
+    let held_out = |patient| {
+        let (_, mut rec) = record(patient, AssistLaw::error_reduction, 1.0, 32);
+        rec.drain(..16);
+        outcomes(&rec)
+    };
+    let (e_true, f_true) = held_out(truth);
+    let (e_fit, f_fit) = held_out(p.patient);
+    let (e_base, _) = held_out(PatientParams::default());
+    eprintln!(
+        "held out: error {e_true:.3} cm (fitted model {e_fit:.3}, the paper's patient {e_base:.3}), force {f_true:.3} N (fitted {f_fit:.3})"
+    );
+    assert!(
+        (e_fit - e_true).abs() < 0.05 * e_true,
+        "{e_fit} against {e_true}"
+    );
+    assert!(
+        (f_fit - f_true).abs() < 0.05 * f_true,
+        "{f_fit} against {f_true}"
+    );
+    // And the base patient would not have predicted it.
+    assert!(
+        (e_base - e_true).abs() > 0.15 * e_true,
+        "{e_base} against {e_true}"
+    );
+}
