@@ -85,7 +85,9 @@ pub fn stiffness(forces: &[FrameForce]) -> Result<Stiffness, IdentError> {
     Ok(Stiffness { s, explained })
 }
 
-/// The stretches of constant f − s·e in one trial's forces.
+/// The stretches of constant f − s·e in one trial's forces. A gap in the recording (ticks
+/// the servo missed) does not end a stretch unless f − s·e changed across it; a stretch
+/// that ends across a gap is not whole (its draw's moment is somewhere in the gap).
 pub fn stretches(forces: &[FrameForce], s: f64, trial: usize) -> Vec<Stretch> {
     let r: Vec<[f64; 2]> = forces
         .iter()
@@ -95,9 +97,7 @@ pub fn stretches(forces: &[FrameForce], s: f64, trial: usize) -> Vec<Stretch> {
     let mut start = 0;
     let mut started_at_jump = false;
     for k in 1..=r.len() {
-        let jump = k == r.len()
-            || forces[k].tick != forces[k - 1].tick + 1
-            || (r[k][0] - r[k - 1][0]).hypot(r[k][1] - r[k - 1][1]) > JUMP_N;
+        let jump = k == r.len() || (r[k][0] - r[k - 1][0]).hypot(r[k][1] - r[k - 1][1]) > JUMP_N;
         if !jump {
             continue;
         }
@@ -112,7 +112,7 @@ pub fn stretches(forces: &[FrameForce], s: f64, trial: usize) -> Vec<Stretch> {
             out.push(Stretch {
                 trial,
                 first_tick: forces[start].tick,
-                ticks: n,
+                ticks: (forces[k - 1].tick - forces[start].tick + 1) as usize,
                 whole: started_at_jump && ends_at_jump,
                 g: [g[0] / n as f64, g[1] / n as f64],
             });
@@ -246,6 +246,13 @@ mod tests {
         assert_eq!(st.len(), 40);
         assert_eq!(st.iter().filter(|s| s.whole).count(), 38);
         assert_eq!(st[5].ticks, winds[5].2);
+        // Ticks the servo missed inside a draw do not split it, nor change its length.
+        let mut gapped = f.clone();
+        let inside = winds[..5].iter().map(|w| w.2).sum::<usize>() + 100;
+        gapped.drain(inside..inside + 3);
+        let sg = stretches(&gapped, s, 0);
+        assert_eq!(sg.len(), 40);
+        assert_eq!(sg[5].ticks, winds[5].2);
         // With the true travel force the draws are the winds themselves.
         for (got, want) in draws(&st, 1.0).iter().zip(&winds) {
             assert!((got.0 - want.0).abs() < 1e-9 && (got.1 - want.1).abs() < 1e-9);

@@ -232,3 +232,25 @@ fn the_fitted_model_predicts_held_out_tracings() {
         "{e_base} against {e_true}"
     );
 }
+
+#[test]
+fn ticks_the_servo_missed_do_not_split_draws() {
+    // A few missed ticks in every trial (as a host stall makes live): the same draws.
+    let truth = PatientParams::default();
+    let (cfg, rec) = record(truth, AssistLaw::error_reduction, 1.0, 24);
+    let whole = fit(&cfg, &rec);
+    let gapped: Vec<Recorded> = rec
+        .iter()
+        .map(|(shape, samples)| {
+            let kept = samples
+                .iter()
+                .filter(|(tick, _)| tick % 1000 != 500 && tick % 1777 != 3)
+                .copied()
+                .collect();
+            (shape.clone(), kept)
+        })
+        .collect();
+    let p = fit(&cfg, &gapped);
+    assert_eq!(p.draws, whole.draws);
+    check(&p, &truth, &[]);
+}
