@@ -194,6 +194,18 @@ fn console_phase(b: &Browser) -> String {
         .to_owned()
 }
 
+/// The console in one window and the patient display in a second, the console in front.
+type Windows = (fantoccini::wd::WindowHandle, fantoccini::wd::WindowHandle);
+
+fn console_and_display(b: &Browser, addr: &str) -> Windows {
+    b.goto(&format!("http://{addr}/console"));
+    let (console, patient) = b.second_window();
+    b.switch(&patient);
+    b.goto(&format!("http://{addr}/patient"));
+    b.switch(&console);
+    (console, patient)
+}
+
 fn choose_subject(b: &Browser, code: &str) {
     wait_for(20.0, "the subject in the console's list", || {
         let v = b.js(&format!(
@@ -289,11 +301,7 @@ fn a_study_session_runs_from_the_console_with_the_patient_display_following_and_
     let db = study(sys.dir.path(), 5);
     let (up, addr) = up_console(&sys, &db, "127.0.0.1:0", &[]);
     let b = Browser::new(1280, 800);
-    b.goto(&format!("http://{addr}/console"));
-    let (console, patient) = b.second_window();
-    b.switch(&patient);
-    b.goto(&format!("http://{addr}/patient"));
-    b.switch(&console);
+    let (console, patient) = console_and_display(&b, &addr);
     choose_subject(&b, "S01");
     b.click("#start");
     b.switch(&patient);

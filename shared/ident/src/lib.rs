@@ -97,8 +97,8 @@ pub fn identify(trials: &[TrialInput], cfg: &Config) -> Result<Profile, IdentErr
     let f0 = base.force_unit_n;
     let dt = 1.0 / cfg.env.physics_hz as f64;
     let mut stretches = Vec::new();
-    let mut per_trial = Vec::new();
-    let mut stiff = Vec::new();
+    // Each trial's stiffness, its forces' ticks and its draws.
+    let mut per_trial: Vec<(f64, usize, usize)> = Vec::new();
     let mut ticks = 0;
     for (i, t) in trials.iter().enumerate() {
         // Which tick's applied force is the step's is read from the data: the timing whose
@@ -115,8 +115,7 @@ pub fn identify(trials: &[TrialInput], cfg: &Config) -> Result<Profile, IdentErr
         ticks += t.samples.len() as u64;
         let s = k.s;
         let st = fit::stretches(&f, s, i);
-        stiff.push((s, f.len()));
-        per_trial.push((s, st.len()));
+        per_trial.push((s, f.len(), st.len()));
         stretches.extend(st);
     }
     if stretches.len() < MIN_DRAWS {
@@ -125,12 +124,15 @@ pub fn identify(trials: &[TrialInput], cfg: &Config) -> Result<Profile, IdentErr
             need: MIN_DRAWS,
         });
     }
-    let n_ticks: usize = stiff.iter().map(|s| s.1).sum();
-    let s_mean = stiff.iter().map(|(s, n)| s * *n as f64).sum::<f64>() / n_ticks as f64;
-    let s_se = if stiff.len() > 1 {
-        let var =
-            stiff.iter().map(|(s, _)| (s - s_mean).powi(2)).sum::<f64>() / (stiff.len() - 1) as f64;
-        (var / stiff.len() as f64).sqrt()
+    let n_ticks: usize = per_trial.iter().map(|t| t.1).sum();
+    let s_mean = per_trial.iter().map(|t| t.0 * t.1 as f64).sum::<f64>() / n_ticks as f64;
+    let s_se = if per_trial.len() > 1 {
+        let var = per_trial
+            .iter()
+            .map(|t| (t.0 - s_mean).powi(2))
+            .sum::<f64>()
+            / (per_trial.len() - 1) as f64;
+        (var / per_trial.len() as f64).sqrt()
     } else {
         0.0
     };
@@ -177,7 +179,7 @@ pub fn identify(trials: &[TrialInput], cfg: &Config) -> Result<Profile, IdentErr
     let profile_per_trial = per_trial
         .iter()
         .enumerate()
-        .map(|(i, &(s, n))| {
+        .map(|(i, &(s, _, n))| {
             let d = fit::draws(
                 &stretches
                     .iter()

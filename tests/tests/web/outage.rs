@@ -57,11 +57,7 @@ pub fn the_web_daemon_stopped_and_killed() {
     let (up, addr) = up_console(&sys, &db, &listen, &[]);
     let name = sys.instance.name().to_owned();
     let b = Browser::new(1024, 700);
-    b.goto(&format!("http://{addr}/console"));
-    let (console, patient) = b.second_window();
-    b.switch(&patient);
-    b.goto(&format!("http://{addr}/patient"));
-    b.switch(&console);
+    let (console, patient) = super::console_and_display(&b, &addr);
     choose_subject(&b, "S01");
     b.click("#start");
     wait_for(60.0, "the first trial running", || {
