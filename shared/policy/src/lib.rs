@@ -10,11 +10,13 @@
 //!
 //! Modules by job: `file` (permissions, size, decoding, ids, hashing), `graph` (the
 //! static guards on the ONNX graph and on the optimised model), `timing` (the inference
-//! budget), `inference` ([`Policy`] and its gains), [`writer`] (MLPs as ONNX files).
+//! budget), `inference` ([`Policy`] and its gains), [`writer`] (MLPs as ONNX files), [`reader`]
+//! (those files read back into layers).
 
 mod file;
 mod graph;
 mod inference;
+pub mod reader;
 mod timing;
 pub mod writer;
 
