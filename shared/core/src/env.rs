@@ -206,6 +206,12 @@ impl Env {
         self.assistant.set_law(law);
     }
 
+    /// Another patient from the next [`Env::reset`] on (a fine-tune cycling through a fitted
+    /// patient and draws of its uncertainty); `patient` must have passed validation.
+    pub fn set_patient(&mut self, patient: &crate::PatientParams) {
+        self.cfg.patient = *patient;
+    }
+
     pub fn config(&self) -> &Config {
         &self.cfg
     }

@@ -238,3 +238,47 @@ pub fn identify(trials: &[TrialInput], cfg: &Config) -> Result<Profile, IdentErr
         patient,
     })
 }
+
+/// Most tries for one valid draw before the fitted patient itself stands in for it.
+const DRAW_TRIES: usize = 100;
+
+impl Profile {
+    /// `n` patients drawn from the fit's uncertainty, for a policy that must not depend on
+    /// the fit being exact: each fitted value (λ_T, λ_N, the wind's and the intervals'
+    /// ends) moved by its standard error times its own standard normal draw, the rest of
+    /// `fitted` kept. The errors are taken as independent (the bootstrap's correlations
+    /// are not kept); a draw the configuration refuses (a range's ends crossed, a λ below
+    /// zero) is drawn again. Seeded: the same profile and seed give the same patients.
+    pub fn uncertainty_draws(&self, cfg: &Config, n: usize, seed: u64) -> Vec<PatientParams> {
+        let mut rng = ar3n_core::rng::rng_for(seed, 0xd4a5);
+        let mut normal = move || {
+            let u1: f64 = 1.0 - rand::Rng::random::<f64>(&mut rng);
+            let u2: f64 = rand::Rng::random::<f64>(&mut rng);
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        };
+        let mut out = Vec::with_capacity(n);
+        let mut trial = cfg.clone();
+        while out.len() < n {
+            let mut p = self.patient;
+            for _ in 0..DRAW_TRIES {
+                let mut d = |e: &Estimate| e.value + e.se * normal();
+                p = self.patient;
+                p.lambda_t = d(&self.lambda_t);
+                p.lambda_n = d(&self.lambda_n);
+                p.lambda_w_min = d(&self.lambda_w_min);
+                p.lambda_w_max = d(&self.lambda_w_max);
+                p.wind_angle_min_rad = d(&self.wind_angle_min_rad);
+                p.wind_angle_max_rad = d(&self.wind_angle_max_rad);
+                p.wind_interval_min_s = d(&self.wind_interval_min_s);
+                p.wind_interval_max_s = d(&self.wind_interval_max_s);
+                trial.patient = p;
+                if trial.validate("an uncertainty draw").is_ok() {
+                    break;
+                }
+                p = self.patient;
+            }
+            out.push(p);
+        }
+        out
+    }
+}

@@ -254,3 +254,45 @@ fn ticks_the_servo_missed_do_not_split_draws() {
     assert_eq!(p.draws, whole.draws);
     check(&p, &truth, &[]);
 }
+
+#[test]
+fn uncertainty_draws_spread_as_the_standard_errors_say_and_repeat_by_seed() {
+    let (cfg, rec) = record(PatientParams::default(), AssistLaw::proportional, 0.0, 6);
+    let p = fit(&cfg, &rec);
+    let draws = p.uncertainty_draws(&cfg, 400, 3);
+    assert_eq!(draws.len(), 400);
+    assert_eq!(draws, p.uncertainty_draws(&cfg, 400, 3));
+    assert_ne!(draws, p.uncertainty_draws(&cfg, 400, 4));
+    let mut c = cfg.clone();
+    for d in &draws {
+        c.patient = *d;
+        c.validate("a draw").unwrap();
+        assert!(d.lambda_w_min < d.lambda_w_max && d.wind_interval_min_s < d.wind_interval_max_s);
+    }
+    for (name, e, of) in [
+        (
+            "lambda_t",
+            p.lambda_t,
+            (|d: &PatientParams| d.lambda_t) as fn(&PatientParams) -> f64,
+        ),
+        ("lambda_w_max", p.lambda_w_max, |d| d.lambda_w_max),
+        ("wind_interval_min_s", p.wind_interval_min_s, |d| {
+            d.wind_interval_min_s
+        }),
+    ] {
+        let v: Vec<f64> = draws.iter().map(of).collect();
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        let sd = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
+        // 400 draws: the mean within 0.2 se, the sd within 15 % of se.
+        assert!(
+            (m - e.value).abs() < 0.2 * e.se,
+            "{name}: mean {m} against {}",
+            e.value
+        );
+        assert!(
+            (sd / e.se - 1.0).abs() < 0.15,
+            "{name}: sd {sd} against se {}",
+            e.se
+        );
+    }
+}
