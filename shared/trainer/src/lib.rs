@@ -9,13 +9,15 @@
 //! `tests/gradients.rs`) on matrixmultiply's GEMM.
 
 pub mod buffer;
+pub mod finetune;
 pub mod mlp;
 pub mod nets;
 mod sac;
 pub mod ship;
 pub mod warm;
 
-pub use sac::train;
+pub use finetune::FineTuneFrom;
+pub use sac::{fine_tune, train};
 
 use ar3n_core::{AssistLaw, Config, Shape};
 use ar3n_policy::writer::Mlp;

@@ -131,6 +131,14 @@ impl Mlp {
         (&self.theta[wo..wo + i * o], &self.theta[bo..bo + o])
     }
 
+    /// Layer `l`'s weight and bias, to write.
+    pub fn layer_mut(&mut self, l: usize) -> (&mut [f32], &mut [f32]) {
+        let (wo, bo) = self.offsets[l];
+        let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+        let (w, rest) = self.theta[wo..].split_at_mut(bo - wo);
+        (&mut w[..i * o], &mut rest[..o])
+    }
+
     /// The outputs for `batch` rows of `x` (`[batch, in]`), kept in `tape` with the
     /// activations the backward pass needs.
     pub fn forward<'t>(&self, x: &[f32], batch: usize, tape: &'t mut Tape) -> &'t [f32] {

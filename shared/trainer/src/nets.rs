@@ -45,6 +45,50 @@ impl Actor {
         }
     }
 
+    /// An actor whose deterministic gain is `policy`'s (a shipped generalist read back by
+    /// `ar3n_policy::reader`), with log σ = `log_std` everywhere at the start: the start of
+    /// a fine-tune. `None` if `policy` does not take `obs_dim` inputs or does not end in one
+    /// output.
+    pub fn from_policy(
+        policy: &Exported,
+        obs_dim: usize,
+        log_std_bounds: (f32, f32),
+        log_std: f32,
+    ) -> Option<Actor> {
+        let layers = &policy.layers;
+        if layers.first()?.inputs != obs_dim || layers.last()?.outputs != 1 {
+            return None;
+        }
+        let mut sizes: Vec<usize> = layers.iter().map(|l| l.inputs).collect();
+        sizes.push(2);
+        // Any generator: every weight is overwritten below.
+        let mut net = Mlp::new(
+            &mut <rand_pcg::Pcg64Mcg as rand::SeedableRng>::seed_from_u64(0),
+            &sizes,
+        );
+        let (lo, hi) = log_std_bounds;
+        let raw = ((log_std.clamp(lo, hi) - lo) / (0.5 * (hi - lo)) - 1.0).clamp(-0.999, 0.999);
+        for (l, d) in layers.iter().enumerate() {
+            let (w, b) = net.layer_mut(l);
+            let outs = b.len();
+            w.fill(0.0);
+            for o in 0..d.outputs {
+                for i in 0..d.inputs {
+                    w[i * outs + o] = d.weight[o * d.inputs + i];
+                }
+                b[o] = d.bias[o];
+            }
+            if l + 1 == layers.len() {
+                b[1] = raw.atanh();
+            }
+        }
+        Some(Actor {
+            net,
+            log_std_min: lo,
+            log_std_max: hi,
+        })
+    }
+
     /// A copy of the weights, for [`Actor::restore`].
     pub fn snapshot(&self) -> Vec<f32> {
         self.net.theta.clone()

@@ -5,8 +5,8 @@ use crate::buffer::{Batch, NStep, ReplayBuffer};
 use crate::mlp::{Adam, Tape};
 use crate::nets::{Actor, ActorSample, TwinCritic, critic_input};
 use crate::{
-    CurvePoint, LOSS_BLOCK, OBS_DIM, PROGRESS_EVERY, Progress, SacParams, TrainError, Trained,
-    Validation, ValidationPoint, training_episode_seed,
+    CurvePoint, FineTuneFrom, LOSS_BLOCK, OBS_DIM, PROGRESS_EVERY, Progress, SacParams, TrainError,
+    Trained, Validation, ValidationPoint, training_episode_seed,
 };
 use ar3n_core::rng::derive_seed;
 use ar3n_core::{AssistLaw, Config, Env, Shape};
@@ -60,7 +60,9 @@ pub(crate) struct Updater {
     critic_opt: [Adam; 2],
     batch: Batch,
     eps: Vec<f32>,
-    /// The schedule's gain on the batch's histories (the warm start's anchor).
+    /// What the actor's gain is pulled toward, if anything, and its gain on the batch's
+    /// histories.
+    anchor: Option<Anchor>,
     teacher: Vec<f32>,
     work: Work,
     /// log α and its Adam moments (used when α is tuned).
@@ -68,6 +70,34 @@ pub(crate) struct Updater {
     alpha_m: f64,
     alpha_v: f64,
     alpha_t: i32,
+}
+
+/// The pull of the actor's deterministic gain: toward the warm start's schedule, or toward
+/// the generalist a fine-tune started from (kept frozen, with its own tape).
+pub(crate) struct Anchor {
+    teacher: Teacher,
+    weight: f32,
+}
+
+enum Teacher {
+    Schedule(ar3n_sim::Schedule),
+    Policy(Box<Actor>, Tape),
+}
+
+impl Anchor {
+    /// The teacher's κ for each of the `b` rows of `obs`, into `out`.
+    fn targets(&mut self, obs: &[f32], b: usize, out: &mut Vec<f32>) {
+        out.clear();
+        match &mut self.teacher {
+            Teacher::Schedule(s) => {
+                out.extend(obs.chunks(OBS_DIM).map(|row| s.kappa(row[0] as f64) as f32));
+            }
+            Teacher::Policy(actor, tape) => {
+                let heads = actor.net.forward(obs, b, tape);
+                out.extend(heads.chunks_exact(2).map(|h| 0.5 * h[0].tanh() + 0.5));
+            }
+        }
+    }
 }
 
 /// Standard normal draws (Box–Muller) from the trainer's generator.
@@ -189,19 +219,13 @@ impl Updater {
         loss /= b as f32;
         self.actor
             .sample_gradient(&w.sample, &w.d_kappa, alpha / b as f32, &mut w.d_heads);
-        if let Some(ws) = p.warm_start.as_ref().filter(|w| w.anchor > 0.0) {
+        if let Some(a) = &mut self.anchor {
             // TD3+BC's anchor (Fujimoto & Gu, 2021): the deterministic gain is also pulled
-            // toward the cloned schedule, so critic noise cannot walk it far from a good start.
-            let s = ws.schedule();
-            self.teacher.clear();
-            self.teacher.extend(
-                bt.obs
-                    .chunks(OBS_DIM)
-                    .map(|row| s.kappa(row[0] as f64) as f32),
-            );
+            // toward the cloned schedule or the generalist, so critic noise cannot walk it
+            // far from a good start.
+            a.targets(&bt.obs, b, &mut self.teacher);
             let heads = w.actor_tape.output();
-            let weight = ws.anchor as f32;
-            loss += weight * Actor::pull_toward(heads, &self.teacher, weight, &mut w.d_heads);
+            loss += a.weight * Actor::pull_toward(heads, &self.teacher, a.weight, &mut w.d_heads);
         }
         if let Some(target) = p.target_entropy {
             // SB3: loss = −log α · mean(log π + target); one Adam step on log α.
@@ -237,6 +261,8 @@ struct Run<'a> {
     cfg: &'a Config,
     params: &'a SacParams,
     shapes: &'a [Shape],
+    /// The patients episodes cycle through (empty: the configuration's).
+    patients: &'a [ar3n_core::PatientParams],
     seed: u64,
     rng: rand_pcg::Pcg64Mcg,
     up: Updater,
@@ -251,6 +277,8 @@ struct Run<'a> {
     noise: Option<f64>,
     validator: Option<Validation>,
     warm: Option<crate::warm::WarmStartReport>,
+    /// The actor started as a generalist.
+    fine_tuned: bool,
     scratch: (Vec<f64>, Vec<f64>),
     eps1: Vec<f32>,
     episode: u64,
@@ -272,14 +300,33 @@ impl<'a> Run<'a> {
         params: &'a SacParams,
         shapes: &'a [Shape],
         seed: u64,
+        from: Option<&FineTuneFrom<'a>>,
     ) -> Result<Run<'a>, TrainError> {
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(derive_seed(seed, 0x5ac));
-        let actor = Actor::new(
-            &mut rng,
-            OBS_DIM,
-            &params.hidden,
-            (params.log_std_min, params.log_std_max),
-        );
+        let bounds = (params.log_std_min, params.log_std_max);
+        let mut actor = Actor::new(&mut rng, OBS_DIM, &params.hidden, bounds);
+        let mut anchor = params
+            .warm_start
+            .as_ref()
+            .filter(|w| w.anchor > 0.0)
+            .map(|w| Anchor {
+                teacher: Teacher::Schedule(w.schedule()),
+                weight: w.anchor as f32,
+            });
+        if let Some(f) = from {
+            actor = Actor::from_policy(f.generalist, OBS_DIM, bounds, f.initial_log_std)
+                .ok_or_else(|| TrainError::Param {
+                    key: "generalist",
+                    why: format!(
+                        "the policy to fine-tune must take {OBS_DIM} errors and give one gain"
+                    ),
+                })?;
+            anchor = (f.anchor > 0.0).then(|| Anchor {
+                teacher: Teacher::Policy(Box::new(actor.clone()), Tape::default()),
+                weight: f.anchor as f32,
+            });
+        }
+        let patients = from.map_or(&[][..], |f| f.patients);
         let critic_in = OBS_DIM + 1 + usize::from(params.critic_previous_gain);
         let critic = TwinCritic::new(&mut rng, critic_in, &params.hidden);
         let target = critic.clone();
@@ -295,6 +342,7 @@ impl<'a> Run<'a> {
             target,
             batch: Batch::default(),
             eps: Vec::with_capacity(params.batch_size),
+            anchor,
             teacher: Vec::with_capacity(params.batch_size),
             work: Work::default(),
             log_alpha: params.entropy_temperature.ln(),
@@ -304,7 +352,11 @@ impl<'a> Run<'a> {
         };
         let buf = ReplayBuffer::new(OBS_DIM, params.buffer_size.min(params.steps as usize));
         let law = AssistLaw::proportional(&cfg.assist);
-        let env = Env::new(cfg, law, &shapes[0], training_episode_seed(seed, 0));
+        let mut env = Env::new(cfg, law, &shapes[0], training_episode_seed(seed, 0));
+        if let Some(p) = patients.first() {
+            env.set_patient(p);
+            env.reset(&shapes[0], training_episode_seed(seed, 0));
+        }
         let obs = env.observation().to_vec();
         let validator = (params.validate_every > 0)
             .then(|| Validation::new(cfg, shapes, params.validation_episodes));
@@ -314,9 +366,11 @@ impl<'a> Run<'a> {
             noise: None,
             validator,
             warm: None,
+            fine_tuned: from.is_some(),
             cfg,
             params,
             shapes,
+            patients,
             seed,
             rng,
             up,
@@ -403,6 +457,10 @@ impl<'a> Run<'a> {
         self.prev_kappa = 0.0;
         self.noise = None;
         let shape = &self.shapes[(self.episode % self.shapes.len() as u64) as usize];
+        if !self.patients.is_empty() {
+            self.env
+                .set_patient(&self.patients[(self.episode % self.patients.len() as u64) as usize]);
+        }
         self.obs.clear();
         self.obs.extend_from_slice(
             self.env
@@ -447,8 +505,9 @@ impl<'a> Run<'a> {
         let Some(validator) = &self.validator else {
             return;
         };
-        // Step 0 is scored only for a warm-started actor (a random one is not worth keeping).
-        let at_start = done_steps == 0 && self.warm.is_some();
+        // Step 0 is scored only for a warm-started or fine-tuned actor (a random one is not
+        // worth keeping).
+        let at_start = done_steps == 0 && (self.warm.is_some() || self.fine_tuned);
         if !at_start
             && (done_steps <= p.learning_starts
                 || !(done_steps % p.validate_every == 0 || done_steps == p.steps))
@@ -523,6 +582,32 @@ pub fn train(
     params: &SacParams,
     shapes: &[Shape],
     seed: u64,
+    progress: impl FnMut(&Progress),
+) -> Result<Trained, TrainError> {
+    run(cfg, params, shapes, seed, None, progress)
+}
+
+/// Fine-tunes the generalist of `from` with `params` on its patients (in turn, one per
+/// episode; validation, with `validate_every`, on `cfg`'s patient). The actor starts as the
+/// generalist and, with an anchor, is pulled toward it; `warm_start` must be unset.
+pub fn fine_tune(
+    cfg: &Config,
+    params: &SacParams,
+    shapes: &[Shape],
+    seed: u64,
+    from: &FineTuneFrom,
+    progress: impl FnMut(&Progress),
+) -> Result<Trained, TrainError> {
+    from.validate(params)?;
+    run(cfg, params, shapes, seed, Some(from), progress)
+}
+
+fn run<'a>(
+    cfg: &'a Config,
+    params: &'a SacParams,
+    shapes: &'a [Shape],
+    seed: u64,
+    from: Option<&FineTuneFrom<'a>>,
     mut progress: impl FnMut(&Progress),
 ) -> Result<Trained, TrainError> {
     params.validate()?;
@@ -539,7 +624,12 @@ pub fn train(
         });
     }
     let started = Instant::now();
-    let mut run = Run::new(cfg, params, shapes, seed)?;
+    let mut run = Run::new(cfg, params, shapes, seed, from)?;
+    if from.is_some() {
+        // The generalist is scored as the start (a fine-tune with `keep_best` never exports
+        // anything that validated worse than it).
+        run.maybe_validate(0);
+    }
     if let Some(ws) = &params.warm_start {
         run.warm = Some(crate::warm::clone_schedule(
             cfg,
