@@ -21,6 +21,10 @@ pub struct EpisodeMetrics {
     pub path_length_ratio: f64,
     pub mean_force_n: f64,
     pub rms_force_n: f64,
+    /// Largest assistive force of any tick, N (the safety envelope's peak; 0 in summaries
+    /// written before it was measured).
+    #[serde(default)]
+    pub peak_force_n: f64,
     pub impulse_n_s: f64,
     /// Mean effective gain κ = applied gain / ρ, per decision.
     pub mean_kappa: f64,
@@ -45,7 +49,7 @@ pub const ONSET_THRESHOLDS: [(f64, f64); 3] = [(0.5, 0.25), (0.3, 0.15), (0.7, 0
 
 impl EpisodeMetrics {
     /// Every scalar metric by name, in a fixed order, for tables and summaries.
-    pub fn scalars(&self) -> [(&'static str, f64); 16] {
+    pub fn scalars(&self) -> [(&'static str, f64); 17] {
         [
             ("total_reward", self.total_reward),
             ("mean_reward", self.mean_reward),
@@ -55,6 +59,7 @@ impl EpisodeMetrics {
             ("path_length_ratio", self.path_length_ratio),
             ("mean_force_n", self.mean_force_n),
             ("rms_force_n", self.rms_force_n),
+            ("peak_force_n", self.peak_force_n),
             ("impulse_n_s", self.impulse_n_s),
             ("mean_kappa", self.mean_kappa),
             ("mean_kappa_rate_sq", self.mean_kappa_rate_sq),
@@ -76,6 +81,7 @@ pub struct MetricsAccumulator {
     max_e: f64,
     sum_u: f64,
     sum_u2: f64,
+    max_u: f64,
     assisted_ticks: u64,
     was_assisting: bool,
     travelled: f64,
@@ -114,6 +120,9 @@ impl MetricsAccumulator {
         }
         self.sum_u += force_norm;
         self.sum_u2 += force_norm * force_norm;
+        if force_norm > self.max_u {
+            self.max_u = force_norm;
+        }
         let assisting = force_norm > 0.0;
         if assisting {
             self.assisted_ticks += 1;
@@ -169,6 +178,7 @@ impl MetricsAccumulator {
             path_length_ratio: self.travelled / path_length,
             mean_force_n: self.sum_u / t,
             rms_force_n: (self.sum_u2 / t).sqrt(),
+            peak_force_n: self.max_u,
             impulse_n_s: self.sum_u * physics_dt,
             mean_kappa: self.sum_kappa / k,
             mean_kappa_rate_sq: self.sum_kdot2 / k,
@@ -197,6 +207,7 @@ mod tests {
         assert!((r.mean_error_cm - 0.3).abs() < 1e-12);
         assert!((r.rms_error_cm - (0.55f64 / 5.0).sqrt()).abs() < 1e-12);
         assert_eq!(r.max_error_cm, 0.5);
+        assert_eq!(r.peak_force_n, 1.5);
         assert!((r.mean_force_n - 0.72).abs() < 1e-12);
         assert!((r.impulse_n_s - 3.6e-3).abs() < 1e-15);
         assert!((r.assisted_fraction - 0.6).abs() < 1e-12);

@@ -340,6 +340,7 @@ fn summary(
             mean_kappa: 0.4,
             mean_kappa_rate_sq: 0.01,
             assisted_fraction: 0.5,
+            peak_force_n: 1.0,
             assist_on_errors_cm: vec![0.1],
             gain_onset_errors_cm: [vec![0.1], vec![], vec![]],
         },
