@@ -13,7 +13,8 @@ mod rank;
 mod tests;
 
 pub use paired::{
-    BootstrapCi, PairedComparison, bootstrap_mean_bca, compare_paired, holm, holm_levels,
+    BootstrapCi, PairedComparison, bootstrap_mean_bca, compare_paired, compare_paired_family, holm,
+    holm_levels,
 };
 pub use power::{Power, n_for_power_normal, power_by_resampling};
 pub use rank::{mann_whitney_u, wilcoxon_signed_rank};

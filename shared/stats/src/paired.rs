@@ -146,20 +146,34 @@ pub fn compare_paired(
     resamples: usize,
     seed: u64,
 ) -> Result<Vec<PairedComparison>, StatsError> {
-    let mut tests = Vec::with_capacity(baselines.len());
-    for (_, b) in baselines {
-        let (sw, t) = crate::paired_by_normality(candidate, b)?;
+    let family: Vec<(&str, &[f64], &[f64])> =
+        baselines.iter().map(|(n, b)| (*n, candidate, *b)).collect();
+    compare_paired_family(&family, alpha, resamples, seed)
+}
+
+/// As [`compare_paired`], for a family whose hypotheses each pair their own candidate and
+/// baseline `(name, candidate, baseline)` (one policy against another on different patient
+/// sets, Holm-corrected across the sets).
+pub fn compare_paired_family(
+    family: &[(&str, &[f64], &[f64])],
+    alpha: f64,
+    resamples: usize,
+    seed: u64,
+) -> Result<Vec<PairedComparison>, StatsError> {
+    let mut tests = Vec::with_capacity(family.len());
+    for (_, c, b) in family {
+        let (sw, t) = crate::paired_by_normality(c, b)?;
         tests.push((sw.p, t));
     }
     let ps: Vec<f64> = tests.iter().map(|(_, t)| t.p).collect();
     let adjusted = holm(&ps);
     let levels = holm_levels(&ps, alpha);
-    baselines
+    family
         .iter()
         .zip(tests)
         .enumerate()
-        .map(|(i, ((name, b), (normality_p, test)))| {
-            let d: Vec<f64> = candidate.iter().zip(*b).map(|(x, y)| x - y).collect();
+        .map(|(i, ((name, c, b), (normality_p, test)))| {
+            let d: Vec<f64> = c.iter().zip(*b).map(|(x, y)| x - y).collect();
             let ci = bootstrap_mean_bca(&d, 1.0 - levels[i], resamples, seed ^ i as u64)?;
             Ok(PairedComparison {
                 baseline: (*name).to_owned(),
