@@ -1,0 +1,257 @@
+//! The generalist personalised to one patient (issue 24): fine-tuned on the patient's fitted
+//! model and on draws of the fit's uncertainty (so that it does not depend on the fit being
+//! exact), anchored to the generalist (so that it cannot forget how to assist), then gated
+//! ([`gate`]). Whatever happens — a fine-tune that diverges, a file the loader refuses, a
+//! gate that fails — the outcome says which policy to use and why; nothing here stops a
+//! session.
+
+pub mod gate;
+
+pub use gate::{GateReport, GateSettings, Patients, gate};
+
+use ar3n_core::{Config, PatientParams, Shape};
+use ar3n_ident::Profile;
+use ar3n_trainer::{FineTuneFrom, SacParams};
+use serde::{Deserialize, Serialize};
+
+/// How a policy is personalised: the fine-tune and the gate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Settings {
+    /// SAC's settings for the fine-tune (`warm_start` must stay unset).
+    pub sac: SacParams,
+    /// The pull toward the generalist's gain (0: a plain fine-tune).
+    pub anchor: f64,
+    pub initial_log_std: f32,
+    /// Draws of the fit's uncertainty the episodes cycle through, besides the fitted patient.
+    pub train_draws: usize,
+    pub gate: GateSettings,
+}
+
+impl Default for Settings {
+    /// Sized for the protocol's 120 s break on a 2-core machine (docs/personalisation.md
+    /// has the figures): the shipped policy's SAC settings, 40 000 steps of which the first
+    /// 10 000 train only the critics.
+    fn default() -> Self {
+        Settings {
+            sac: SacParams {
+                steps: 40_000,
+                learning_rate: 1e-4,
+                gamma: 0.98,
+                entropy_temperature: 0.02,
+                validate_every: 5_000,
+                validation_episodes: 16,
+                keep_best: true,
+                critic_previous_gain: true,
+                exploration_correlation: 0.9,
+                actor_delay: 10_000,
+                terminal_on_completion: false,
+                ..SacParams::default()
+            },
+            anchor: 5.0,
+            initial_log_std: -2.0,
+            train_draws: 16,
+            gate: GateSettings::default(),
+        }
+    }
+}
+
+impl Settings {
+    /// Checks everything before a session relies on it.
+    pub fn validate(&self) -> Result<(), String> {
+        self.sac
+            .validate()
+            .map_err(|e| format!("personalisation's sac: {e}"))?;
+        if self.sac.warm_start.is_some() {
+            return Err("personalisation's sac.warm_start must be unset: a fine-tune starts from the generalist".into());
+        }
+        if !(self.anchor >= 0.0 && self.anchor.is_finite()) {
+            return Err("personalisation's anchor must be finite and ≥ 0".into());
+        }
+        if !(self.sac.log_std_min..=self.sac.log_std_max).contains(&self.initial_log_std) {
+            return Err("personalisation's initial_log_std must lie within sac.log_std_min and sac.log_std_max".into());
+        }
+        self.gate.validate()
+    }
+}
+
+/// What a personalisation produced, used or not.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Card {
+    pub generalist_sha256: String,
+    /// The fine-tuned file's hash (none when the fine-tune failed before a file existed).
+    pub candidate_sha256: Option<String>,
+    pub seed: u64,
+    pub settings: Settings,
+    /// The patients trained on: the fitted one, then the draws.
+    pub train_patients: usize,
+    /// The step whose actor was kept (0: the generalist validated best).
+    pub exported_step: Option<u64>,
+    pub fine_tune_s: f64,
+    pub gate: Option<GateReport>,
+}
+
+/// Which policy a subject gets.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "use", rename_all = "kebab-case")]
+pub enum Decision {
+    Personalised,
+    /// The generalist stays, for this reason.
+    Generalist {
+        reason: String,
+    },
+}
+
+/// A personalisation's outcome: the decision, the fine-tuned file (when one was made) and
+/// its card.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    pub decision: Decision,
+    pub candidate: Option<Vec<u8>>,
+    pub card: Card,
+}
+
+impl Outcome {
+    /// The policy file to run: the personalised one if the gate passed it, else `generalist`.
+    pub fn policy<'a>(&'a self, generalist: &'a [u8]) -> &'a [u8] {
+        match (&self.decision, &self.candidate) {
+            (Decision::Personalised, Some(c)) => c,
+            _ => generalist,
+        }
+    }
+}
+
+/// The fitted patient and `n` draws of its uncertainty (seeded).
+pub fn train_patients(profile: &Profile, cfg: &Config, n: usize, seed: u64) -> Vec<PatientParams> {
+    let mut p = vec![profile.patient];
+    p.extend(profile.uncertainty_draws(cfg, n, seed));
+    p
+}
+
+/// The models and shapes a personalisation works on.
+#[derive(Debug, Clone, Copy)]
+pub struct World<'a> {
+    /// The base configuration the profile was fitted with (dynamics, tracker, rates).
+    pub cfg: &'a Config,
+    /// The population the personalised policy must still beat ER on.
+    pub standard: &'a Config,
+    /// The fine-tune traces these…
+    pub train_shapes: &'a [Shape],
+    /// …and the gate these (the shapes a subject's assisted phase traces).
+    pub test_shapes: &'a [Shape],
+}
+
+/// Personalises `generalist` (a policy file's bytes) for the patient of `profile`:
+/// fine-tune with the fitted patient and draws, then the gate. Deterministic for a seed.
+/// `settings` must have passed [`Settings::validate`].
+pub fn personalise(
+    generalist: &[u8],
+    profile: &Profile,
+    world: &World,
+    settings: &Settings,
+    seed: u64,
+) -> Outcome {
+    let World {
+        cfg,
+        standard,
+        train_shapes,
+        test_shapes,
+    } = *world;
+    let mut card = Card {
+        generalist_sha256: ar3n_policy::sha256_hex(generalist),
+        candidate_sha256: None,
+        seed,
+        settings: settings.clone(),
+        train_patients: 1 + settings.train_draws,
+        exported_step: None,
+        fine_tune_s: 0.0,
+        gate: None,
+    };
+    let keep = |card: Card, reason: String| {
+        tracing::warn!("personalisation: the generalist stays: {reason}");
+        Outcome {
+            decision: Decision::Generalist { reason },
+            candidate: None,
+            card,
+        }
+    };
+    let started = std::time::Instant::now();
+    let layers = match ar3n_policy::reader::read_mlp(generalist) {
+        Ok(l) => l,
+        Err(e) => return keep(card, format!("the generalist cannot be fine-tuned: {e}")),
+    };
+    let mut fitted = cfg.clone();
+    fitted.patient = profile.patient;
+    let patients = train_patients(profile, cfg, settings.train_draws, seed);
+    let from = FineTuneFrom {
+        generalist: &layers,
+        anchor: settings.anchor,
+        initial_log_std: settings.initial_log_std,
+        patients: &patients,
+    };
+    let trained =
+        ar3n_trainer::fine_tune(&fitted, &settings.sac, train_shapes, seed, &from, |_| {});
+    card.fine_tune_s = started.elapsed().as_secs_f64();
+    let trained = match trained {
+        Ok(t) => t,
+        Err(e) => return keep(card, format!("the fine-tune failed: {e}")),
+    };
+    card.exported_step = Some(trained.exported_step);
+    if settings.sac.keep_best && trained.exported_step == 0 {
+        return keep(
+            card,
+            "the fine-tune found nothing that validated better than the generalist on the fitted patient".into(),
+        );
+    }
+    let mut policy = trained.policy;
+    policy.metadata.push((
+        "ar3n.personalised_from".into(),
+        card.generalist_sha256.clone(),
+    ));
+    let bytes = match policy.to_onnx() {
+        Ok(b) => b,
+        Err(e) => {
+            return keep(
+                card,
+                format!("the fine-tuned network cannot be written: {e}"),
+            );
+        }
+    };
+    card.candidate_sha256 = Some(ar3n_policy::sha256_hex(&bytes));
+    // Draws for the gate: others than the fine-tune's.
+    let gate_draws = profile.uncertainty_draws(cfg, settings.gate.draws, seed ^ 0x6a7e);
+    let on = gate::Patients {
+        cfg,
+        fitted: &profile.patient,
+        draws: &gate_draws,
+        standard,
+        shapes: test_shapes,
+    };
+    let report = match gate(&bytes, generalist, &on, &settings.gate, seed) {
+        Ok(r) => r,
+        Err(e) => {
+            let out = keep(card, format!("the gate could not run: {e}"));
+            return Outcome {
+                candidate: Some(bytes),
+                ..out
+            };
+        }
+    };
+    let decision = if report.passed {
+        tracing::info!("personalisation: the gate passed the personalised policy");
+        Decision::Personalised
+    } else {
+        let reason = format!(
+            "the gate refused the personalised policy: {}",
+            report.reasons.join("; ")
+        );
+        tracing::info!("personalisation: {reason}");
+        Decision::Generalist { reason }
+    };
+    card.gate = Some(report);
+    Outcome {
+        decision,
+        candidate: Some(bytes),
+        card,
+    }
+}
