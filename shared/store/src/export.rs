@@ -48,11 +48,22 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
         )),
         ("gains", "SELECT run, seq, t_ns, kappa, policy_id FROM gains".into()),
         ("gaps", "SELECT trial, first_tick, ticks, reason FROM gaps".into()),
-        ("policy_swaps", "SELECT run, t_ns, policy_id FROM policy_swaps".into()),
         ("study_events", "SELECT study, unix_ms, event FROM study_events".into()),
     ];
     if !blinded {
         q.push(("arms", "SELECT study, label, assistance FROM arms".into()));
+        // A swap in the break, or a personalisation at all, tells a subject's arm.
+        q.push((
+            "policy_swaps",
+            "SELECT run, t_ns, policy_id FROM policy_swaps".into(),
+        ));
+        q.push((
+            "personalisations",
+            "SELECT p.id, p.subject, p.created_unix_ms, p.before_run, p.fitted_trials_json, \
+             p.data_sha256, p.seed, p.decision, p.reason, p.generalist_sha256, p.policy_sha256, \
+             p.profile_json, p.card_json FROM personalisations p"
+                .into(),
+        ));
     }
     q
 }

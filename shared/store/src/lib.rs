@@ -6,6 +6,7 @@
 //! runner what the simulator computes, the analysis reads it. Plain values in, rows out.
 
 mod export;
+mod personal;
 mod read;
 mod schema;
 mod sensitivity;
@@ -13,6 +14,7 @@ mod study;
 mod trial;
 
 pub use export::{BLINDED_KIND, Exported};
+pub use personal::Personalisation;
 pub use read::{RecordedEnd, RecordedTrial};
 pub use schema::VERSION;
 pub use sensitivity::SensitivityRow;

@@ -177,6 +177,34 @@ pub const MIGRATIONS: &[Migration] = &[
     // the task's sentence, and blinding matched words of it); whether the summary that
     // came with the trial's end could be read.
     Migration::Rust(typed_interruptions),
+    // 5: personalised policies (issue 24): each decision for a subject, with what it was
+    // fitted to, its figures and the file the subject runs. Read only by the runner and
+    // after unblinding (a row tells the subject's arm).
+    Migration::Sql(
+        "
+    CREATE TABLE personalisations (
+        id INTEGER PRIMARY KEY,
+        subject INTEGER NOT NULL REFERENCES subjects(id),
+        created_unix_ms INTEGER NOT NULL,
+        -- Before which trial (0-based run index) the decision took effect.
+        before_run INTEGER NOT NULL,
+        fitted_trials_json TEXT NOT NULL,
+        data_sha256 TEXT NOT NULL,
+        seed INTEGER NOT NULL,
+        -- 'personalised' or 'generalist'.
+        decision TEXT NOT NULL,
+        reason TEXT,
+        generalist_sha256 TEXT NOT NULL,
+        -- The file the subject runs from `before_run` on (the generalist's when kept).
+        policy_sha256 TEXT NOT NULL,
+        profile_json TEXT,
+        card_json TEXT NOT NULL,
+        -- The personalised file, when it is the one used.
+        policy BLOB
+    );
+    CREATE INDEX personalisations_subject ON personalisations(subject, before_run);
+    ",
+    ),
 ];
 
 /// Version 4: the sentences of versions 1–3 read back as their kinds (the one place that

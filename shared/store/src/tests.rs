@@ -541,3 +541,56 @@ fn a_version_3_study_migrates_its_interruptions_to_their_kinds() {
         assert!(!rows.contains("policy"), "{table}.csv:\n{text}");
     }
 }
+
+#[test]
+fn personalisations_round_trip_and_stay_out_of_a_blinded_export() {
+    let d = Dir::new("personal");
+    let mut s = blinded_study(&d.db());
+    let study = s.study("blind").unwrap();
+    let subject = s.subject(&study, "S01").unwrap();
+    let row = |before_run, personalised| crate::Personalisation {
+        subject: subject.key,
+        created_unix_ms: 5,
+        before_run,
+        fitted_trials: vec![1, 2],
+        data_sha256: "d".repeat(64),
+        seed: u64::MAX,
+        personalised,
+        reason: (!personalised).then(|| "the gate refused it".to_string()),
+        generalist_sha256: "g".repeat(64),
+        policy_sha256: if personalised { "p" } else { "g" }.repeat(64),
+        profile_json: Some("{}".into()),
+        card_json: "{\"seed\":1}".into(),
+        policy: personalised.then(|| vec![1, 2, 3]),
+    };
+    assert_eq!(s.personalisation_for(subject.key, 9).unwrap(), None);
+    s.put_personalisation(&row(2, false)).unwrap();
+    s.put_personalisation(&row(6, true)).unwrap();
+    assert_eq!(
+        s.personalisations(subject.key).unwrap(),
+        vec![row(2, false), row(6, true)]
+    );
+    // In force: the latest decision made before the run.
+    assert_eq!(s.personalisation_for(subject.key, 1).unwrap(), None);
+    assert_eq!(
+        s.personalisation_for(subject.key, 4).unwrap(),
+        Some(row(2, false))
+    );
+    assert_eq!(
+        s.personalisation_for(subject.key, 6).unwrap(),
+        Some(row(6, true))
+    );
+    let blinded = exported(&s, &d.0.join("blinded"), true);
+    assert!(
+        blinded
+            .iter()
+            .all(|(t, _)| t != "personalisations" && t != "policy_swaps")
+    );
+    let open = exported(&s, &d.0.join("open"), false);
+    let p = &open
+        .iter()
+        .find(|(t, _)| t == "personalisations")
+        .unwrap()
+        .1;
+    assert_eq!(p.lines().count(), 3, "{p}");
+}
