@@ -123,10 +123,9 @@ fn limits(cfg: &SystemConfig) -> Limits {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let s = Started::new(&args.common)?;
     let (cfg, instance) = (&s.cfg, &s.instance);
-    let dir = match (&args.dir, cfg.policy.dir.as_str()) {
-        (Some(d), _) => d.clone(),
-        (None, "") => instance.run_dir().join("policies"),
-        (None, d) => PathBuf::from(d),
+    let dir = match &args.dir {
+        Some(d) => d.clone(),
+        None => instance.policy_dir(&cfg.policy.dir),
     };
     std::fs::create_dir_all(&dir)
         .with_context(|| format!("cannot create the policy directory {}", dir.display()))?;

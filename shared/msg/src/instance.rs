@@ -127,6 +127,15 @@ impl Instance {
         &self.run_dir
     }
 
+    /// The directory the policy daemon watches: `configured` (`policy.dir`), or the run
+    /// directory's `policies` when that is empty.
+    pub fn policy_dir(&self, configured: &str) -> PathBuf {
+        match configured {
+            "" => self.run_dir.join("policies"),
+            d => PathBuf::from(d),
+        }
+    }
+
     /// Creates the run directory and the iceoryx2 root.
     pub fn create_dirs(&self) -> Result<(), InstanceError> {
         let iox = std::path::PathBuf::from(self.config.global.root_path().to_string());
