@@ -1,6 +1,8 @@
 //! `ar3n patient fit`: a subject's patient identified from its recorded trials
 //! (`ar3n_study::profile`, `ar3n-ident`), written as a configuration file whose `[patient]`
 //! is the fitted one (every command takes it as `--config`) and the fit's figures beside it.
+//! `ar3n patient personalise`: the generalist fine-tuned to that patient and gated
+//! (`ar3n-personal`).
 
 use anyhow::{Context, bail};
 use ar3n_ident::Estimate;
@@ -10,6 +12,31 @@ use std::path::PathBuf;
 pub enum Command {
     /// Fit the virtual patient's parameters to a subject's recorded trials.
     Fit(FitArgs),
+    /// Fine-tune the generalist to a fitted patient and gate it: the personalised file is
+    /// written only if the gate passes it.
+    Personalise(PersonaliseArgs),
+}
+
+#[derive(clap::Args)]
+pub struct PersonaliseArgs {
+    /// The fit's figures (`NAME.fit.json`, written by `ar3n patient fit`).
+    fit: PathBuf,
+    /// The configuration the subject was recorded and fitted with (default: the built-in).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The generalist to personalise.
+    #[arg(long, default_value = "policies/ar3n-default.onnx")]
+    policy: PathBuf,
+    /// Fine-tune and gate settings (TOML, `ar3n_personal::Settings`; default: sized for the
+    /// protocol's 120 s break).
+    #[arg(long)]
+    settings: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// The personalised policy; its card goes beside it as `NAME.card.json` (written either
+    /// way). Default: `SUBJECT.personal.onnx`.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -64,7 +91,102 @@ fn parse_trials(list: &str) -> anyhow::Result<Vec<u32>> {
 }
 
 pub fn run(cmd: Command) -> anyhow::Result<()> {
-    let Command::Fit(a) = cmd;
+    match cmd {
+        Command::Fit(a) => fit(a),
+        Command::Personalise(a) => personalise(a),
+    }
+}
+
+fn personalise(a: PersonaliseArgs) -> anyhow::Result<()> {
+    use ar3n_core::{Shape, Split};
+    let cfg = crate::load_config(a.config.as_deref())?;
+    let text = std::fs::read_to_string(&a.fit)
+        .with_context(|| format!("cannot read the fit {}", a.fit.display()))?;
+    let fitted: ar3n_study::profile::SubjectProfile =
+        serde_json::from_str(&text).with_context(|| {
+            format!(
+                "{} is not a fit written by `ar3n patient fit`",
+                a.fit.display()
+            )
+        })?;
+    let settings: ar3n_personal::Settings = match &a.settings {
+        Some(f) => {
+            let t = std::fs::read_to_string(f)
+                .with_context(|| format!("cannot read settings {}", f.display()))?;
+            toml::from_str(&t).with_context(|| format!("settings {}", f.display()))?
+        }
+        None => ar3n_personal::Settings::default(),
+    };
+    settings.validate().map_err(anyhow::Error::msg)?;
+    let generalist = std::fs::read(&a.policy)
+        .with_context(|| format!("cannot read the generalist {}", a.policy.display()))?;
+    let standard = ar3n_core::Config::default();
+    let world = ar3n_personal::World {
+        cfg: &cfg,
+        standard: &standard,
+        train_shapes: &Shape::split(Split::Train, &cfg)?,
+        test_shapes: &Shape::split(Split::Test, &cfg)?,
+    };
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from(format!("{}.personal.onnx", fitted.subject)));
+    let o = ar3n_personal::personalise(&generalist, &fitted.profile, &world, &settings, a.seed);
+    let card = out.with_extension("card.json");
+    ar3n_policy::write_file(&card, serde_json::to_string_pretty(&o.card)?.as_bytes())
+        .with_context(|| format!("cannot write {}", card.display()))?;
+    println!(
+        "fine-tune: {} s ({} steps, on the fitted patient and {} draws)",
+        (o.card.fine_tune_s * 10.0).round() / 10.0,
+        settings.sac.steps,
+        settings.train_draws
+    );
+    if let Some(g) = &o.card.gate {
+        let row = |what: &str, c: &ar3n_stats::PairedComparison| {
+            println!(
+                "  {what:<34} {:+.4} [{:+.4}, {:+.4}] n = {}",
+                c.mean_difference, c.ci.low, c.ci.high, c.n
+            );
+        };
+        println!(
+            "gate ({:.1} s): reward per decision, paired, Holm-corrected",
+            g.wall_s
+        );
+        row("over the generalist, fitted", &g.fitted);
+        row("over the generalist, draws", &g.draws);
+        row("over ER, standard population", &g.against_er);
+        let e = &g.envelope;
+        for (what, b) in [
+            ("peak force (N)", e.peak_force_n),
+            ("mean κ̇²", e.kappa_rate_sq),
+            ("onset error (cm)", e.onset_error_cm),
+        ] {
+            println!(
+                "  {what:<34} {:.4} against {:.4}{}",
+                b.candidate,
+                b.generalist,
+                if b.within { "" } else { "  OUTSIDE" }
+            );
+        }
+    }
+    match &o.decision {
+        ar3n_personal::Decision::Personalised => {
+            let bytes = o.policy(&generalist);
+            ar3n_policy::write_file(&out, bytes)
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            println!(
+                "personalised: wrote {} and {}",
+                out.display(),
+                card.display()
+            );
+        }
+        ar3n_personal::Decision::Generalist { reason } => {
+            println!("the generalist stays: {reason}\nwrote {}", card.display());
+        }
+    }
+    Ok(())
+}
+
+fn fit(a: FitArgs) -> anyhow::Result<()> {
     let cfg = crate::load_config(a.config.as_deref())?;
     let trials = a.trials.as_deref().map(parse_trials).transpose()?;
     let store = ar3n_study::admin::open_existing(&a.db)?;

@@ -92,7 +92,7 @@ pub fn protocol_text(p: &str) -> Result<(String, String), AdminError> {
 pub fn parse_arms(list: &str) -> Result<Vec<String>, AdminError> {
     let arms: Vec<String> = list.split(',').map(|s| s.trim().to_owned()).collect();
     for arm in &arms {
-        let parsed: Assistance = arm.parse().map_err(|_| AdminError::NotAnArm(arm.clone()))?;
+        let parsed: crate::Arm = arm.parse().map_err(|_| AdminError::NotAnArm(arm.clone()))?;
         if parsed.label() != *arm {
             return Err(AdminError::ArmSpelling {
                 given: arm.clone(),

@@ -5,14 +5,18 @@
 
 pub mod admin;
 mod allocation;
+pub mod arm;
 mod code;
 #[cfg(feature = "offline")]
 pub mod offline;
+#[cfg(feature = "offline")]
+pub mod personal;
 pub mod profile;
 mod protocol;
 mod subject;
 
 pub use allocation::{Allocation, arm_labels};
+pub use arm::Arm;
 pub use code::{NotVirtual, VirtualSubject, check_subject_code};
 pub use protocol::{
     PAPER, PAPER_SHORT, PhaseAssistance, Protocol, ProtocolError, ProtocolPhase, builtin,

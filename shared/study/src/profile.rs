@@ -5,7 +5,7 @@
 use ar3n_core::{Config, Shape};
 use ar3n_ident::{Profile, TrialInput};
 use ar3n_store::{Store, StudyRow, SubjectTrial};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 #[derive(Debug, thiserror::Error)]
@@ -38,7 +38,7 @@ pub enum ProfileError {
 }
 
 /// A fitted profile and what it was fitted to.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SubjectProfile {
     pub subject: String,
     /// The trials fitted (1-based, as `ar3n study status` counts them).

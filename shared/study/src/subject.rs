@@ -19,6 +19,9 @@ pub struct SubjectSession {
     /// Some arm or phase of the study uses the policy: every subject's run needs it, so
     /// that a missing policy file cannot tell which subjects are in the policy's arm.
     pub uses_policy: bool,
+    /// The subject's arm is `personalised`: the runner personalises the policy before the
+    /// first arm trial ([`SubjectSession::personalise_before`]).
+    pub personalised: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -51,7 +54,7 @@ impl SubjectSession {
         let subject = store.subject(&study, code)?;
         let protocol = Protocol::parse(&study.protocol_toml, &study.name, cfg)?;
         let label = store.arm_assistance(&study, &subject.arm)?;
-        let arm: Assistance =
+        let arm: crate::Arm =
             label
                 .parse()
                 .map_err(|e: ar3n_types::AssistanceError| SubjectSessionError::Arm {
@@ -59,7 +62,7 @@ impl SubjectSession {
                     arm: subject.arm.clone(),
                     problem: e.to_string(),
                 })?;
-        let session_text = protocol.session_toml(arm, subject.patient_seed);
+        let session_text = protocol.session_toml(arm.assistance(), subject.patient_seed);
         let origin = format!("study `{}` subject {}", study.name, subject.code);
         let session = Session::parse(&session_text, &origin, None, cfg)?;
         let first = store
@@ -71,7 +74,8 @@ impl SubjectSession {
             .iter()
             .any(|p| p.assistance == PhaseAssistance::Fixed(Assistance::Policy));
         for label in store.arm_labels(study.key)? {
-            uses_policy |= store.arm_assistance(&study, &label)? == Assistance::Policy.label();
+            let a = store.arm_assistance(&study, &label)?;
+            uses_policy |= a.parse::<crate::Arm>().is_ok_and(|a| a.uses_policy());
         }
         Ok(SubjectSession {
             study,
@@ -81,7 +85,17 @@ impl SubjectSession {
             session,
             first,
             uses_policy,
+            personalised: arm == crate::Arm::Personalised,
         })
+    }
+
+    /// For a personalised subject, the run (0-based) before which the policy is
+    /// personalised: the first arm trial (the break after T1 in the paper's protocol).
+    pub fn personalise_before(&self) -> Option<usize> {
+        if !self.personalised {
+            return None;
+        }
+        self.session.runs.iter().position(|r| r.blinded)
     }
 
     /// Every trial of the protocol is done.

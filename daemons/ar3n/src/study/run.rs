@@ -36,6 +36,25 @@ pub struct RunArgs {
     /// The instance name (live runs).
     #[arg(long, default_value = "study")]
     instance: String,
+    /// How a `personalised` arm's policy is fine-tuned and gated (TOML,
+    /// `ar3n_personal::Settings`; default: sized for the protocol's 120 s break).
+    #[arg(long, value_name = "FILE")]
+    personalisation: Option<std::path::PathBuf>,
+}
+
+/// `--personalisation`, read and checked before anything runs.
+fn personal_settings(file: Option<&std::path::Path>) -> anyhow::Result<ar3n_personal::Settings> {
+    use anyhow::Context;
+    let s: ar3n_personal::Settings = match file {
+        Some(f) => {
+            let t = std::fs::read_to_string(f)
+                .with_context(|| format!("cannot read --personalisation {}", f.display()))?;
+            toml::from_str(&t).with_context(|| format!("--personalisation {}", f.display()))?
+        }
+        None => ar3n_personal::Settings::default(),
+    };
+    s.validate().map_err(anyhow::Error::msg)?;
+    Ok(s)
 }
 
 type Prepared = ar3n_study::SubjectSession;
@@ -141,10 +160,39 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
     }
     let config_file = instance.run_dir().join("study-config.toml");
     std::fs::write(&config_file, sys_cfg.to_toml())?;
-    let policy = match p.uses_policy {
+    let mut policy = match p.uses_policy {
         true => Some(a.system.policy_or_shipped()?),
         false => a.system.policy.clone(),
     };
+    let mut brk = None;
+    if let (true, Some(generalist), Some(k)) = (p.personalised, &policy, p.personalise_before()) {
+        let settings = personal_settings(a.personalisation.as_deref())?;
+        let b = ar3n_study::personal::LiveBreak::new(
+            &std::path::absolute(&a.study.db)?,
+            p.study.clone(),
+            p.subject.clone(),
+            k,
+            p.session.runs[k.saturating_sub(1)].break_after_s,
+            &instance.policy_dir(&sys_cfg.policy.dir),
+            std::fs::read(generalist)?,
+            settings,
+            sys_cfg.model(),
+        );
+        if p.first > k {
+            // Resumed after the break: the decision made then stands.
+            let store = open_existing(&a.study.db)?;
+            if let Some(file) = store
+                .personalisation_for(p.subject.key, p.first as u32)?
+                .and_then(|d| d.policy)
+            {
+                std::fs::create_dir_all(instance.policy_dir(&sys_cfg.policy.dir))?;
+                ar3n_policy::write_file(&b.file(), &file)?;
+                policy = Some(b.file());
+            }
+        } else {
+            brk = Some(b);
+        }
+    }
     let options = a.system.options();
     let mut plan = options.plan(&a.instance, Some(&session_file), policy.as_deref());
     plan.config = Some(&config_file);
@@ -155,14 +203,42 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
     let prepared = ar3n_system::prepare(&plan)?;
     let stop = ar3n_system::stop_on_signals()?;
     let (mut sup, failure) = ar3n_system::start_all(&prepared, &stop);
-    let failure = failure
-        .map(|e| e.to_string())
-        .or_else(|| ar3n_system::supervise_until_done(None, &mut sup, &stop, || {}));
+    let mut store = match brk {
+        Some(_) => Some(open_existing(&a.study.db)?),
+        None => None,
+    };
+    let mut break_failed = None;
+    let failure = failure.map(|e| e.to_string()).or_else(|| {
+        ar3n_system::supervise_until_done(None, &mut sup, &stop, || {
+            let (Some(b), Some(store)) = (brk.as_mut(), store.as_mut()) else {
+                return;
+            };
+            // Blinded: the same words whatever was decided.
+            match b.poll(store) {
+                Ok(Some(ar3n_study::personal::BreakEvent::Began)) => {
+                    println!("  break: preparing the next phase")
+                }
+                Ok(Some(ar3n_study::personal::BreakEvent::Ready { seconds }))
+                | Ok(Some(ar3n_study::personal::BreakEvent::TooLate { seconds })) => {
+                    println!("  break: the next phase is prepared ({seconds:.1} s)")
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    tracing::error!("the break's preparation: {e}; the generalist stays");
+                    break_failed = Some(e.to_string());
+                    brk = None;
+                }
+            }
+        })
+    });
     sup.stop_all();
     up::print_summaries(&prepared.summaries);
     crate::recording::print(&prepared.db, &prepared.run_uid);
     if let Some(f) = failure {
         bail!("the session stopped: {f}; `ar3n study run` again goes on at the next trial");
+    }
+    if let Some(e) = break_failed {
+        bail!("the session ran, but the break's preparation could not be recorded: {e}");
     }
     Ok(())
 }
@@ -183,15 +259,52 @@ fn offline(
         false => None,
     };
     let mut controllers = Controllers::new(policy.as_deref())?;
+    let base = cfg;
     let cfg = subject_model(cfg, &p.subject);
     let every = a.sample_every.unwrap_or(1);
-    Ok(simulate::subject(
+    let settings = personal_settings(a.personalisation.as_deref())?;
+    let generalist = match &policy {
+        Some(f) => std::fs::read(f)?,
+        None => Vec::new(),
+    };
+    let personaliser = ar3n_study::personal::Personaliser {
+        generalist: &generalist,
+        settings: &settings,
+        cfg: base,
+    };
+    let at = p.personalise_before().map(|k| k.max(p.first));
+    let store = std::cell::RefCell::new(store);
+    Ok(simulate::subject_with(
         &p.session,
         p.first,
         &cfg,
         &mut controllers,
         every,
+        |i, c| {
+            if at != Some(i) {
+                return Ok(());
+            }
+            let (bytes, now) = ar3n_study::personal::at_break(
+                &mut store.borrow_mut(),
+                &p.study,
+                &p.subject,
+                i,
+                &personaliser,
+                unix_ms(),
+            )?;
+            if now {
+                println!("  break: the next phase was prepared");
+            }
+            let policy = ar3n_policy::Policy::load_bytes(
+                &bytes,
+                "the subject's policy",
+                &Default::default(),
+            )?;
+            c.policy = Some(ar3n_sim::PolicyController::new(policy));
+            Ok(())
+        },
         |rec| {
+            let mut store = store.borrow_mut();
             let r = &p.session.runs[rec.run];
             let m = &rec.summary.metrics;
             println!(

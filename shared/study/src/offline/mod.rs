@@ -75,3 +75,13 @@ boxed_from!(
     Protocol: crate::ProtocolError,
     Policy: ar3n_policy::PolicyError,
 );
+
+impl From<crate::personal::BreakError> for OfflineError {
+    fn from(e: crate::personal::BreakError) -> Self {
+        match e {
+            crate::personal::BreakError::Read(e) => e.into(),
+            crate::personal::BreakError::Write(e) => e.into(),
+            e @ crate::personal::BreakError::Install(..) => OfflineError::BadRequest(e.to_string()),
+        }
+    }
+}

@@ -47,6 +47,28 @@ pub fn subject(
     cfg: &Config,
     controllers: &mut Controllers,
     sample_every: u64,
+    sink: impl FnMut(TrialRecord) -> Result<(), OfflineError>,
+) -> Result<(), OfflineError> {
+    subject_with(
+        session,
+        first,
+        cfg,
+        controllers,
+        sample_every,
+        |_, _| Ok(()),
+        sink,
+    )
+}
+
+/// As [`subject`], with `before` called before every recorded run (its index, and the
+/// controllers it may change: a personalised policy swapped in, in the break).
+pub fn subject_with(
+    session: &Session,
+    first: usize,
+    cfg: &Config,
+    controllers: &mut Controllers,
+    sample_every: u64,
+    mut before: impl FnMut(usize, &mut Controllers) -> Result<(), OfflineError>,
     mut sink: impl FnMut(TrialRecord) -> Result<(), OfflineError>,
 ) -> Result<(), OfflineError> {
     let mut learned = LearnerState::default();
@@ -54,6 +76,9 @@ pub fn subject(
     for (i, r) in session.runs.iter().enumerate() {
         if i < first && !learns {
             continue;
+        }
+        if i >= first {
+            before(i, controllers)?;
         }
         let mut rule: Box<dyn Controller>;
         let c: &mut dyn Controller =
