@@ -106,7 +106,9 @@ function onMessage(m) {
 }
 
 function header() {
-  $("phase").textContent = task.phase;
+  // Every arm's breaks read the same: a personalised arm's is spent preparing its next
+  // phase, and the console must not tell which subjects' are.
+  $("phase").textContent = task.phase === "break" ? "break · preparing the next phase" : task.phase;
   const n = task.trials || 0;
   const shown = trial && trial.trial_id === task.trial_id && trial.shape;
   $("trialinfo").textContent = task.trial_id ? `trial ${task.trial_id} of ${n}` +
