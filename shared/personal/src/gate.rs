@@ -274,7 +274,11 @@ pub fn gate(
     let envelope = Envelope {
         peak_force_n: bound(pc, pg, pc <= pg + settings.peak_force_margin_n),
         kappa_rate_sq: bound(kc, kg, kc <= kg * settings.kappa_rate_sq_ratio),
-        onset_error_cm: bound(oc, og, oc >= og - settings.onset_margin_cm || og.is_infinite()),
+        onset_error_cm: bound(
+            oc,
+            og,
+            oc >= og - settings.onset_margin_cm || og.is_infinite(),
+        ),
     };
     let [fitted_cmp, draws_cmp]: [PairedComparison; 2] =
         family.try_into().expect("a family of two");

@@ -15,7 +15,7 @@ pub struct Personaliser<'a> {
     pub generalist: &'a [u8],
     pub settings: &'a Settings,
     /// The configuration the subject is recorded with: the dynamics and tracker the fit
-    /// inverts, and the population (its own patient) the personalised policy must still
+    /// inverts; with the paper's patient, the population the personalised policy must still
     /// beat ER on.
     pub cfg: &'a Config,
 }
@@ -101,9 +101,15 @@ pub fn decide(
             None,
         ),
         (Ok(fit), (Ok(train), Ok(test))) => {
+            // The generalist's population: the paper's patient on this configuration's
+            // device (the configuration's own patient may be anyone's).
+            let standard = Config {
+                patient: ar3n_core::PatientParams::default(),
+                ..p.cfg.clone()
+            };
             let world = World {
                 cfg: p.cfg,
-                standard: p.cfg,
+                standard: &standard,
                 train_shapes: &train,
                 test_shapes: &test,
             };
