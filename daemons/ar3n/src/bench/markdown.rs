@@ -138,4 +138,22 @@ fn environment_and_training(s: &mut String, r: &Report) {
         r.train_wall_s,
         r.train_steps as f64 / r.train_wall_s
     );
+    let b = &r.personalisation;
+    let _ = writeln!(
+        s,
+        "\n### The break's preparation (a personalised arm)\n\nPatient {}; T0–T1 of the paper's protocol, {} ticks, {} wind draws; default settings.\n",
+        b.patient, b.fitted_ticks, b.wind_draws
+    );
+    let _ = writeln!(s, "| stage | s |");
+    let _ = writeln!(s, "| --- | --- |");
+    for (what, v) in [
+        ("fit (and the draws)", b.fit_s),
+        ("fine-tune", b.fine_tune_s),
+        ("gate", b.gate_s),
+        ("total", b.total_s),
+        ("the break", b.break_s),
+    ] {
+        let _ = writeln!(s, "| {what} | {v:.1} |");
+    }
+    let _ = writeln!(s, "\nDecision: {}.", b.decision);
 }

@@ -7,10 +7,12 @@
 //!    watched directory, to the first gain computed by it) during the run ([`rt`]).
 //! 2. Policy inference alone, environment throughput and training speed, in this process,
 //!    one after another on an otherwise quiet system.
+//! 3. The break's preparation for a personalised arm: fit, fine-tune and gate ([`personal`]).
 //!
 //! Writes `bench.md` (tables ready for docs/PERFORMANCE.md, [`markdown`]) and `bench.json`.
 
 mod markdown;
+mod personal;
 
 use crate::up::SystemArgs;
 use anyhow::Context;
@@ -65,6 +67,7 @@ struct Report {
     train_steps: u64,
     train_updates: u64,
     train_wall_s: f64,
+    personalisation: personal::BreakFigures,
 }
 
 /// Policy inference alone, in this process.
@@ -130,7 +133,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let machine = ar3n_rt::machine::Machine::describe();
     eprintln!("machine: {}", machine.line());
     eprintln!(
-        "1/4 the system beside cyclictest for {:?}, with {} hot-swaps",
+        "1/5 the system beside cyclictest for {:?}, with {} hot-swaps",
         args.rt_for, args.swaps
     );
     let bench = RtBench {
@@ -141,20 +144,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let rt = rt_run(&bench, &policy, &out)?;
 
-    eprintln!("2/4 policy inference, {} calls", args.inferences);
+    eprintln!("2/5 policy inference, {} calls", args.inferences);
     let cfg = crate::load_config(args.system.config.as_deref())?;
     let inf = inference(&policy, args.inferences)?;
 
-    eprintln!("3/4 environment throughput for {:?}", args.env_for);
+    eprintln!("3/5 environment throughput for {:?}", args.env_for);
     let (env_steps_per_s, ticks_per_step) = env_throughput(&cfg, args.env_for)?;
 
-    eprintln!("4/4 training speed, {} steps", args.train_steps);
+    eprintln!("4/5 training speed, {} steps", args.train_steps);
     let shapes = ar3n_core::Shape::split(ar3n_core::shapes::Split::Train, &cfg)?;
     let params = ar3n_trainer::SacParams {
         steps: args.train_steps,
         ..Default::default()
     };
     let trained = ar3n_trainer::train(&cfg, &params, &shapes, 1, |_| {})?;
+
+    eprintln!("5/5 the break's preparation: fit, fine-tune and gate for a personalised arm");
+    let personalisation = personal::run(&cfg, &policy, &out)?;
 
     let report = Report {
         machine,
@@ -167,6 +173,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         train_steps: trained.steps,
         train_updates: trained.updates,
         train_wall_s: trained.wall_s,
+        personalisation,
     };
     write_report(&out, &report)
 }
