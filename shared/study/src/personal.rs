@@ -73,6 +73,19 @@ pub fn decide(
     p: &Personaliser,
     now_unix_ms: i64,
 ) -> Personalised {
+    let trials: Vec<u32> = (1..=before_run as u32).collect();
+    let fit = fit_subject(store, study, &subject.code, &trials, p.cfg);
+    decide_on(fit, subject, before_run, p, now_unix_ms)
+}
+
+/// As [`decide`], on a fit already made (from the database, or from trials in memory).
+pub fn decide_on(
+    fit: Result<SubjectProfile, crate::profile::ProfileError>,
+    subject: &SubjectRow,
+    before_run: usize,
+    p: &Personaliser,
+    now_unix_ms: i64,
+) -> Personalised {
     let seed = seed(subject, before_run);
     let trials: Vec<u32> = (1..=before_run as u32).collect();
     let generalist_sha256 = ar3n_policy::sha256_hex(p.generalist);
@@ -80,10 +93,7 @@ pub fn decide(
         Shape::split(Split::Train, p.cfg),
         Shape::split(Split::Test, p.cfg),
     );
-    let (decision, policy, card_json, fit) = match (
-        fit_subject(store, study, &subject.code, &trials, p.cfg),
-        shapes,
-    ) {
+    let (decision, policy, card_json, fit) = match (fit, shapes) {
         (Err(e), _) => (
             Decision::Generalist {
                 reason: format!("the patient could not be fitted: {e}"),
@@ -480,7 +490,7 @@ mod tests {
                 0,
                 &model,
                 &mut controllers,
-                1,
+                &|_| 1,
                 |i, c| {
                     if at == Some(i) {
                         let (bytes, _) =

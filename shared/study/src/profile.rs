@@ -77,7 +77,6 @@ pub fn fit_subject(
         });
     }
     let mut loaded = Vec::new();
-    let mut hash = Sha256::new();
     for t in &chosen {
         if t.completeness.sample_every > 1 {
             return Err(ProfileError::Thinned {
@@ -91,14 +90,29 @@ pub fn fit_subject(
             shape: t.shape.clone(),
             source,
         })?;
-        let samples = store.samples(t.trial)?;
-        for (tick, s) in &samples {
+        loaded.push((shape, store.samples(t.trial)?));
+    }
+    let trials = chosen.iter().map(|t| t.index + 1).collect();
+    fit_recorded(code, trials, &loaded, cfg)
+}
+
+/// Fits `code`'s patient to trials already in memory (`trials` their 1-based numbers; each
+/// its shape and every tick's sample): what [`fit_subject`] does after reading them, and what
+/// a cohort's worker does with the trials it has just simulated.
+pub fn fit_recorded(
+    code: &str,
+    trials: Vec<u32>,
+    loaded: &[(Shape, Vec<(u64, ar3n_types::Sample)>)],
+    cfg: &Config,
+) -> Result<SubjectProfile, ProfileError> {
+    let mut hash = Sha256::new();
+    for (_, samples) in loaded {
+        for (tick, s) in samples {
             hash.update(tick.to_le_bytes());
             for v in s.position.iter().chain(&s.applied) {
                 hash.update(v.to_le_bytes());
             }
         }
-        loaded.push((shape, samples));
     }
     let inputs: Vec<TrialInput> = loaded
         .iter()
@@ -110,7 +124,7 @@ pub fn fit_subject(
     })?;
     Ok(SubjectProfile {
         subject: code.to_owned(),
-        trials: chosen.iter().map(|t| t.index + 1).collect(),
+        trials,
         data_sha256: format!("{:x}", hash.finalize()),
         profile,
     })

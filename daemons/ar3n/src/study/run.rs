@@ -78,6 +78,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     }
     if let Some(n) = a.cohort {
         let policy = a.system.policy_or_shipped().map_err(|e| e.to_string());
+        let settings = personal_settings(a.personalisation.as_deref())?;
         let cfg = sys_cfg.model();
         let config_toml = sys_cfg.to_toml();
         let plan = ar3n_study::offline::cohort::CohortPlan {
@@ -90,6 +91,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             cfg: &cfg,
             policy,
             clock: super::cohort::CLOCK,
+            personalisation: &settings,
         };
         return super::cohort::run(&a.study.db, a.study.study.as_deref(), plan);
     }
@@ -279,7 +281,7 @@ fn offline(
         p.first,
         &cfg,
         &mut controllers,
-        every,
+        &|_| every,
         |i, c| {
             if at != Some(i) {
                 return Ok(());

@@ -24,11 +24,23 @@ pub struct CohortPlan<'a> {
     pub policy: Result<std::path::PathBuf, String>,
     /// The wall clock, Unix milliseconds: when each subject was enrolled and each run began.
     pub clock: fn() -> i64,
+    /// How a `personalised` arm's policy is made in the break.
+    pub personalisation: &'a ar3n_personal::Settings,
 }
 
 enum Msg {
     Trial(usize, Box<TrialRecord>),
+    Personalised(Box<ar3n_store::Personalisation>),
     Done(usize, Option<OfflineError>),
+}
+
+/// In a study with a `personalised` arm, every subject's trials before the first arm trial
+/// are kept at every tick (the fit needs them; kept for every arm, so that the recording
+/// does not tell the arm), the rest at `every`.
+fn keep_every(plans: &[SubjectSession], s: &SubjectSession, every: u64) -> impl Fn(usize) -> u64 {
+    let personal = plans.iter().any(|p| p.personalised);
+    let arm_from = s.session.runs.iter().position(|r| r.blinded).unwrap_or(0);
+    move |i| if personal && i < arm_from { 1 } else { every }
 }
 
 /// Enrols the cohort's `n` subjects per arm not yet enrolled; how many were new.
@@ -127,6 +139,24 @@ pub fn simulate_all(
 ) -> Result<BTreeMap<usize, PhaseMeans>, OfflineError> {
     let next = AtomicUsize::new(0);
     let (tx, rx) = mpsc::sync_channel::<Msg>(4 * p.threads.max(1));
+    let generalist = match (plans.iter().any(|s| s.personalised), policy) {
+        (true, Some(f)) => std::fs::read(f)
+            .map_err(|e| OfflineError::PolicyMissing(format!("{}: {e}", f.display())))?,
+        _ => Vec::new(),
+    };
+    // A personalised subject resumed after its break runs the decision made then.
+    let mut decided = BTreeMap::new();
+    for (i, s) in plans.iter().enumerate() {
+        if let Some(k) = s.personalise_before().filter(|k| s.first > *k) {
+            let d = store.personalisation_for(s.subject.key, k as u32)?;
+            decided.insert(
+                i,
+                d.and_then(|d| d.policy)
+                    .unwrap_or_else(|| generalist.clone()),
+            );
+        }
+    }
+    let (generalist, decided) = (&generalist, &decided);
     std::thread::scope(|sc| {
         for _ in 0..p.threads.max(1) {
             let tx = tx.clone();
@@ -143,17 +173,31 @@ pub fn simulate_all(
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(s) = plans.get(i) else { return };
                     let c = subject_model(p.cfg, &s.subject);
-                    let r = simulate::subject(
-                        &s.session,
-                        s.first,
-                        &c,
-                        &mut ctl,
-                        p.sample_every,
-                        |rec| {
-                            tx.send(Msg::Trial(i, Box::new(rec)))
-                                .map_err(|_| OfflineError::WriterStopped)
-                        },
-                    );
+                    let r = match s.personalise_before() {
+                        None => simulate::subject_with(
+                            &s.session,
+                            s.first,
+                            &c,
+                            &mut ctl,
+                            &keep_every(plans, s, p.sample_every),
+                            |_, _| Ok(()),
+                            |rec| {
+                                tx.send(Msg::Trial(i, Box::new(rec)))
+                                    .map_err(|_| OfflineError::WriterStopped)
+                            },
+                        ),
+                        Some(k) => personalised(
+                            p,
+                            plans,
+                            i,
+                            k,
+                            &c,
+                            policy,
+                            generalist,
+                            decided.get(&i),
+                            &tx,
+                        ),
+                    };
                     if tx.send(Msg::Done(i, r.err())).is_err() {
                         return;
                     }
@@ -163,6 +207,75 @@ pub fn simulate_all(
         drop(tx);
         write_all(store, p, plans, rx, &next, done)
     })
+}
+
+/// A personalised subject: its trials before the break kept in memory as they are sent,
+/// fitted, tuned and gated in the break on this worker, the decision sent to the writer.
+#[allow(clippy::too_many_arguments)]
+fn personalised(
+    p: &CohortPlan,
+    plans: &[SubjectSession],
+    i: usize,
+    k: usize,
+    model: &ar3n_core::Config,
+    policy: Option<&std::path::Path>,
+    generalist: &[u8],
+    decided: Option<&Vec<u8>>,
+    tx: &mpsc::SyncSender<Msg>,
+) -> Result<(), OfflineError> {
+    let s = &plans[i];
+    // Its own controllers: the swap must not outlive the subject on this worker.
+    let mut ctl = Controllers::new(policy)?;
+    let kept = std::cell::RefCell::new(Vec::new());
+    let personaliser = crate::personal::Personaliser {
+        generalist,
+        settings: p.personalisation,
+        cfg: p.cfg,
+    };
+    simulate::subject_with(
+        &s.session,
+        s.first,
+        model,
+        &mut ctl,
+        &keep_every(plans, s, p.sample_every),
+        |run, c| {
+            if run != k.max(s.first) {
+                return Ok(());
+            }
+            let bytes = match decided {
+                Some(b) => b.clone(),
+                None => {
+                    let trials = (s.first as u32 + 1..=k as u32).collect();
+                    let fit = crate::profile::fit_recorded(
+                        &s.subject.code,
+                        trials,
+                        &kept.borrow(),
+                        p.cfg,
+                    );
+                    let d =
+                        crate::personal::decide_on(fit, &s.subject, k, &personaliser, (p.clock)());
+                    tx.send(Msg::Personalised(Box::new(d.row)))
+                        .map_err(|_| OfflineError::WriterStopped)?;
+                    d.policy
+                }
+            };
+            let policy = ar3n_policy::Policy::load_bytes(
+                &bytes,
+                "the subject's policy",
+                &Default::default(),
+            )?;
+            c.policy = Some(ar3n_sim::PolicyController::new(policy));
+            Ok(())
+        },
+        |rec| {
+            if rec.run < k {
+                kept.borrow_mut()
+                    .push((s.session.runs[rec.run].shape.clone(), rec.samples.clone()));
+            }
+            tx.send(Msg::Trial(i, Box::new(rec)))
+                .map_err(|_| OfflineError::WriterStopped)
+        },
+    )
 }
 
 /// The writer: every trial into the database as it arrives (one run per subject session).
@@ -192,7 +305,8 @@ fn write_all(
                     }
                 };
                 let r = &s.session.runs[rec.run];
-                write_trial(store, run, session_id, r, &rec, p.sample_every).map_err(|e| {
+                let every = keep_every(plans, s, p.sample_every)(rec.run);
+                write_trial(store, run, session_id, r, &rec, every).map_err(|e| {
                     OfflineError::Writing {
                         who: s.subject.code.clone(),
                         trial: rec.run + 1,
@@ -201,6 +315,7 @@ fn write_all(
                 })?;
                 means.entry(i).or_default().add(&r.trial, &rec);
             }
+            Msg::Personalised(row) => store.put_personalisation(&row)?,
             Msg::Done(i, Some(e)) => {
                 // Stop the workers at their next subject; what was written stays.
                 next.store(usize::MAX / 2, Ordering::Relaxed);
@@ -263,6 +378,7 @@ mod tests {
             cfg: &cfg,
             policy: Err("no policy in this test".into()),
             clock,
+            personalisation: &Default::default(),
         };
         let plans = sessions(&mut store, &row, &plan).unwrap();
         let codes: Vec<&str> = plans.iter().map(|s| s.subject.code.as_str()).collect();
@@ -304,6 +420,77 @@ mod tests {
             sessions(&mut store, &row, &none),
             Err(OfflineError::BadRequest(_))
         ));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_personalised_arm_in_a_cohort_is_decided_in_the_break_and_recorded_blinded() {
+        let dir = std::env::temp_dir().join(format!("ar3n-cohort-p-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut store = Store::open(&dir.join("c.sqlite")).unwrap();
+        store
+            .create_study(&NewStudy {
+                name: "p".into(),
+                created_unix_ms: clock(),
+                protocol_toml: crate::PAPER.into(),
+                allocation_seed: 5,
+                block_size: 2,
+                arms: vec![
+                    ("A".into(), "personalised".into()),
+                    ("B".into(), "er".into()),
+                ],
+            })
+            .unwrap();
+        let row = store.study("p").unwrap();
+        let cfg = ar3n_core::Config::default();
+        let mut settings = ar3n_personal::Settings {
+            train_draws: 2,
+            ..Default::default()
+        };
+        settings.sac.steps = 400;
+        settings.sac.actor_delay = 200;
+        settings.sac.validate_every = 200;
+        settings.sac.validation_episodes = 2;
+        settings.gate.fitted_episodes = 4;
+        settings.gate.draws = 2;
+        settings.gate.er_episodes = 4;
+        settings.gate.resamples = 200;
+        let shipped = std::path::PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../policies/ar3n-default.onnx"
+        ));
+        let plan = CohortPlan {
+            subjects: 2,
+            sample_every: 20,
+            threads: 2,
+            config_toml: "# test\n",
+            cfg: &cfg,
+            policy: Ok(shipped.clone()),
+            clock,
+            personalisation: &settings,
+        };
+        let plans = sessions(&mut store, &row, &plan).unwrap();
+        simulate_all(&mut store, &plan, &plans, Some(&shipped), |_, _| {}).unwrap();
+        for s in &plans {
+            let trials = store.subject_trials(s.subject.key).unwrap();
+            assert_eq!(trials.len(), 14, "{}", s.subject.code);
+            // T0–T1 at every tick in both arms (the recording does not tell the arm), the
+            // rest at every 20th.
+            let every: Vec<u64> = trials.iter().map(|t| t.completeness.sample_every).collect();
+            assert_eq!(every, [1, 1, 1, 1, 1, 1, 20, 20, 20, 20, 20, 20, 20, 20]);
+            assert!(trials.iter().all(|t| t.completeness.accounted()));
+            let decisions = store.personalisations(s.subject.key).unwrap();
+            match s.personalised {
+                true => {
+                    assert_eq!(decisions.len(), 1, "{}", s.subject.code);
+                    assert_eq!(decisions[0].before_run, 6);
+                    assert_eq!(decisions[0].fitted_trials, [1, 2, 3, 4, 5, 6]);
+                    assert_eq!(decisions[0].data_sha256.len(), 64);
+                }
+                false => assert!(decisions.is_empty()),
+            }
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -54,20 +54,21 @@ pub fn subject(
         first,
         cfg,
         controllers,
-        sample_every,
+        &|_| sample_every,
         |_, _| Ok(()),
         sink,
     )
 }
 
-/// As [`subject`], with `before` called before every recorded run (its index, and the
-/// controllers it may change: a personalised policy swapped in, in the break).
+/// As [`subject`], keeping every `sample_every(run)`-th tick of each run, with `before`
+/// called before every recorded run (its index, and the controllers it may change: a
+/// personalised policy swapped in, in the break).
 pub fn subject_with(
     session: &Session,
     first: usize,
     cfg: &Config,
     controllers: &mut Controllers,
-    sample_every: u64,
+    sample_every: &dyn Fn(usize) -> u64,
     mut before: impl FnMut(usize, &mut Controllers) -> Result<(), OfflineError>,
     mut sink: impl FnMut(TrialRecord) -> Result<(), OfflineError>,
 ) -> Result<(), OfflineError> {
@@ -92,7 +93,7 @@ pub fn subject_with(
                     None => return Err(OfflineError::NoPolicy(i + 1)),
                 },
             };
-        let record = trial(session, r, cfg, c, learned, sample_every);
+        let record = trial(session, r, cfg, c, learned, sample_every(i));
         learned = record.learned;
         if i >= first {
             sink(record)?;
