@@ -211,3 +211,48 @@ fn a_live_session_swaps_to_the_personalised_policy_in_the_break_and_records_it()
         .unwrap();
     assert_eq!(trials, 6, "every trial ran");
 }
+
+#[test]
+fn the_report_shows_the_decisions_once_unblinded_and_never_before() {
+    let sys = ar3n_system_tests::Scratch::new("personal-report");
+    let db = sys.path().join("study.sqlite");
+    let db_s = db.to_str().unwrap();
+    let out = sys.path().join("report");
+    let out_s = out.to_str().unwrap();
+    ar3n(&[
+        "study",
+        "init",
+        db_s,
+        "--name",
+        "r",
+        "--protocol",
+        "paper-short",
+        "--arms",
+        "personalised,er",
+        "--seed",
+        "2",
+        "--block-size",
+        "2",
+    ]);
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../policies/ar3n-default.onnx");
+    for code in ["S01", "S02"] {
+        ar3n(&["study", "enroll", db_s, code]);
+        ar3n(&["study", "run", db_s, code, "--offline", "--policy", shipped]);
+    }
+    let html = || std::fs::read_to_string(out.join("report.html")).unwrap();
+    ar3n(&["analyze", db_s, "--out", out_s]);
+    assert!(
+        !html().contains("Personalised policies"),
+        "a blinded report shows the decisions"
+    );
+    ar3n(&["study", "unblind", db_s, "--by", "the statistician"]);
+    ar3n(&["analyze", db_s, "--out", out_s]);
+    let h = html();
+    // The shortened protocol's T0–T1 are too short to fit: the generalist stayed, and why.
+    assert!(h.contains("Personalised policies"), "{h}");
+    assert!(
+        h.contains("0 of 1 decisions ran a personalised policy"),
+        "{h}"
+    );
+    assert!(h.contains("could not be fitted"), "{h}");
+}

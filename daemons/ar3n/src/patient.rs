@@ -160,10 +160,15 @@ fn personalise(a: PersonaliseArgs) -> anyhow::Result<()> {
             ("mean κ̇²", e.kappa_rate_sq),
             ("onset error (cm)", e.onset_error_cm),
         ] {
+            // An onset of ∞: assistance never switched on.
+            let v = |x: f64| match x.is_finite() {
+                true => format!("{x:.4}"),
+                false => "never".into(),
+            };
             println!(
-                "  {what:<34} {:.4} against {:.4}{}",
-                b.candidate,
-                b.generalist,
+                "  {what:<34} {} against {}{}",
+                v(b.candidate),
+                v(b.generalist),
                 if b.within { "" } else { "  OUTSIDE" }
             );
         }

@@ -94,8 +94,57 @@ pub struct Analysis {
     pub between: Vec<Between>,
     /// A virtual cohort's power curves and sensitivity grid (`cohort`).
     pub cohort: cohort::CohortResult,
+    /// Each decision of a `personalised` arm (empty while the study is blinded: a decision
+    /// tells the arm).
+    pub personalisations: Vec<PersonalisationOut>,
     /// Problems that left a subject or arm out, in words.
     pub notes: Vec<String>,
+}
+
+/// One subject's personalisation as the report shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct PersonalisationOut {
+    pub subject: String,
+    /// Before which trial (1-based) it took effect.
+    pub before_trial: u32,
+    pub personalised: bool,
+    pub reason: Option<String>,
+    /// The gate's lower bounds of the reward gain per decision: over the generalist on the
+    /// fitted patient and on the uncertainty draws, over ER on the standard population.
+    pub fitted_low: Option<f64>,
+    pub draws_low: Option<f64>,
+    pub er_low: Option<f64>,
+    pub fine_tune_s: Option<f64>,
+    pub policy_sha256: String,
+}
+
+fn personalisations(
+    store: &Store,
+    study: &StudyRow,
+    blinded: bool,
+) -> Result<Vec<PersonalisationOut>, AnalyzeError> {
+    let mut out = Vec::new();
+    if blinded {
+        return Ok(out);
+    }
+    for s in store.subjects(study)? {
+        for p in store.personalisations(s.key)? {
+            let card: serde_json::Value = serde_json::from_str(&p.card_json).unwrap_or_default();
+            let low = |k: &str, c: &str| card["gate"][k]["ci"][c].as_f64();
+            out.push(PersonalisationOut {
+                subject: s.code.clone(),
+                before_trial: p.before_run + 1,
+                personalised: p.personalised,
+                reason: p.reason,
+                fitted_low: low("fitted", "low"),
+                draws_low: low("draws", "low"),
+                er_low: low("against_er", "low"),
+                fine_tune_s: card["fine_tune_s"].as_f64(),
+                policy_sha256: p.policy_sha256,
+            });
+        }
+    }
+    Ok(out)
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -297,6 +346,7 @@ pub fn analyze(
         .unzip();
     let between = between(&changes, &mut notes);
     let cohort = cohort::analyze(store, study, &changes, &subjects, &arms, &mut notes)?;
+    let personalisations = personalisations(store, study, blinded)?;
     let analysis = Analysis {
         study: study.name.clone(),
         protocol: protocol_name.to_owned(),
@@ -313,6 +363,7 @@ pub fn analyze(
         arms: arm_results,
         between,
         cohort,
+        personalisations,
         notes,
     };
     let shown_labels = labels

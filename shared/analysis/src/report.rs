@@ -434,6 +434,46 @@ fn between_text(a: &Analysis, h: &mut String) -> Vec<String> {
     between_rows
 }
 
+/// The `personalised` arm's decisions (unblinded studies only): which subjects ran a
+/// personalised policy, the gate's lower bounds, and why the generalist stayed for the others.
+fn personalised_section(a: &Analysis, h: &mut String) {
+    if a.personalisations.is_empty() {
+        return;
+    }
+    let used = a.personalisations.iter().filter(|p| p.personalised).count();
+    let _ = write!(
+        h,
+        "<h2>Personalised policies</h2><p>{used} of {} decisions ran a personalised policy; the \
+         others kept the generalist, for the reason given. A personalised policy is used only when its \
+         gate's lower bounds (reward per decision, paired, Holm-corrected) are above zero over the \
+         generalist on the subject's fitted patient and on draws of the fit's uncertainty, and over ER \
+         on the standard population, and it stays inside the generalist's safety envelope \
+         (docs/personalisation.md).</p><table><tr><th>subject</th><th>before trial</th><th>policy</th>\
+         <th>over the generalist, fitted (low)</th><th>over the generalist, draws (low)</th>\
+         <th>over ER (low)</th><th>fine-tune s</th><th>why the generalist stayed</th></tr>",
+        a.personalisations.len()
+    );
+    for p in &a.personalisations {
+        let _ = write!(
+            h,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            esc(&p.subject),
+            p.before_trial,
+            if p.personalised {
+                "personalised"
+            } else {
+                "generalist"
+            },
+            opt(p.fitted_low, 4),
+            opt(p.draws_low, 4),
+            opt(p.er_low, 4),
+            opt(p.fine_tune_s, 1),
+            esc(p.reason.as_deref().unwrap_or(""))
+        );
+    }
+    h.push_str("</table>");
+}
+
 pub fn write_report(a: &Analysis, f: &Figures, out: &Path) -> Result<PathBuf, AnalyzeError> {
     std::fs::create_dir_all(out).map_err(werr)?;
     let figs = figures(a, f, out)?;
@@ -443,6 +483,7 @@ pub fn write_report(a: &Analysis, f: &Figures, out: &Path) -> Result<PathBuf, An
     let between_rows = between_text(a, &mut h);
     let mut figs = figs;
     figs.extend(cohort::report(a, out, &mut h)?);
+    personalised_section(a, &mut h);
     for n in &a.notes {
         let _ = write!(h, "<p><em>{}</em></p>", esc(n));
     }
