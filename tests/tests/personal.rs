@@ -2,7 +2,7 @@
 //! subject's patient from the T0–T1 recording in the break, fine-tunes and gates the
 //! generalist on its own thread while the daemons run, and the policy daemon swaps to the
 //! personalised file before T2; the decision is in the database with the file's hash, and
-//! nothing printed names the arm.
+//! nothing printed (stdout or the logs) names the arm.
 
 use ar3n_system_tests::ar3n_ok as ar3n;
 use ar3n_system_tests::{Drained, System, bin};
@@ -133,25 +133,26 @@ fn a_live_session_swaps_to_the_personalised_policy_in_the_break_and_records_it()
         "--instance",
         sys.instance.name(),
     ]));
-    child.wait_printed(240.0, "break: the next phase is prepared");
+    let decided = || {
+        let c = rusqlite::Connection::open(&db).ok()?;
+        c.query_row("SELECT COUNT(*) FROM personalisations", [], |r| {
+            r.get::<_, i64>(0)
+        })
+        .ok()
+        .filter(|n| *n > 0)
+    };
+    child.wait_for(240.0, "the break's decision recorded", decided);
     let out = child.wait();
     let (stdout, stderr) = (
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr),
     );
     assert!(out.status.success(), "{stdout}\n{stderr}");
-    assert!(
-        stdout.contains("break: preparing the next phase"),
-        "{stdout}"
-    );
-    assert!(
-        stdout.contains("break: the next phase is prepared"),
-        "{stdout}"
-    );
-    for word in ["personalised", "generalist", "gate"] {
+    // What the operator's terminal shows reads as any arm's would.
+    for word in ["personalis", "generalist", "gate", "fine-tun", "break:"] {
         assert!(
-            !stdout.contains(word),
-            "the run's output names `{word}`:\n{stdout}"
+            !stdout.contains(word) && !stderr.contains(word),
+            "the run's output names `{word}`:\n{stdout}\n{stderr}"
         );
     }
     let c = rusqlite::Connection::open(&db).unwrap();

@@ -109,27 +109,25 @@ fn personalise(a: PersonaliseArgs) -> anyhow::Result<()> {
                 a.fit.display()
             )
         })?;
-    let settings: ar3n_personal::Settings = match &a.settings {
-        Some(f) => {
-            let t = std::fs::read_to_string(f)
-                .with_context(|| format!("cannot read settings {}", f.display()))?;
-            toml::from_str(&t).with_context(|| format!("settings {}", f.display()))?
-        }
-        None => ar3n_personal::Settings::default(),
-    };
-    settings.validate().map_err(anyhow::Error::msg)?;
+    let settings =
+        ar3n_personal::Settings::load(a.settings.as_deref()).map_err(anyhow::Error::msg)?;
     let generalist = std::fs::read(&a.policy)
         .with_context(|| format!("cannot read the generalist {}", a.policy.display()))?;
-    let standard = ar3n_core::Config::default();
+    let standard = ar3n_personal::standard_population(&cfg);
     let world = ar3n_personal::World {
         cfg: &cfg,
         standard: &standard,
         train_shapes: &Shape::split(Split::Train, &cfg)?,
         test_shapes: &Shape::split(Split::Test, &cfg)?,
     };
-    let out = a
-        .out
-        .unwrap_or_else(|| PathBuf::from(format!("{}.personal.onnx", fitted.subject)));
+    let out = match a.out {
+        Some(o) => o,
+        None => {
+            // The code comes from a file: a path is made of it only if it is a code.
+            ar3n_study::check_subject_code(&fitted.subject).map_err(anyhow::Error::msg)?;
+            PathBuf::from(format!("{}.personal.onnx", fitted.subject))
+        }
+    };
     let o = ar3n_personal::personalise(&generalist, &fitted.profile, &world, &settings, a.seed);
     let card = out.with_extension("card.json");
     ar3n_policy::write_file(&card, serde_json::to_string_pretty(&o.card)?.as_bytes())

@@ -277,7 +277,8 @@ pub fn gate(
         onset_error_cm: bound(
             oc,
             og,
-            oc >= og - settings.onset_margin_cm || og.is_infinite(),
+            // A generalist that never switches on bounds a candidate that does.
+            oc >= og - settings.onset_margin_cm,
         ),
     };
     let [fitted_cmp, draws_cmp]: [PairedComparison; 2] =

@@ -57,6 +57,22 @@ impl Default for Settings {
 }
 
 impl Settings {
+    /// `file` (TOML), or the defaults; checked.
+    pub fn load(file: Option<&std::path::Path>) -> Result<Settings, String> {
+        let s: Settings = match file {
+            Some(f) => {
+                let t = std::fs::read_to_string(f).map_err(|e| {
+                    format!("cannot read personalisation settings {}: {e}", f.display())
+                })?;
+                toml::from_str(&t)
+                    .map_err(|e| format!("personalisation settings {}: {e}", f.display()))?
+            }
+            None => Settings::default(),
+        };
+        s.validate()?;
+        Ok(s)
+    }
+
     /// Checks everything before a session relies on it.
     pub fn validate(&self) -> Result<(), String> {
         self.sac
@@ -121,6 +137,15 @@ impl Outcome {
     }
 }
 
+/// The population a personalised policy must still beat ER on: the paper's patient (the
+/// generalist's) on `cfg`'s device, tracker and task (`cfg`'s own patient may be anyone's).
+pub fn standard_population(cfg: &Config) -> Config {
+    Config {
+        patient: PatientParams::default(),
+        ..cfg.clone()
+    }
+}
+
 /// The fitted patient and `n` draws of its uncertainty (seeded).
 pub fn train_patients(profile: &Profile, cfg: &Config, n: usize, seed: u64) -> Vec<PatientParams> {
     let mut p = vec![profile.patient];
@@ -168,7 +193,8 @@ pub fn personalise(
         gate: None,
     };
     let keep = |card: Card, reason: String| {
-        tracing::warn!("personalisation: the generalist stays: {reason}");
+        // Debug only: what the operator sees must not tell the arm (the database has it).
+        tracing::debug!("personalisation: the generalist stays: {reason}");
         Outcome {
             decision: Decision::Generalist { reason },
             candidate: None,
@@ -238,14 +264,14 @@ pub fn personalise(
         }
     };
     let decision = if report.passed {
-        tracing::info!("personalisation: the gate passed the personalised policy");
+        tracing::debug!("personalisation: the gate passed the personalised policy");
         Decision::Personalised
     } else {
         let reason = format!(
             "the gate refused the personalised policy: {}",
             report.reasons.join("; ")
         );
-        tracing::info!("personalisation: {reason}");
+        tracing::debug!("personalisation: {reason}");
         Decision::Generalist { reason }
     };
     card.gate = Some(report);

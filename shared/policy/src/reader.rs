@@ -43,6 +43,8 @@ pub fn read_mlp(bytes: &[u8]) -> Result<Mlp, ReadError> {
         .map(|i| i.name.clone())
         .unwrap_or_default();
     let mut head = None;
+    // Layers alternate: Gemm, then Relu (another layer follows) or Tanh (the head).
+    let mut after_gemm = false;
     let nodes = &graph.node;
     let mut i = 0;
     while i < nodes.len() {
@@ -58,7 +60,7 @@ pub fn read_mlp(bytes: &[u8]) -> Result<Mlp, ReadError> {
             )));
         }
         match (n.op_type.as_str(), &head) {
-            ("Gemm", None) => {
+            ("Gemm", None) if !after_gemm => {
                 // transB = 1; alpha and beta, if given, 1; nothing else.
                 let plain = n.attribute.iter().all(|a| match a.name.as_str() {
                     "transB" => a.i == 1,
@@ -88,8 +90,8 @@ pub fn read_mlp(bytes: &[u8]) -> Result<Mlp, ReadError> {
                     bias: floats(b).map_err(bad)?,
                 });
             }
-            ("Relu", None) if !layers.is_empty() => {}
-            ("Tanh", None) if !layers.is_empty() => head = Some(Head::SquashedAction),
+            ("Relu", None) if after_gemm => {}
+            ("Tanh", None) if after_gemm => head = Some(Head::SquashedAction),
             ("Add", Some(Head::SquashedAction)) => {
                 let scaled = nodes.get(i + 1).filter(|m| m.op_type == "Mul");
                 let constant = |name: Option<&String>, v: f32| {
@@ -114,6 +116,7 @@ pub fn read_mlp(bytes: &[u8]) -> Result<Mlp, ReadError> {
             }
             _ => return Err(bad("unexpected here".into())),
         }
+        after_gemm = n.op_type == "Gemm";
         x = n.output.first().cloned().unwrap_or_default();
         i += 1;
     }
@@ -221,5 +224,15 @@ mod tests {
         g.node.swap(0, 1);
         let err = read_mlp(&crate::encode(&proto)).unwrap_err();
         assert!(err.to_string().contains("node 0, Relu"), "{err}");
+        // Two layers with no Relu between them: another function, refused.
+        let mut proto =
+            crate::decode(&seeded_mlp(&[25, 4, 1], 1, Head::Kappa).to_onnx().unwrap()).unwrap();
+        let g = proto.graph.as_mut().unwrap();
+        let relu = g.node.iter().position(|n| n.op_type == "Relu").unwrap();
+        let out = g.node[relu].input[0].clone();
+        g.node.remove(relu);
+        g.node[relu].input[0] = out;
+        let err = read_mlp(&crate::encode(&proto)).unwrap_err();
+        assert!(err.to_string().contains("Gemm): unexpected here"), "{err}");
     }
 }

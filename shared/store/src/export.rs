@@ -46,7 +46,14 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
              x.force_x, x.force_y, x.applied_x, x.applied_y, x.flags, x.fault
              FROM samples x JOIN trials t ON x.trial = t.id"
         )),
-        ("gains", "SELECT run, seq, t_ns, kappa, policy_id FROM gains".into()),
+        // Which policy answered tells a personalised subject (a second id after the break).
+        (
+            "gains",
+            format!(
+                "SELECT run, seq, t_ns, kappa, {} AS policy_id FROM gains",
+                if blinded { "NULL" } else { "policy_id" }
+            ),
+        ),
         ("gaps", "SELECT trial, first_tick, ticks, reason FROM gaps".into()),
         ("study_events", "SELECT study, unix_ms, event FROM study_events".into()),
     ];

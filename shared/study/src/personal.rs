@@ -53,7 +53,7 @@ impl Personalised {
     /// The generalist stays after all (the decision came too late to be used): the row
     /// says why, and the file to run is the generalist's.
     pub fn overruled(mut self, generalist: &[u8], reason: String) -> Personalised {
-        tracing::warn!("the generalist stays: {reason}");
+        tracing::debug!("the generalist stays: {reason}");
         self.row.personalised = false;
         self.row.reason = Some(reason);
         self.row.policy = None;
@@ -74,6 +74,14 @@ pub fn decide(
     now_unix_ms: i64,
 ) -> Personalised {
     let trials: Vec<u32> = (1..=before_run as u32).collect();
+    if trials.is_empty() {
+        return Personalised::kept(
+            subject,
+            before_run,
+            p.generalist,
+            "no trial comes before the arm's first: nothing to fit".into(),
+        );
+    }
     let fit = fit_subject(store, study, &subject.code, &trials, p.cfg);
     decide_on(fit, subject, before_run, p, now_unix_ms)
 }
@@ -111,12 +119,7 @@ pub fn decide_on(
             None,
         ),
         (Ok(fit), (Ok(train), Ok(test))) => {
-            // The generalist's population: the paper's patient on this configuration's
-            // device (the configuration's own patient may be anyone's).
-            let standard = Config {
-                patient: ar3n_core::PatientParams::default(),
-                ..p.cfg.clone()
-            };
+            let standard = ar3n_personal::standard_population(p.cfg);
             let world = World {
                 cfg: p.cfg,
                 standard: &standard,
@@ -131,7 +134,8 @@ pub fn decide_on(
         }
     };
     if let Decision::Generalist { reason } = &decision {
-        tracing::warn!("subject {}: the generalist stays: {reason}", subject.code);
+        // Debug only: an operator's terminal must not tell the arm.
+        tracing::debug!("subject {}: the generalist stays: {reason}", subject.code);
     }
     let personalised = decision == Decision::Personalised;
     let row = Personalisation {
@@ -190,7 +194,7 @@ pub fn at_break(
     }
     let started = std::time::Instant::now();
     let d = personalise_subject(store, study, subject, run, p, now_unix_ms)?;
-    tracing::info!(
+    tracing::debug!(
         "subject {}: the break's preparation took {:.1} s",
         subject.code,
         started.elapsed().as_secs_f64()
@@ -211,6 +215,8 @@ pub struct LiveBreak {
     run: usize,
     break_s: f64,
     policy_dir: std::path::PathBuf,
+    /// The policy daemon's limits: a file it would refuse is not installed.
+    limits: ar3n_policy::Limits,
     generalist: std::sync::Arc<Vec<u8>>,
     settings: std::sync::Arc<Settings>,
     cfg: std::sync::Arc<Config>,
@@ -238,8 +244,10 @@ pub enum BreakEvent {
     TooLate { seconds: f64 },
 }
 
-/// Seconds before the break's end a decision must be in (the daemon's load and the swap).
-const SWAP_MARGIN_S: f64 = 1.0;
+/// Seconds before the break's end a decision must be in: the break is timed from the poll
+/// that saw T1 recorded (up to a second and the recorder's commit after T1's end), then the
+/// daemon's load and the swap.
+const SWAP_MARGIN_S: f64 = 5.0;
 
 impl LiveBreak {
     /// For `subject`'s break before run `run` (its [`crate::SubjectSession::personalise_before`]),
@@ -252,6 +260,7 @@ impl LiveBreak {
         run: usize,
         break_s: f64,
         policy_dir: &std::path::Path,
+        limits: ar3n_policy::Limits,
         generalist: Vec<u8>,
         settings: Settings,
         cfg: Config,
@@ -263,6 +272,7 @@ impl LiveBreak {
             run,
             break_s,
             policy_dir: policy_dir.to_owned(),
+            limits,
             generalist: generalist.into(),
             settings: settings.into(),
             cfg: cfg.into(),
@@ -270,11 +280,12 @@ impl LiveBreak {
         }
     }
 
-    /// The file the decision is written to: the same name for every subject and decision
-    /// (a name must not tell the arm).
+    /// The file a personalised policy is written to for the daemon (removed by
+    /// [`LiveBreak::finish`]).
     pub fn file(&self) -> std::path::PathBuf {
         self.policy_dir.join(format!(
-            "study-{}-run{}.onnx",
+            "study-{}-{}-trial{}.onnx",
+            self.study.name,
             self.subject.code,
             self.run + 1
         ))
@@ -310,7 +321,7 @@ impl LiveBreak {
                     self.settings.clone(),
                     self.cfg.clone(),
                 );
-                let job = std::thread::Builder::new()
+                let spawned = std::thread::Builder::new()
                     .name("personalise".into())
                     .spawn(move || {
                         let p = Personaliser {
@@ -327,8 +338,21 @@ impl LiveBreak {
                                 format!("the study database could not be read: {e}"),
                             ),
                         }
-                    })
-                    .expect("a thread starts");
+                    });
+                let job = match spawned {
+                    Ok(j) => j,
+                    Err(e) => {
+                        let d = Personalised::kept(
+                            &self.subject,
+                            self.run,
+                            &self.generalist,
+                            format!("the preparation's thread could not start: {e}"),
+                        );
+                        self.state = BreakState::Done;
+                        store.put_personalisation(&d.row)?;
+                        return Ok(Some(BreakEvent::Ready { seconds: 0.0 }));
+                    }
+                };
                 self.state = BreakState::Preparing {
                     since: std::time::Instant::now(),
                     job,
@@ -352,7 +376,7 @@ impl LiveBreak {
                     )
                 });
                 let late = seconds > self.break_s - SWAP_MARGIN_S;
-                let d = if late {
+                let mut d = if late {
                     d.overruled(
                         &self.generalist,
                         format!(
@@ -363,11 +387,22 @@ impl LiveBreak {
                 } else {
                     d
                 };
-                if !late && d.row.personalised {
-                    ar3n_policy::write_file(&self.file(), &d.policy)
+                if d.row.personalised
+                    && let Err(e) =
+                        ar3n_policy::Policy::load_bytes(&d.policy, "personalised", &self.limits)
+                {
+                    d = d.overruled(
+                        &self.generalist,
+                        format!("the policy daemon's limits refuse the personalised file: {e}"),
+                    );
+                }
+                // Recorded first: a file the daemon swaps to always has its row.
+                store.put_personalisation(&d.row)?;
+                if d.row.personalised {
+                    std::fs::create_dir_all(&self.policy_dir)
+                        .and_then(|()| ar3n_policy::write_file(&self.file(), &d.policy))
                         .map_err(|e| BreakError::Install(self.file().display().to_string(), e))?;
                 }
-                store.put_personalisation(&d.row)?;
                 Ok(Some(if late {
                     BreakEvent::TooLate { seconds }
                 } else {
@@ -375,6 +410,26 @@ impl LiveBreak {
                 }))
             }
         }
+    }
+}
+
+impl LiveBreak {
+    /// At the session's end: a preparation still running is waited for and recorded as
+    /// the generalist staying (the session ended first); the installed file is removed (the
+    /// decision and the file are in the database).
+    pub fn finish(mut self, store: &mut Store) -> Result<(), BreakError> {
+        if let BreakState::Preparing { job, .. } =
+            std::mem::replace(&mut self.state, BreakState::Done)
+            && let Ok(d) = job.join()
+        {
+            let d = d.overruled(
+                &self.generalist,
+                "the session ended before the preparation did".into(),
+            );
+            store.put_personalisation(&d.row)?;
+        }
+        let _ = std::fs::remove_file(self.file());
+        Ok(())
     }
 }
 

@@ -22,6 +22,9 @@ pub struct SubjectSession {
     /// The subject's arm is `personalised`: the runner personalises the policy before the
     /// first arm trial ([`SubjectSession::personalise_before`]).
     pub personalised: bool,
+    /// Some arm of the study is `personalised`: every subject's trials before the arm's
+    /// first are kept at every tick ([`SubjectSession::keep_every`]).
+    pub study_personalised: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -73,9 +76,11 @@ impl SubjectSession {
             .phases
             .iter()
             .any(|p| p.assistance == PhaseAssistance::Fixed(Assistance::Policy));
+        let mut study_personalised = false;
         for label in store.arm_labels(study.key)? {
-            let a = store.arm_assistance(&study, &label)?;
-            uses_policy |= a.parse::<crate::Arm>().is_ok_and(|a| a.uses_policy());
+            let a = store.arm_assistance(&study, &label)?.parse::<crate::Arm>();
+            uses_policy |= a.as_ref().is_ok_and(|a| a.uses_policy());
+            study_personalised |= a.is_ok_and(|a| a == crate::Arm::Personalised);
         }
         Ok(SubjectSession {
             study,
@@ -86,6 +91,7 @@ impl SubjectSession {
             first,
             uses_policy,
             personalised: arm == crate::Arm::Personalised,
+            study_personalised,
         })
     }
 
@@ -96,6 +102,20 @@ impl SubjectSession {
             return None;
         }
         self.session.runs.iter().position(|r| r.blinded)
+    }
+
+    /// Which ticks of run `i` an offline run keeps, `every` asked: in a study with a
+    /// `personalised` arm, every tick before the arm's first trial (the fit needs them; kept
+    /// in every arm, so that the recording does not tell the arm).
+    pub fn keep_every(&self, every: u64) -> impl Fn(usize) -> u64 + use<> {
+        let arm_from = self
+            .session
+            .runs
+            .iter()
+            .position(|r| r.blinded)
+            .unwrap_or(0);
+        let full = self.study_personalised;
+        move |i| if full && i < arm_from { 1 } else { every }
     }
 
     /// Every trial of the protocol is done.

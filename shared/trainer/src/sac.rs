@@ -458,8 +458,10 @@ impl<'a> Run<'a> {
         self.noise = None;
         let shape = &self.shapes[(self.episode % self.shapes.len() as u64) as usize];
         if !self.patients.is_empty() {
-            self.env
-                .set_patient(&self.patients[(self.episode % self.patients.len() as u64) as usize]);
+            // Each patient traces every shape in turn (indexing both by the episode would pair
+            // a patient with one shape whenever their counts share a factor).
+            let k = (self.episode / self.shapes.len() as u64) % self.patients.len() as u64;
+            self.env.set_patient(&self.patients[k as usize]);
         }
         self.obs.clear();
         self.obs.extend_from_slice(

@@ -42,21 +42,6 @@ pub struct RunArgs {
     personalisation: Option<std::path::PathBuf>,
 }
 
-/// `--personalisation`, read and checked before anything runs.
-fn personal_settings(file: Option<&std::path::Path>) -> anyhow::Result<ar3n_personal::Settings> {
-    use anyhow::Context;
-    let s: ar3n_personal::Settings = match file {
-        Some(f) => {
-            let t = std::fs::read_to_string(f)
-                .with_context(|| format!("cannot read --personalisation {}", f.display()))?;
-            toml::from_str(&t).with_context(|| format!("--personalisation {}", f.display()))?
-        }
-        None => ar3n_personal::Settings::default(),
-    };
-    s.validate().map_err(anyhow::Error::msg)?;
-    Ok(s)
-}
-
 type Prepared = ar3n_study::SubjectSession;
 
 fn prepare(
@@ -78,7 +63,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     }
     if let Some(n) = a.cohort {
         let policy = a.system.policy_or_shipped().map_err(|e| e.to_string());
-        let settings = personal_settings(a.personalisation.as_deref())?;
+        let settings = ar3n_personal::Settings::load(a.personalisation.as_deref())
+            .map_err(anyhow::Error::msg)?;
         let cfg = sys_cfg.model();
         let config_toml = sys_cfg.to_toml();
         let plan = ar3n_study::offline::cohort::CohortPlan {
@@ -166,9 +152,12 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
         true => Some(a.system.policy_or_shipped()?),
         false => a.system.policy.clone(),
     };
+    // Read for every subject (a bad file must not stop only the personalised arm's).
+    let settings =
+        ar3n_personal::Settings::load(a.personalisation.as_deref()).map_err(anyhow::Error::msg)?;
     let mut brk = None;
     if let (true, Some(generalist), Some(k)) = (p.personalised, &policy, p.personalise_before()) {
-        let settings = personal_settings(a.personalisation.as_deref())?;
+        let generalist_bytes = std::fs::read(generalist)?;
         let b = ar3n_study::personal::LiveBreak::new(
             &std::path::absolute(&a.study.db)?,
             p.study.clone(),
@@ -176,21 +165,35 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
             k,
             p.session.runs[k.saturating_sub(1)].break_after_s,
             &instance.policy_dir(&sys_cfg.policy.dir),
-            std::fs::read(generalist)?,
-            settings,
+            ar3n_policy::Limits {
+                max_file_bytes: sys_cfg.policy.max_file_bytes,
+                max_inference_us: sys_cfg.policy.max_inference_us,
+            },
+            generalist_bytes.clone(),
+            settings.clone(),
             sys_cfg.model(),
         );
-        if p.first > k {
-            // Resumed after the break: the decision made then stands.
-            let store = open_existing(&a.study.db)?;
-            if let Some(file) = store
-                .personalisation_for(p.subject.key, p.first as u32)?
-                .and_then(|d| d.policy)
-            {
-                std::fs::create_dir_all(instance.policy_dir(&sys_cfg.policy.dir))?;
-                ar3n_policy::write_file(&b.file(), &file)?;
-                policy = Some(b.file());
-            }
+        if p.first >= k {
+            // Resumed at or after the break: the decision made then stands, or (resumed at
+            // the arm's first trial, the break gone) is made now, before the daemons start.
+            let mut store = open_existing(&a.study.db)?;
+            let model = sys_cfg.model();
+            let personaliser = ar3n_study::personal::Personaliser {
+                generalist: &generalist_bytes,
+                settings: &settings,
+                cfg: &model,
+            };
+            let (file, _) = ar3n_study::personal::at_break(
+                &mut store,
+                &p.study,
+                &p.subject,
+                k,
+                &personaliser,
+                unix_ms(),
+            )?;
+            std::fs::create_dir_all(instance.policy_dir(&sys_cfg.policy.dir))?;
+            ar3n_policy::write_file(&b.file(), &file)?;
+            policy = Some(b.file());
         } else {
             brk = Some(b);
         }
@@ -215,15 +218,10 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
             let (Some(b), Some(store)) = (brk.as_mut(), store.as_mut()) else {
                 return;
             };
-            // Blinded: the same words whatever was decided.
+            // Nothing printed: the runner's output must read the same in every arm (the
+            // console shows every break as preparing the next phase).
             match b.poll(store) {
-                Ok(Some(ar3n_study::personal::BreakEvent::Began)) => {
-                    println!("  break: preparing the next phase")
-                }
-                Ok(Some(ar3n_study::personal::BreakEvent::Ready { seconds }))
-                | Ok(Some(ar3n_study::personal::BreakEvent::TooLate { seconds })) => {
-                    println!("  break: the next phase is prepared ({seconds:.1} s)")
-                }
+                Ok(Some(e)) => tracing::debug!("the break: {e:?}"),
                 Ok(None) => {}
                 Err(e) => {
                     tracing::error!("the break's preparation: {e}; the generalist stays");
@@ -234,6 +232,11 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
         })
     });
     sup.stop_all();
+    if let (Some(b), Some(store)) = (brk, store.as_mut())
+        && let Err(e) = b.finish(store)
+    {
+        break_failed = Some(e.to_string());
+    }
     up::print_summaries(&prepared.summaries);
     crate::recording::print(&prepared.db, &prepared.run_uid);
     if let Some(f) = failure {
@@ -264,7 +267,8 @@ fn offline(
     let base = cfg;
     let cfg = subject_model(cfg, &p.subject);
     let every = a.sample_every.unwrap_or(1);
-    let settings = personal_settings(a.personalisation.as_deref())?;
+    let settings =
+        ar3n_personal::Settings::load(a.personalisation.as_deref()).map_err(anyhow::Error::msg)?;
     let generalist = match &policy {
         Some(f) => std::fs::read(f)?,
         None => Vec::new(),
@@ -281,12 +285,12 @@ fn offline(
         p.first,
         &cfg,
         &mut controllers,
-        &|_| every,
+        &p.keep_every(every),
         |i, c| {
             if at != Some(i) {
                 return Ok(());
             }
-            let (bytes, now) = ar3n_study::personal::at_break(
+            let (bytes, _) = ar3n_study::personal::at_break(
                 &mut store.borrow_mut(),
                 &p.study,
                 &p.subject,
@@ -294,9 +298,6 @@ fn offline(
                 &personaliser,
                 unix_ms(),
             )?;
-            if now {
-                println!("  break: the next phase was prepared");
-            }
             let policy = ar3n_policy::Policy::load_bytes(
                 &bytes,
                 "the subject's policy",
@@ -319,7 +320,14 @@ fn offline(
                 m.mean_force_n,
                 rec.summary.ticks
             );
-            write_trial(&mut store, run, session_id, r, &rec, every)
+            write_trial(
+                &mut store,
+                run,
+                session_id,
+                r,
+                &rec,
+                p.keep_every(every)(rec.run),
+            )
         },
     )?)
 }

@@ -34,15 +34,6 @@ enum Msg {
     Done(usize, Option<OfflineError>),
 }
 
-/// In a study with a `personalised` arm, every subject's trials before the first arm trial
-/// are kept at every tick (the fit needs them; kept for every arm, so that the recording
-/// does not tell the arm), the rest at `every`.
-fn keep_every(plans: &[SubjectSession], s: &SubjectSession, every: u64) -> impl Fn(usize) -> u64 {
-    let personal = plans.iter().any(|p| p.personalised);
-    let arm_from = s.session.runs.iter().position(|r| r.blinded).unwrap_or(0);
-    move |i| if personal && i < arm_from { 1 } else { every }
-}
-
 /// Enrols the cohort's `n` subjects per arm not yet enrolled; how many were new.
 pub fn enroll(
     store: &mut Store,
@@ -179,7 +170,7 @@ pub fn simulate_all(
                             s.first,
                             &c,
                             &mut ctl,
-                            &keep_every(plans, s, p.sample_every),
+                            &s.keep_every(p.sample_every),
                             |_, _| Ok(()),
                             |rec| {
                                 tx.send(Msg::Trial(i, Box::new(rec)))
@@ -237,7 +228,7 @@ fn personalised(
         s.first,
         model,
         &mut ctl,
-        &keep_every(plans, s, p.sample_every),
+        &s.keep_every(p.sample_every),
         |run, c| {
             if run != k.max(s.first) {
                 return Ok(());
@@ -305,7 +296,7 @@ fn write_all(
                     }
                 };
                 let r = &s.session.runs[rec.run];
-                let every = keep_every(plans, s, p.sample_every)(rec.run);
+                let every = s.keep_every(p.sample_every)(rec.run);
                 write_trial(store, run, session_id, r, &rec, every).map_err(|e| {
                     OfflineError::Writing {
                         who: s.subject.code.clone(),
