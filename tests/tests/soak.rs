@@ -128,6 +128,15 @@ fn bench_writes_its_tables_with_the_machine_and_every_measure() {
     let _alone = ar3n_system_tests::machine_alone();
     let sys = System::new("bench");
     let out_dir = sys.dir.path().join("bench");
+    // The break's preparation at a debug build's size (the defaults take minutes here).
+    let settings = sys.dir.path().join("personal.toml");
+    std::fs::write(
+        &settings,
+        "train_draws = 2\n[sac]\nsteps = 600\nactor_delay = 200\nvalidate_every = 300\n\
+         validation_episodes = 2\nkeep_best = true\n[gate]\nfitted_episodes = 4\ndraws = 2\n\
+         er_episodes = 4\nresamples = 200\n",
+    )
+    .unwrap();
     let policy =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../policies/ar3n-default.onnx");
     let out = Command::new(bin("ar3n"))
@@ -150,6 +159,8 @@ fn bench_writes_its_tables_with_the_machine_and_every_measure() {
         .arg(&out_dir)
         .arg("--policy")
         .arg(&policy)
+        .arg("--personalisation")
+        .arg(&settings)
         .output()
         .unwrap();
     assert!(
@@ -169,6 +180,8 @@ fn bench_writes_its_tables_with_the_machine_and_every_measure() {
         "hot-swap, file renamed in → first gain from it",
         "environment steps/s",
         "training, paper settings: 300 steps",
+        "The break's preparation",
+        "fine-tune of 600 steps",
     ] {
         assert!(md.contains(needle), "`{needle}` missing from:\n{md}");
     }

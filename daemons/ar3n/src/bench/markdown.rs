@@ -141,8 +141,8 @@ fn environment_and_training(s: &mut String, r: &Report) {
     let b = &r.personalisation;
     let _ = writeln!(
         s,
-        "\n### The break's preparation (a personalised arm)\n\nPatient {}; T0–T1 of the paper's protocol, {} ticks, {} wind draws; default settings.\n",
-        b.patient, b.fitted_ticks, b.wind_draws
+        "\n### The break's preparation (a personalised arm)\n\nPatient {}; T0–T1 of the paper's protocol, {} ticks, {} wind draws; fine-tune of {} steps.\n",
+        b.patient, b.fitted_ticks, b.wind_draws, b.fine_tune_steps
     );
     let _ = writeln!(s, "| stage | s |");
     let _ = writeln!(s, "| --- | --- |");

@@ -47,6 +47,10 @@ pub struct Args {
     /// Environment steps of the training-speed run (the paper's settings otherwise).
     #[arg(long, default_value_t = 10_000)]
     train_steps: u64,
+    /// Fine-tune and gate settings of the break's preparation (TOML, `ar3n_personal::Settings`;
+    /// default: the defaults a study uses).
+    #[arg(long, value_name = "FILE")]
+    personalisation: Option<PathBuf>,
     /// Where to write `bench.md` and `bench.json`.
     #[arg(long, default_value = "bench-report")]
     out: PathBuf,
@@ -160,7 +164,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let trained = ar3n_trainer::train(&cfg, &params, &shapes, 1, |_| {})?;
 
     eprintln!("5/5 the break's preparation: fit, fine-tune and gate for a personalised arm");
-    let personalisation = personal::run(&cfg, &policy, &out)?;
+    let settings = ar3n_personal::Settings::load(args.personalisation.as_deref())
+        .map_err(anyhow::Error::msg)?;
+    let personalisation = personal::run(&cfg, &policy, &settings, &out)?;
 
     let report = Report {
         machine,

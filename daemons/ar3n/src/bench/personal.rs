@@ -1,6 +1,6 @@
 //! The break's preparation (issue 24): a virtual subject's T0 and T1 of the paper's
 //! protocol recorded offline into a study database, then fitted, fine-tuned and gated as
-//! `ar3n study run` does in the 120 s break, with the default settings, timed.
+//! `ar3n study run` does in the 120 s break, timed (the default settings unless given).
 
 use anyhow::Context;
 use ar3n_study::admin::{NewStudyRequest, create_study, enroll, find_study, open_existing};
@@ -16,6 +16,7 @@ pub struct BreakFigures {
     /// than the generalist skips the gate).
     pub patient: &'static str,
     pub fitted_ticks: u64,
+    pub fine_tune_steps: u64,
     pub wind_draws: usize,
     pub fit_s: f64,
     pub fine_tune_s: f64,
@@ -25,7 +26,12 @@ pub struct BreakFigures {
     pub decision: String,
 }
 
-pub fn run(cfg: &ar3n_core::Config, policy: &Path, out: &Path) -> anyhow::Result<BreakFigures> {
+pub fn run(
+    cfg: &ar3n_core::Config,
+    policy: &Path,
+    settings: &ar3n_personal::Settings,
+    out: &Path,
+) -> anyhow::Result<BreakFigures> {
     let db = out.join("break.sqlite");
     let _ = std::fs::remove_file(&db);
     create_study(
@@ -58,10 +64,9 @@ pub fn run(cfg: &ar3n_core::Config, policy: &Path, out: &Path) -> anyhow::Result
         write_trial(&mut store, run, 1, &s.session.runs[rec.run], &rec, 1)
     })?;
     let generalist = std::fs::read(policy)?;
-    let settings = ar3n_personal::Settings::default();
     let p = ar3n_study::personal::Personaliser {
         generalist: &generalist,
-        settings: &settings,
+        settings,
         cfg,
     };
     let t = std::time::Instant::now();
@@ -74,6 +79,7 @@ pub fn run(cfg: &ar3n_core::Config, policy: &Path, out: &Path) -> anyhow::Result
     Ok(BreakFigures {
         patient: "skilled: λ_N 0.8, λ_W [0.8, 1.2]",
         fitted_ticks: profile.map_or(0, |p| p.profile.ticks),
+        fine_tune_steps: settings.sac.steps,
         wind_draws: profile.map_or(0, |p| p.profile.draws),
         fit_s: total_s - fine_tune_s - gate_s,
         fine_tune_s,
