@@ -146,10 +146,34 @@ pub fn standard_population(cfg: &Config) -> Config {
     }
 }
 
-/// The fitted patient and `n` draws of its uncertainty (seeded).
+/// The patient as the fit saw it, neither learning nor slacking any further: the fitted
+/// λ_W and λ_N already hold what it had learned and how much it slacked ((1 − c)·λ_W and
+/// η·λ_N, docs/personalisation.md), and a patient that went on learning over a fine-tune's
+/// hundreds of episodes would become one the subject is not (the weak cohort's first run:
+/// candidates better on such a patient, worse on the draws, every one refused).
+pub fn as_fitted(p: PatientParams) -> PatientParams {
+    PatientParams {
+        learning: ar3n_core::learning::LearningParams {
+            model: ar3n_core::learning::LearningModel::None,
+            ..p.learning
+        },
+        slacking: ar3n_core::learning::SlackingParams {
+            model: ar3n_core::learning::SlackingModel::None,
+            ..p.slacking
+        },
+        ..p
+    }
+}
+
+/// The fitted patient and `n` draws of its uncertainty (seeded), as the fit saw them.
 pub fn train_patients(profile: &Profile, cfg: &Config, n: usize, seed: u64) -> Vec<PatientParams> {
-    let mut p = vec![profile.patient];
-    p.extend(profile.uncertainty_draws(cfg, n, seed));
+    let mut p = vec![as_fitted(profile.patient)];
+    p.extend(
+        profile
+            .uncertainty_draws(cfg, n, seed)
+            .into_iter()
+            .map(as_fitted),
+    );
     p
 }
 
@@ -207,7 +231,7 @@ pub fn personalise(
         Err(e) => return keep(card, format!("the generalist cannot be fine-tuned: {e}")),
     };
     let mut fitted = cfg.clone();
-    fitted.patient = profile.patient;
+    fitted.patient = as_fitted(profile.patient);
     let patients = train_patients(profile, cfg, settings.train_draws, seed);
     let from = FineTuneFrom {
         generalist: &layers,
@@ -245,10 +269,15 @@ pub fn personalise(
     };
     card.candidate_sha256 = Some(ar3n_policy::sha256_hex(&bytes));
     // Draws for the gate: others than the fine-tune's.
-    let gate_draws = profile.uncertainty_draws(cfg, settings.gate.draws, seed ^ 0x6a7e);
+    let gate_draws: Vec<PatientParams> = profile
+        .uncertainty_draws(cfg, settings.gate.draws, seed ^ 0x6a7e)
+        .into_iter()
+        .map(as_fitted)
+        .collect();
+    let now = as_fitted(profile.patient);
     let on = gate::Patients {
         cfg,
-        fitted: &profile.patient,
+        fitted: &now,
         draws: &gate_draws,
         standard,
         shapes: test_shapes,

@@ -199,3 +199,29 @@ fn what_cannot_be_personalised_keeps_the_generalist_with_the_reason() {
     bad.sac.warm_start = Some(Default::default());
     assert!(bad.validate().unwrap_err().contains("warm_start"));
 }
+
+#[test]
+fn the_patients_tuned_and_gated_on_learn_no_further_than_the_fit_saw() {
+    let mut learner = PatientParams::default();
+    learner.learning.model = ar3n_core::learning::LearningModel::TwoState;
+    learner.slacking.model = ar3n_core::learning::SlackingModel::Emken;
+    assert!(learner.learns());
+    let now = ar3n_personal::as_fitted(learner);
+    assert!(!now.learns());
+    assert_eq!(
+        (now.lambda_n, now.lambda_w_max),
+        (learner.lambda_n, learner.lambda_w_max)
+    );
+    let mut cfg = Config::default();
+    cfg.patient = learner;
+    let (_, p) = profile(atypical(), 6);
+    let p = Profile {
+        patient: learner,
+        ..p
+    };
+    assert!(
+        ar3n_personal::train_patients(&p, &cfg, 3, 1)
+            .iter()
+            .all(|q| !q.learns())
+    );
+}
