@@ -212,8 +212,10 @@ fn the_patients_tuned_and_gated_on_learn_no_further_than_the_fit_saw() {
         (now.lambda_n, now.lambda_w_max),
         (learner.lambda_n, learner.lambda_w_max)
     );
-    let mut cfg = Config::default();
-    cfg.patient = learner;
+    let cfg = Config {
+        patient: learner,
+        ..Config::default()
+    };
     let (_, p) = profile(atypical(), 6);
     let p = Profile {
         patient: learner,
