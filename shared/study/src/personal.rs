@@ -167,6 +167,19 @@ pub fn decide_on(
     }
 }
 
+/// The file of the decision in force at run `run`, if one was made: the personalised file, or
+/// `generalist` when it stayed. The one reading of a recorded decision for what to run.
+pub fn recorded_policy(
+    store: &Store,
+    subject: &SubjectRow,
+    run: usize,
+    generalist: &[u8],
+) -> Result<Option<Vec<u8>>, ar3n_store::StoreError> {
+    Ok(store
+        .personalisation_for(subject.key, run as u32)?
+        .map(|d| d.policy.unwrap_or_else(|| generalist.to_vec())))
+}
+
 /// The break's personalisation could not be read or recorded.
 #[derive(Debug, thiserror::Error)]
 pub enum BreakError {
@@ -189,8 +202,8 @@ pub fn at_break(
     p: &Personaliser,
     now_unix_ms: i64,
 ) -> Result<(Vec<u8>, bool), BreakError> {
-    if let Some(d) = store.personalisation_for(subject.key, run as u32)? {
-        return Ok((d.policy.unwrap_or_else(|| p.generalist.to_vec()), false));
+    if let Some(file) = recorded_policy(store, subject, run, p.generalist)? {
+        return Ok((file, false));
     }
     let started = std::time::Instant::now();
     let d = personalise_subject(store, study, subject, run, p, now_unix_ms)?;

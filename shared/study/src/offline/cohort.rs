@@ -139,12 +139,8 @@ pub fn simulate_all(
     let mut decided = BTreeMap::new();
     for (i, s) in plans.iter().enumerate() {
         if let Some(k) = s.personalise_before().filter(|k| s.first > *k) {
-            let d = store.personalisation_for(s.subject.key, k as u32)?;
-            decided.insert(
-                i,
-                d.and_then(|d| d.policy)
-                    .unwrap_or_else(|| generalist.clone()),
-            );
+            let file = crate::personal::recorded_policy(store, &s.subject, k, &generalist)?;
+            decided.insert(i, file.unwrap_or_else(|| generalist.clone()));
         }
     }
     let (generalist, decided) = (&generalist, &decided);
