@@ -48,6 +48,19 @@ fn mapping_for(p: &ar3n_study::Protocol, cfg: &SystemConfig, study: &str) -> any
     Ok(())
 }
 
+/// A study with a `personalised` arm prepares that arm's policy in the break, which takes
+/// the trainer the console does not have: every subject of such a study (whatever its arm, so
+/// that the refusal does not tell it) is run with `ar3n study run`.
+fn runnable_here(study_personalised: bool, study: &str) -> anyhow::Result<()> {
+    if study_personalised {
+        bail!(
+            "`{study}` has an arm whose policy is prepared in the break, which the console cannot do: \
+             run its subjects with `ar3n study run`"
+        );
+    }
+    Ok(())
+}
+
 /// What a console request can fail on, by kind: the API answers each with its own status
 /// (`http::ApiError`).
 #[derive(Debug, thiserror::Error)]
@@ -141,6 +154,7 @@ impl Console {
             )));
         }
         mapping_for(&p.protocol, &self.cfg, study)
+            .and_then(|()| runnable_here(p.study_personalised, study))
             .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
         let file = self.run_dir.join(format!(
             "console-session-{}-{}.toml",
@@ -217,6 +231,14 @@ impl Console {
 mod tests {
     use super::*;
     use ar3n_config::DeviceKind;
+
+    #[test]
+    fn a_study_with_a_personalised_arm_is_sent_to_the_runner_without_naming_the_arm() {
+        runnable_here(false, "s").unwrap();
+        let e = format!("{:#}", runnable_here(true, "s").unwrap_err());
+        assert!(e.contains("ar3n study run"), "{e}");
+        assert!(!e.contains("personalis"), "the refusal names the arm: {e}");
+    }
 
     #[test]
     fn a_mirrored_protocol_is_refused_on_an_unmirrored_touch_only() {
