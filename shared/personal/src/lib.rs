@@ -78,15 +78,8 @@ impl Settings {
         self.sac
             .validate()
             .map_err(|e| format!("personalisation's sac: {e}"))?;
-        if self.sac.warm_start.is_some() {
-            return Err("personalisation's sac.warm_start must be unset: a fine-tune starts from the generalist".into());
-        }
-        if !(self.anchor >= 0.0 && self.anchor.is_finite()) {
-            return Err("personalisation's anchor must be finite and ≥ 0".into());
-        }
-        if !(self.sac.log_std_min..=self.sac.log_std_max).contains(&self.initial_log_std) {
-            return Err("personalisation's initial_log_std must lie within sac.log_std_min and sac.log_std_max".into());
-        }
+        ar3n_trainer::finetune::validate(self.anchor, self.initial_log_std, &self.sac)
+            .map_err(|e| format!("personalisation: {e}"))?;
         self.gate.validate()
     }
 }

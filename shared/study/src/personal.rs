@@ -563,12 +563,7 @@ mod tests {
                     if at == Some(i) {
                         let (bytes, _) =
                             at_break(&mut store.borrow_mut(), &s.study, &s.subject, i, &p, 9)?;
-                        let policy = ar3n_policy::Policy::load_bytes(
-                            &bytes,
-                            "subject",
-                            &Default::default(),
-                        )?;
-                        c.policy = Some(ar3n_sim::PolicyController::new(policy));
+                        c.swap_policy(&bytes)?;
                     }
                     Ok(())
                 },

@@ -28,27 +28,33 @@ pub struct FineTuneFrom<'a> {
 
 impl FineTuneFrom<'_> {
     pub(crate) fn validate(&self, p: &SacParams) -> Result<(), TrainError> {
-        let bad = |key, why: &str| {
-            Err(TrainError::Param {
-                key,
-                why: why.to_owned(),
-            })
-        };
-        if !(self.anchor >= 0.0 && self.anchor.is_finite()) {
-            return bad("fine_tune.anchor", "must be finite and ≥ 0");
-        }
-        if !(p.log_std_min..=p.log_std_max).contains(&self.initial_log_std) {
-            return bad(
-                "fine_tune.initial_log_std",
-                "must lie within log_std_min and log_std_max",
-            );
-        }
-        if p.warm_start.is_some() {
-            return bad(
-                "warm_start",
-                "a fine-tune starts from the generalist: leave warm_start unset",
-            );
-        }
-        Ok(())
+        validate(self.anchor, self.initial_log_std, p)
     }
+}
+
+/// A fine-tune's own settings against SAC's: what [`crate::fine_tune`] checks, for callers
+/// that check settings before a generalist is at hand.
+pub fn validate(anchor: f64, initial_log_std: f32, p: &SacParams) -> Result<(), TrainError> {
+    let bad = |key, why: &str| {
+        Err(TrainError::Param {
+            key,
+            why: why.to_owned(),
+        })
+    };
+    if !(anchor >= 0.0 && anchor.is_finite()) {
+        return bad("fine_tune.anchor", "must be finite and ≥ 0");
+    }
+    if !(p.log_std_min..=p.log_std_max).contains(&initial_log_std) {
+        return bad(
+            "fine_tune.initial_log_std",
+            "must lie within log_std_min and log_std_max",
+        );
+    }
+    if p.warm_start.is_some() {
+        return bad(
+            "warm_start",
+            "a fine-tune starts from the generalist: leave warm_start unset",
+        );
+    }
+    Ok(())
 }

@@ -298,13 +298,7 @@ fn offline(
                 &personaliser,
                 unix_ms(),
             )?;
-            let policy = ar3n_policy::Policy::load_bytes(
-                &bytes,
-                "the subject's policy",
-                &Default::default(),
-            )?;
-            c.policy = Some(ar3n_sim::PolicyController::new(policy));
-            Ok(())
+            c.swap_policy(&bytes)
         },
         |rec| {
             let mut store = store.borrow_mut();

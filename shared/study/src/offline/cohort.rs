@@ -246,13 +246,7 @@ fn personalised(
                     d.policy
                 }
             };
-            let policy = ar3n_policy::Policy::load_bytes(
-                &bytes,
-                "the subject's policy",
-                &Default::default(),
-            )?;
-            c.policy = Some(ar3n_sim::PolicyController::new(policy));
-            Ok(())
+            c.swap_policy(&bytes)
         },
         |rec| {
             if rec.run < k {

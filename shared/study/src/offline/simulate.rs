@@ -37,6 +37,17 @@ impl Controllers {
     }
 }
 
+impl Controllers {
+    /// Runs the policy file `bytes` from the next trial on (a personalised subject's, in
+    /// the break), loaded and checked with the default limits.
+    pub fn swap_policy(&mut self, bytes: &[u8]) -> Result<(), OfflineError> {
+        let policy =
+            ar3n_policy::Policy::load_bytes(bytes, "the subject's policy", &Default::default())?;
+        self.policy = Some(ar3n_sim::PolicyController::new(policy));
+        Ok(())
+    }
+}
+
 /// Runs `session`'s runs on `cfg`'s patient (already the subject's own, see
 /// `PatientParams::for_subject`), calling `sink` with every run from `first` on; the runs
 /// before `first` (done in an earlier session) are simulated again unrecorded, so that the
