@@ -5,7 +5,7 @@
 //! Gaussian mapped to κ ∈ [0, 1]; its deterministic part is exported through
 //! `ar3n_policy::writer`. Semantics follow Stable-Baselines3's SAC with a fixed
 //! temperature (the paper's settings); log σ is bounded as in CleanRL. The networks'
-//! backward passes are written out in [`mlp`] (checked against candle's autograd in
+//! backward passes are written out in [`mlp`] (checked against numerical gradients in
 //! `tests/gradients.rs`) on matrixmultiply's GEMM.
 
 pub mod buffer;

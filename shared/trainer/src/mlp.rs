@@ -5,7 +5,8 @@
 //! with its own dispatch and allocation, and they, not arithmetic, were the cost; here the
 //! products run on matrixmultiply (runtime-detected AVX2/FMA kernels, strided so that no
 //! transpose is copied) and everything else is a loop over buffers kept between updates.
-//! `tests/gradients.rs` checks every gradient against candle's autograd.
+//! `tests/gradients.rs` checks every gradient against central differences of an f64 forward
+//! pass written from the definitions.
 
 use rand::Rng;
 

@@ -1,35 +1,80 @@
-//! The hand-written backward passes against candle's autograd on the same values: the
-//! network's weight, bias and input gradients, the reparameterised sample's, and the anchor's.
+//! The hand-written backward passes against numerical gradients: the network's weight, bias
+//! and input gradients, the reparameterised sample's, and the anchor's. Each forward pass is
+//! written again here in f64 from its definition, and differentiated by central differences
+//! (step 10⁻⁶: truncation and rounding both far below the f32 backward pass's own error), so
+//! that the check shares no code with what it checks. (It was candle's autograd: a
+//! dev-dependency that compiled gemm, tokenizers and zip for three tests.)
 
 use ar3n_trainer::mlp::{Mlp, Tape};
 use ar3n_trainer::nets::{Actor, ActorSample};
-use candle_core::{D, Device, Tensor, Var};
 use rand::{Rng, SeedableRng};
 
 fn uniform(rng: &mut impl Rng, n: usize, lo: f32, hi: f32) -> Vec<f32> {
     (0..n).map(|_| rng.random_range(lo..hi)).collect()
 }
 
-fn flat(t: &Tensor) -> Vec<f32> {
-    t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
-}
-
 /// Largest |a − b| relative to the largest |b| (gradients of very different sizes).
-fn assert_close(what: &str, got: &[f32], want: &[f32]) {
+fn assert_close(what: &str, got: &[f32], want: &[f64]) {
     assert_eq!(got.len(), want.len(), "{what}: lengths");
-    let scale = want.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+    let scale = want.iter().fold(1e-6f64, |m, v| m.max(v.abs()));
     let worst = got
         .iter()
         .zip(want)
-        .fold(0f32, |m, (g, w)| m.max((g - w).abs()));
+        .fold(0f64, |m, (g, w)| m.max((f64::from(*g) - w).abs()));
     assert!(
         worst <= 2e-5 * scale,
         "{what}: off by {worst} at scale {scale}\n got {got:?}\nwant {want:?}"
     );
 }
 
+/// ∂f/∂v at `at` by central differences, for every component.
+fn numeric(at: &[f64], f: impl Fn(&[f64]) -> f64) -> Vec<f64> {
+    const H: f64 = 1e-6;
+    let mut v = at.to_vec();
+    (0..v.len())
+        .map(|i| {
+            let x = v[i];
+            v[i] = x + H;
+            let up = f(&v);
+            v[i] = x - H;
+            let down = f(&v);
+            v[i] = x;
+            (up - down) / (2.0 * H)
+        })
+        .collect()
+}
+
+fn f64s(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|x| f64::from(*x)).collect()
+}
+
+/// The MLP's forward pass from its definition: h ← relu(h·W + b) but for the last layer;
+/// W is (inputs × outputs), row-major.
+fn mlp_f64(sizes: &[usize], theta: &[f64], x: &[f64], batch: usize) -> Vec<f64> {
+    let mut h = x.to_vec();
+    let mut at = 0;
+    for l in 0..sizes.len() - 1 {
+        let (n_in, n_out) = (sizes[l], sizes[l + 1]);
+        let (w, rest) = theta[at..].split_at(n_in * n_out);
+        let b = &rest[..n_out];
+        at += n_in * n_out + n_out;
+        let mut next = vec![0.0; batch * n_out];
+        for r in 0..batch {
+            for o in 0..n_out {
+                let mut s = b[o];
+                for i in 0..n_in {
+                    s += h[r * n_in + i] * w[i * n_out + o];
+                }
+                next[r * n_out + o] = if l + 2 < sizes.len() { s.max(0.0) } else { s };
+            }
+        }
+        h = next;
+    }
+    h
+}
+
 #[test]
-fn the_networks_backward_pass_is_candles_autograd() {
+fn the_networks_backward_pass_is_the_numerical_gradient() {
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
     let sizes = [6, 5, 4, 3];
     let net = Mlp::new(&mut rng, &sizes);
@@ -43,35 +88,25 @@ fn the_networks_backward_pass_is_candles_autograd() {
     let mut d_in = Vec::new();
     net.backward(&mut tape, &d_out, Some(&mut grad), Some(&mut d_in));
 
-    let dev = Device::Cpu;
-    let xv = Var::from_slice(&x, (batch, 6), &dev).unwrap();
-    let mut vars = Vec::new();
-    let mut h = xv.as_tensor().clone();
+    // θ in the layers' order (W, then b, per layer), as `Mlp::layer` gives them.
+    let mut theta = Vec::new();
     for l in 0..net.layers() {
         let (w, b) = net.layer(l);
-        let wv = Var::from_slice(w, (sizes[l], sizes[l + 1]), &dev).unwrap();
-        let bv = Var::from_slice(b, sizes[l + 1], &dev).unwrap();
-        h = h
-            .matmul(wv.as_tensor())
-            .unwrap()
-            .broadcast_add(bv.as_tensor())
-            .unwrap();
-        if l + 1 < net.layers() {
-            h = h.relu().unwrap();
-        }
-        vars.push((wv, bv));
+        theta.extend(f64s(w));
+        theta.extend(f64s(b));
     }
-    assert_close("output", &out, &flat(&h));
-    let upstream = Tensor::from_slice(&d_out, (batch, 3), &dev).unwrap();
-    let loss = (h * upstream).unwrap().sum_all().unwrap();
-    let g = loss.backward().unwrap();
-    let mut want = Vec::new();
-    for (wv, bv) in &vars {
-        want.extend(flat(g.get(wv).unwrap()));
-        want.extend(flat(g.get(bv).unwrap()));
-    }
+    let (xs, ds) = (f64s(&x), f64s(&d_out));
+    assert_close("output", &out, &mlp_f64(&sizes, &theta, &xs, batch));
+    let loss = |theta: &[f64], x: &[f64]| -> f64 {
+        mlp_f64(&sizes, theta, x, batch)
+            .iter()
+            .zip(&ds)
+            .map(|(o, d)| o * d)
+            .sum()
+    };
+    let want = numeric(&theta, |t| loss(t, &xs));
     assert_close("∂θ", &grad, &want);
-    assert_close("∂x", &d_in, &flat(g.get(&xv).unwrap()));
+    assert_close("∂x", &d_in, &numeric(&xs, |x| loss(&theta, x)));
 
     // Without a parameter gradient the input's is the same, and it accumulates otherwise.
     let mut d_in2 = Vec::new();
@@ -79,12 +114,23 @@ fn the_networks_backward_pass_is_candles_autograd() {
     net.backward(&mut tape, &d_out, None, Some(&mut d_in2));
     assert_eq!(d_in, d_in2);
     net.backward(&mut tape, &d_out, Some(&mut grad), None);
-    let twice: Vec<f32> = want.iter().map(|w| 2.0 * w).collect();
+    let twice: Vec<f64> = want.iter().map(|w| 2.0 * w).collect();
     assert_close("∂θ accumulated", &grad, &twice);
 }
 
+/// κ and log π of one row from its heads (mean, raw log σ) and noise, from their definitions:
+/// log σ = lo + (tanh(raw) + 1)·(hi − lo)/2, z = mean + σ·ε, κ = (tanh z + 1)/2,
+/// log π = −ε²/2 − log σ − ½ log 2π − log(½(1 − tanh² z) + 10⁻⁶).
+fn sample_f64(mean: f64, raw: f64, eps: f64, lo: f64, hi: f64) -> (f64, f64) {
+    let log_std = lo + (raw.tanh() + 1.0) * 0.5 * (hi - lo);
+    let y = (mean + log_std.exp() * eps).tanh();
+    let kappa = 0.5 * y + 0.5;
+    let gauss = -0.5 * eps * eps - log_std - 0.918_938_533_204_672_8;
+    (kappa, gauss - (0.5 - 0.5 * y * y + 1e-6).ln())
+}
+
 #[test]
-fn the_samples_gradient_is_candles_autograd() {
+fn the_samples_gradient_is_the_numerical_gradient() {
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(12);
     let (lo, hi) = (-5.0f32, 2.0f32);
     let actor = Actor::new(&mut rng, 4, &[8], (lo, hi));
@@ -97,45 +143,29 @@ fn the_samples_gradient_is_candles_autograd() {
     let mut tape = Tape::default();
     let mut s = ActorSample::default();
     actor.sample(&x, &eps, &mut tape, &mut s);
-    let heads = tape.output().to_vec();
+    let heads = f64s(tape.output());
     let mut d_heads = Vec::new();
     actor.sample_gradient(&s, &d_kappa, d_log_prob, &mut d_heads);
 
-    // The same sample in candle, as the trainer computed it before the backward pass was
-    // written out.
-    let dev = Device::Cpu;
-    let hv = Var::from_slice(&heads, (batch, 2), &dev).unwrap();
-    let h = hv.as_tensor();
-    let e = Tensor::from_slice(&eps, (batch, 1), &dev).unwrap();
-    let mean = h.narrow(1, 0, 1).unwrap();
-    let half_span = 0.5 * (hi - lo) as f64;
-    let log_std = ((h.narrow(1, 1, 1).unwrap().tanh().unwrap() + 1.0).unwrap() * half_span)
-        .unwrap()
-        .affine(1.0, lo as f64)
-        .unwrap();
-    let z = (mean + (log_std.exp().unwrap() * &e).unwrap()).unwrap();
-    let y = z.tanh().unwrap();
-    let kappa = ((&y * 0.5).unwrap() + 0.5).unwrap();
-    let gauss = (((e.sqr().unwrap() * -0.5).unwrap() - &log_std).unwrap()
-        - 0.918_938_533_204_672_8)
-        .unwrap();
-    let jac = (((y.sqr().unwrap() * -0.5).unwrap() + 0.5).unwrap() + 1e-6)
-        .unwrap()
-        .log()
-        .unwrap();
-    let log_prob = (gauss - jac).unwrap();
-    assert_close("κ", &s.kappa, &flat(&kappa));
-    assert_close("log π", &s.log_prob, &flat(&log_prob));
-    let dk = Tensor::from_slice(&d_kappa, (batch, 1), &dev).unwrap();
-    let loss = ((kappa * dk).unwrap().sum_all().unwrap()
-        + (log_prob.sum_all().unwrap() * d_log_prob as f64).unwrap())
-    .unwrap();
-    let g = loss.backward().unwrap();
-    assert_close("∂heads", &d_heads, &flat(g.get(&hv).unwrap()));
+    let (lo, hi) = (f64::from(lo), f64::from(hi));
+    let row = |h: &[f64], r: usize| sample_f64(h[2 * r], h[2 * r + 1], f64::from(eps[r]), lo, hi);
+    let kappa: Vec<f64> = (0..batch).map(|r| row(&heads, r).0).collect();
+    let log_prob: Vec<f64> = (0..batch).map(|r| row(&heads, r).1).collect();
+    assert_close("κ", &s.kappa, &kappa);
+    assert_close("log π", &s.log_prob, &log_prob);
+    let loss = |h: &[f64]| -> f64 {
+        (0..batch)
+            .map(|r| {
+                let (k, lp) = row(h, r);
+                k * f64::from(d_kappa[r]) + lp * f64::from(d_log_prob)
+            })
+            .sum()
+    };
+    assert_close("∂heads", &d_heads, &numeric(&heads, loss));
 }
 
 #[test]
-fn the_anchors_gradient_is_candles_autograd() {
+fn the_anchors_gradient_is_the_numerical_gradient() {
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(13);
     let batch = 10;
     let heads = uniform(&mut rng, batch * 2, -2.0, 2.0);
@@ -144,27 +174,24 @@ fn the_anchors_gradient_is_candles_autograd() {
     let mut d_heads = vec![0.25; batch * 2];
     let mse = Actor::pull_toward(&heads, &target, weight, &mut d_heads);
 
-    let dev = Device::Cpu;
-    let hv = Var::from_slice(&heads, (batch, 2), &dev).unwrap();
-    let k = ((hv
-        .as_tensor()
-        .narrow(D::Minus1, 0, 1)
-        .unwrap()
-        .tanh()
-        .unwrap()
-        * 0.5)
-        .unwrap()
-        + 0.5)
-        .unwrap();
-    let t = Tensor::from_slice(&target, (batch, 1), &dev).unwrap();
-    let gap = (k - t).unwrap().sqr().unwrap().mean_all().unwrap();
-    let want_mse = gap.to_scalar::<f32>().unwrap();
+    // The deterministic gain (tanh of the mean head, to [0, 1]) against the target, squared,
+    // averaged over the batch.
+    let gap = |h: &[f64]| -> f64 {
+        (0..batch)
+            .map(|r| (0.5 * h[2 * r].tanh() + 0.5 - f64::from(target[r])).powi(2))
+            .sum::<f64>()
+            / batch as f64
+    };
+    let h = f64s(&heads);
+    let want_mse = gap(&h);
     assert!(
-        (mse - want_mse).abs() <= 1e-6 * want_mse.max(1.0),
+        (f64::from(mse) - want_mse).abs() <= 1e-6 * want_mse.max(1.0),
         "{mse} vs {want_mse}"
     );
-    let g = (gap * weight as f64).unwrap().backward().unwrap();
     // The anchor adds to what is already there.
-    let want: Vec<f32> = flat(g.get(&hv).unwrap()).iter().map(|g| g + 0.25).collect();
+    let want: Vec<f64> = numeric(&h, |h| f64::from(weight) * gap(h))
+        .iter()
+        .map(|g| g + 0.25)
+        .collect();
     assert_close("∂heads", &d_heads, &want);
 }
