@@ -1,8 +1,10 @@
-//! Every table as CSV, for pandas and R. Until the study is unblinded, what would tell a
-//! blinded trial's arm is masked here, in the one place that knows the schema: its
-//! assistance is written as its arm label, κ is left out (the samples' and the summaries'
-//! metrics), an interruption whose kind reveals the arm ([`Interruption::reveals_arm`]) is
-//! written as kind `blinded`, and the arms table is left out.
+//! Every table for pandas and R: as CSV here, and through [`TableSink`] to any other writer
+//! (the Parquet export, `ar3n-export`). Until the study is unblinded, what would tell a
+//! blinded trial's arm is masked here, in the one place that knows the schema, for every
+//! format alike: its assistance is written as its arm label, κ is left out (the samples' and
+//! the summaries' metrics), an interruption whose kind reveals the arm
+//! ([`Interruption::reveals_arm`]) is written as kind `blinded`, and the arms table is left
+//! out.
 
 use crate::{Store, StoreError};
 use ar3n_session::{Interruption, InterruptionColumns};
@@ -19,6 +21,60 @@ pub struct Exported {
     pub table: &'static str,
     pub rows: u64,
     pub file: PathBuf,
+}
+
+/// A column's type, for writers that need one before the rows (Parquet).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ColumnType {
+    Integer,
+    Real,
+    Text,
+}
+
+/// One exported value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Field<'a> {
+    Null,
+    Integer(i64),
+    Real(f64),
+    Text(&'a str),
+}
+
+impl<'a> Field<'a> {
+    fn from_sql(v: ValueRef<'a>) -> Field<'a> {
+        match v {
+            ValueRef::Null | ValueRef::Blob(_) => Field::Null,
+            ValueRef::Integer(i) => Field::Integer(i),
+            ValueRef::Real(f) => Field::Real(f),
+            ValueRef::Text(t) => Field::Text(std::str::from_utf8(t).unwrap_or("")),
+        }
+    }
+}
+
+/// Where the exported tables go: each table begun with its columns, its rows, then ended.
+pub trait TableSink {
+    fn begin(
+        &mut self,
+        table: &'static str,
+        columns: &[(String, ColumnType)],
+    ) -> Result<(), StoreError>;
+    fn row(&mut self, fields: &[Field]) -> Result<(), StoreError>;
+    fn end(&mut self) -> Result<Exported, StoreError>;
+}
+
+/// The type of an exported column: SQLite's declared type, or for a computed column (the
+/// masked ones) the type of the column it masks.
+fn column_type(decl: Option<&str>, name: &str) -> ColumnType {
+    match decl.map(str::to_ascii_uppercase).as_deref() {
+        Some("INTEGER") => ColumnType::Integer,
+        Some("REAL") => ColumnType::Real,
+        Some(_) => ColumnType::Text,
+        None => match name {
+            "kappa" => ColumnType::Real,
+            "policy_id" => ColumnType::Integer,
+            _ => ColumnType::Text,
+        },
+    }
 }
 
 /// The tables that go out as they are, and what to select from each.
@@ -75,32 +131,31 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
     q
 }
 
-const SUMMARY_COLUMNS: [&str; 11] = [
-    "trial",
-    "interrupted",
-    "interruption",
-    "interruption_kind",
-    "interruption_ms",
-    "interruption_fault",
-    "interruption_action",
-    "interruption_text",
-    "summary_readable",
-    "ticks",
-    "summary_json",
+const SUMMARY_COLUMNS: [(&str, ColumnType); 11] = [
+    ("trial", ColumnType::Integer),
+    ("interrupted", ColumnType::Integer),
+    ("interruption", ColumnType::Text),
+    ("interruption_kind", ColumnType::Text),
+    ("interruption_ms", ColumnType::Real),
+    ("interruption_fault", ColumnType::Integer),
+    ("interruption_action", ColumnType::Text),
+    ("interruption_text", ColumnType::Text),
+    ("summary_readable", ColumnType::Integer),
+    ("ticks", ColumnType::Integer),
+    ("summary_json", ColumnType::Text),
 ];
 
-fn csv_field(v: ValueRef) -> String {
-    let s = match v {
-        ValueRef::Null => return String::new(),
-        ValueRef::Integer(i) => return i.to_string(),
-        ValueRef::Real(f) => return format!("{f:?}"),
-        ValueRef::Text(t) => String::from_utf8_lossy(t).into_owned(),
-        ValueRef::Blob(b) => format!("<{} bytes>", b.len()),
+fn csv_field(v: &Field) -> String {
+    let s = match *v {
+        Field::Null => return String::new(),
+        Field::Integer(i) => return i.to_string(),
+        Field::Real(f) => return format!("{f:?}"),
+        Field::Text(t) => t,
     };
     if s.contains([',', '"', '\n', '\r']) {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {
-        s
+        s.to_owned()
     }
 }
 
@@ -131,6 +186,12 @@ fn masked_json(json: &str, arm: &str) -> String {
     v.to_string()
 }
 
+/// The CSV writer: `TABLE.csv` per table in one directory.
+struct CsvSink {
+    dir: PathBuf,
+    open: Option<Csv>,
+}
+
 /// One table's CSV file being written.
 struct Csv {
     table: &'static str,
@@ -140,12 +201,22 @@ struct Csv {
 }
 
 impl Csv {
-    fn create(
-        dir: &Path,
+    fn io(&self, source: std::io::Error) -> StoreError {
+        StoreError::Io {
+            what: "write",
+            path: self.file.clone(),
+            source,
+        }
+    }
+}
+
+impl TableSink for CsvSink {
+    fn begin(
+        &mut self,
         table: &'static str,
-        header: &[impl AsRef<str>],
-    ) -> Result<Csv, StoreError> {
-        let file = dir.join(format!("{table}.csv"));
+        columns: &[(String, ColumnType)],
+    ) -> Result<(), StoreError> {
+        let file = self.dir.join(format!("{table}.csv"));
         let f = std::fs::File::create(&file).map_err(|source| StoreError::Io {
             what: "write",
             path: file.clone(),
@@ -157,35 +228,27 @@ impl Csv {
             w: std::io::BufWriter::new(f),
             rows: 0,
         };
-        let names: Vec<&str> = header.iter().map(AsRef::as_ref).collect();
+        let names: Vec<&str> = columns.iter().map(|(n, _)| n.as_str()).collect();
         writeln!(csv.w, "{}", names.join(",")).map_err(|e| csv.io(e))?;
-        Ok(csv)
-    }
-
-    fn io(&self, source: std::io::Error) -> StoreError {
-        StoreError::Io {
-            what: "write",
-            path: self.file.clone(),
-            source,
-        }
-    }
-
-    fn row<'a>(
-        &mut self,
-        fields: impl IntoIterator<Item = ValueRef<'a>>,
-    ) -> Result<(), StoreError> {
-        let line: Vec<String> = fields.into_iter().map(csv_field).collect();
-        writeln!(self.w, "{}", line.join(",")).map_err(|e| self.io(e))?;
-        self.rows += 1;
+        self.open = Some(csv);
         Ok(())
     }
 
-    fn finish(mut self) -> Result<Exported, StoreError> {
-        self.w.flush().map_err(|e| self.io(e))?;
+    fn row(&mut self, fields: &[Field]) -> Result<(), StoreError> {
+        let csv = self.open.as_mut().expect("a row after begin");
+        let line: Vec<String> = fields.iter().map(csv_field).collect();
+        writeln!(csv.w, "{}", line.join(",")).map_err(|e| csv.io(e))?;
+        csv.rows += 1;
+        Ok(())
+    }
+
+    fn end(&mut self) -> Result<Exported, StoreError> {
+        let mut csv = self.open.take().expect("end after begin");
+        csv.w.flush().map_err(|e| csv.io(e))?;
         Ok(Exported {
-            table: self.table,
-            rows: self.rows,
-            file: self.file,
+            table: csv.table,
+            rows: csv.rows,
+            file: csv.file,
         })
     }
 }
@@ -199,11 +262,26 @@ impl Store {
             path: dir.to_owned(),
             source,
         })?;
+        self.export_to(
+            blinded,
+            &mut CsvSink {
+                dir: dir.to_owned(),
+                open: None,
+            },
+        )
+    }
+
+    /// Every table into `sink`, masked while `blinded`, as [`Store::export_csv`] writes them.
+    pub fn export_to(
+        &self,
+        blinded: bool,
+        sink: &mut dyn TableSink,
+    ) -> Result<Vec<Exported>, StoreError> {
         let mut out = Vec::new();
         for (table, sql) in plain_queries(blinded) {
-            out.push(self.export_query(dir, table, &sql)?);
+            out.push(self.export_query(sink, table, &sql)?);
             if table == "trials" {
-                out.push(self.export_summaries(dir, blinded)?);
+                out.push(self.export_summaries(sink, blinded)?);
             }
         }
         Ok(out)
@@ -211,29 +289,41 @@ impl Store {
 
     fn export_query(
         &self,
-        dir: &Path,
+        sink: &mut dyn TableSink,
         table: &'static str,
         sql: &str,
     ) -> Result<Exported, StoreError> {
         let err = StoreError::sql("an export");
         let mut stmt = self.conn.prepare(sql).map_err(&err)?;
-        let names: Vec<String> = stmt.column_names().iter().map(|s| s.to_string()).collect();
-        let mut csv = Csv::create(dir, table, &names)?;
+        let columns: Vec<(String, ColumnType)> = stmt
+            .columns()
+            .iter()
+            .map(|c| (c.name().to_string(), column_type(c.decl_type(), c.name())))
+            .collect();
+        sink.begin(table, &columns)?;
         let mut rows = stmt.query([]).map_err(&err)?;
         while let Some(row) = rows.next().map_err(&err)? {
-            let fields: Vec<ValueRef> = (0..names.len())
-                .map(|i| row.get_ref(i))
+            let fields: Vec<Field> = (0..columns.len())
+                .map(|i| row.get_ref(i).map(Field::from_sql))
                 .collect::<Result<_, _>>()
                 .map_err(&err)?;
-            csv.row(fields)?;
+            sink.row(&fields)?;
         }
-        csv.finish()
+        sink.end()
     }
 
     /// The summaries, masked in Rust: whether an interruption reveals the arm is its
     /// kind's to say, not a pattern over its words.
-    fn export_summaries(&self, dir: &Path, blinded: bool) -> Result<Exported, StoreError> {
-        let mut csv = Csv::create(dir, "summaries", &SUMMARY_COLUMNS)?;
+    fn export_summaries(
+        &self,
+        sink: &mut dyn TableSink,
+        blinded: bool,
+    ) -> Result<Exported, StoreError> {
+        let columns: Vec<(String, ColumnType)> = SUMMARY_COLUMNS
+            .iter()
+            .map(|(n, t)| (n.to_string(), *t))
+            .collect();
+        sink.begin("summaries", &columns)?;
         let mut stmt = self
             .conn
             .prepare(
@@ -292,8 +382,9 @@ impl Store {
                 get(8)?,
                 Value::Text(json),
             ];
-            csv.row(fields.iter().map(ValueRef::from))?;
+            let fields: Vec<Field> = fields.iter().map(|v| Field::from_sql(v.into())).collect();
+            sink.row(&fields)?;
         }
-        csv.finish()
+        sink.end()
     }
 }

@@ -13,7 +13,7 @@ mod sensitivity;
 mod study;
 mod trial;
 
-pub use export::{BLINDED_KIND, Exported};
+pub use export::{BLINDED_KIND, ColumnType, Exported, Field, TableSink};
 pub use personal::Personalisation;
 pub use read::{RecordedEnd, RecordedTrial};
 pub use schema::VERSION;

@@ -52,6 +52,9 @@ pub struct SubjectTrial {
     pub interrupted: bool,
     pub interruption: Option<ar3n_session::Interruption>,
     pub completeness: crate::Completeness,
+    /// Run under the subject's arm: its assistance (κ) is not shown until the study is
+    /// unblinded.
+    pub blinded: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -344,7 +347,7 @@ impl Store {
         let mut q = self.conn.prepare(
             "SELECT t.id, t.trial_id, t.name, t.shape, s.interrupted, s.interruption_kind,
                     s.interruption_ms, s.interruption_fault, s.interruption_action,
-                    s.interruption_text
+                    s.interruption_text, t.blinded
              FROM trials t JOIN runs r ON t.run = r.id JOIN summaries s ON s.trial = t.id
              WHERE r.subject = ?1 ORDER BY t.trial_id, t.id",
         )?;
@@ -355,6 +358,7 @@ impl Store {
             String,
             bool,
             Option<ar3n_session::Interruption>,
+            bool,
         );
         let rows: Vec<Row> = q
             .query_map([subject.0], |r| {
@@ -365,11 +369,12 @@ impl Store {
                     r.get(3)?,
                     r.get(4)?,
                     crate::read::interruption(r, 5)?,
+                    r.get(10)?,
                 ))
             })?
             .collect::<Result<_, _>>()?;
         let mut out: Vec<SubjectTrial> = Vec::new();
-        for (id, trial_id, name, shape, interrupted, interruption) in rows {
+        for (id, trial_id, name, shape, interrupted, interruption, blinded) in rows {
             let t = SubjectTrial {
                 trial: crate::TrialKey(id),
                 index: (trial_id - 1).max(0) as u32,
@@ -378,6 +383,7 @@ impl Store {
                 interrupted,
                 interruption,
                 completeness: self.completeness_q(crate::TrialKey(id))?,
+                blinded,
             };
             match out.last_mut() {
                 Some(last) if last.index == t.index => *last = t,
