@@ -151,7 +151,59 @@ fn a_cohort_faces_every_arm_with_the_same_patients_whatever_the_threads() {
         assert_eq!(of("V001-A", "T1"), of(&other, "T1"), "{other}");
         assert_ne!(of("V001-A", "T3"), of(&other, "T3"), "{other}");
     }
+    measures(dir.path(), &dbs[0]);
     report(dir.path(), &dbs[0]);
+}
+
+/// `ar3n study measures` on the blinded cohort: a row per trial, strokes found, the blinded
+/// trials' κ left out and the others' kept; an unwritable place refused with a message.
+fn measures(dir: &Path, db: &str) {
+    let out = dir.join("measures");
+    let (o, _) = ar3n(&["study", "measures", db, "--out", out.to_str().unwrap()]);
+    assert!(o.contains("672 trials"), "{o}");
+    assert!(o.contains("(blinded"), "{o}");
+    let text = std::fs::read_to_string(out.join("trial_measures.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 672);
+    for r in &rows {
+        assert_eq!(r.len(), header.len(), "{r:?}");
+        assert_eq!(r[col("problem")], "", "{r:?}");
+        // Kept every 20th tick: 50 Hz.
+        assert_eq!(r[col("sample_rate_hz")], "50");
+        let sparc: f64 = r[col("sparc")].parse().unwrap();
+        assert!((-20.0..0.0).contains(&sparc), "{r:?}");
+        let blinded = r[col("phase")] == "\"T2\"";
+        assert_eq!(r[col("mean_kappa")].is_empty(), blinded, "{r:?}");
+    }
+    let strokes = std::fs::read_to_string(out.join("stroke_measures.csv")).unwrap();
+    assert!(strokes.lines().count() > 672, "at least a stroke a trial");
+    // Nothing half-written is left behind.
+    let names: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+    let file = dir.join("a-file");
+    std::fs::write(&file, "").unwrap();
+    let bad = std::process::Command::new(ar3n_system_tests::bin("ar3n"))
+        .args([
+            "study",
+            "measures",
+            db,
+            "--out",
+            file.join("x").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("could not write the measures") && err.contains("--out"),
+        "{err}"
+    );
 }
 
 /// The sensitivity grid and the report: power (12 per arm) and the grid for every pair of

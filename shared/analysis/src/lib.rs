@@ -7,6 +7,7 @@
 
 pub mod cohort;
 mod load;
+pub mod measures;
 pub mod pairing;
 mod report;
 

@@ -7,6 +7,7 @@
 
 mod cohort;
 mod export;
+mod measures;
 mod run;
 mod sensitivity;
 
@@ -29,6 +30,9 @@ pub enum Command {
     Unblind(UnblindArgs),
     /// Write every table as CSV (blinded columns masked until unblinding).
     Export(export::ExportArgs),
+    /// Movement-quality measures of every trial and stroke (SPARC, log dimensionless jerk,
+    /// path-length ratio, speed, assistance received) as CSV; κ masked until unblinding.
+    Measures(measures::Args),
     /// A virtual cohort's sensitivity: every arm over a grid of learning and slacking
     /// scales, each cell's T1→T3 changes stored for `ar3n analyze`.
     Sensitivity(sensitivity::Args),
@@ -96,6 +100,7 @@ pub fn run(cmd: Command) -> anyhow::Result<()> {
         Command::Status(a) => status(a),
         Command::Unblind(a) => unblind(a),
         Command::Export(a) => export::run(a),
+        Command::Measures(a) => measures::run(a),
         Command::Sensitivity(a) => sensitivity::run(a),
     }
 }
