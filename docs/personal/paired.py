@@ -26,7 +26,8 @@ def t_quantile(q, df):
     return z + g1 / df + g2 / df**2 + g3 / df**3
 
 
-def main(db):
+def per_subject(db):
+    """(patient index, arm) -> (T1 -> T3 change in percent, T2's mean reward per decision)."""
     c = sqlite3.connect(db)
     arms = dict(c.execute("SELECT label, assistance FROM arms"))
     rows = c.execute(
@@ -46,6 +47,11 @@ def main(db):
     for (i, arm), d in per.items():
         t1, t3 = statistics.mean(d["e"]["T1"]), statistics.mean(d["e"]["T3"])
         subj[(i, arm)] = (100 * (t3 - t1) / t1, statistics.mean(d["r"]))
+    return subj
+
+
+def main(db):
+    subj = per_subject(db)
     names = sorted({a for _, a in subj})
     print(f"{db}: {len({i for i, _ in subj})} patients, arms {', '.join(names)}")
     for a in names:

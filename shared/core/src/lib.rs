@@ -14,6 +14,7 @@ pub mod env;
 pub mod geometry;
 pub mod learning;
 pub mod metrics;
+pub mod online;
 pub mod patient;
 pub mod reward;
 pub mod rng;

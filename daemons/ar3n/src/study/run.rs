@@ -40,6 +40,11 @@ pub struct RunArgs {
     /// `ar3n_personal::Settings`; default: sized for the protocol's 120 s break).
     #[arg(long, value_name = "FILE")]
     personalisation: Option<std::path::PathBuf>,
+    /// An experiment (docs/personalisation.md): over every policy run of the cohort, a gain
+    /// scale chosen within each session by Thompson sampling over 5 s blocks of decisions
+    /// (`ar3n_core::online`, its default settings). Not used by live runs.
+    #[arg(long, requires = "cohort")]
+    online_scale: bool,
 }
 
 type Prepared = ar3n_study::SubjectSession;
@@ -78,6 +83,9 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             policy,
             clock: super::cohort::CLOCK,
             personalisation: &settings,
+            online: a
+                .online_scale
+                .then(ar3n_core::online::OnlineParams::default),
         };
         return super::cohort::run(&a.study.db, a.study.study.as_deref(), plan);
     }

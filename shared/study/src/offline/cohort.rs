@@ -26,6 +26,8 @@ pub struct CohortPlan<'a> {
     pub clock: fn() -> i64,
     /// How a `personalised` arm's policy is made in the break.
     pub personalisation: &'a ar3n_personal::Settings,
+    /// The online gain-scale layer over the policy's runs, if asked for (an experiment).
+    pub online: Option<ar3n_core::online::OnlineParams>,
 }
 
 enum Msg {
@@ -150,7 +152,7 @@ pub fn simulate_all(
             let next = &next;
             sc.spawn(move || {
                 let mut ctl = match Controllers::new(policy) {
-                    Ok(c) => c,
+                    Ok(c) => c.with_online(p.online.clone()),
                     Err(e) => {
                         let _ = tx.send(Msg::Done(usize::MAX, Some(e)));
                         return;
@@ -212,7 +214,7 @@ fn personalised(
 ) -> Result<(), OfflineError> {
     let s = &plans[i];
     // Its own controllers: the swap must not outlive the subject on this worker.
-    let mut ctl = Controllers::new(policy)?;
+    let mut ctl = Controllers::new(policy)?.with_online(p.online.clone());
     let kept = std::cell::RefCell::new(Vec::new());
     let personaliser = crate::personal::Personaliser {
         generalist,
@@ -360,6 +362,7 @@ mod tests {
             policy: Err("no policy in this test".into()),
             clock,
             personalisation: &Default::default(),
+            online: None,
         };
         let plans = sessions(&mut store, &row, &plan).unwrap();
         let codes: Vec<&str> = plans.iter().map(|s| s.subject.code.as_str()).collect();
@@ -450,6 +453,7 @@ mod tests {
             policy: Ok(shipped.clone()),
             clock,
             personalisation: &settings,
+            online: None,
         };
         let plans = sessions(&mut store, &row, &plan).unwrap();
         simulate_all(&mut store, &plan, &plans, Some(&shipped), |_, _| {}).unwrap();

@@ -22,6 +22,8 @@ pub struct TrialRecord {
 /// once (by the caller, per thread: tract's plan is not shared).
 pub struct Controllers {
     pub policy: Option<ar3n_sim::PolicyController>,
+    /// The online gain-scale layer over the policy's runs (an experiment: `--online-scale`).
+    pub online: Option<ar3n_core::online::OnlineParams>,
 }
 
 impl Controllers {
@@ -33,7 +35,14 @@ impl Controllers {
                 Some(f) => Some(ar3n_sim::PolicyController::load(f)?),
                 None => None,
             },
+            online: None,
         })
+    }
+
+    /// The same with the online layer over every policy run (or not).
+    pub fn with_online(mut self, online: Option<ar3n_core::online::OnlineParams>) -> Controllers {
+        self.online = online;
+        self
     }
 }
 
@@ -85,6 +94,10 @@ pub fn subject_with(
 ) -> Result<(), OfflineError> {
     let mut learned = LearnerState::default();
     let learns = cfg.patient.learns();
+    // One layer for the session: what it learned in one trial carries into the next.
+    let mut online = controllers.online.clone().map(|p| {
+        ar3n_core::online::OnlineScale::new(p, session.runs.first().map_or(0, |r| r.seed))
+    });
     for (i, r) in session.runs.iter().enumerate() {
         if i < first && !learns {
             continue;
@@ -93,18 +106,18 @@ pub fn subject_with(
             before(i, controllers)?;
         }
         let mut rule: Box<dyn Controller>;
-        let c: &mut dyn Controller =
+        let (c, layer): (&mut dyn Controller, _) =
             match ControllerSpec::rule(r.assistance).and_then(|s| s.build()) {
                 Some(b) => {
                     rule = b;
-                    rule.as_mut()
+                    (rule.as_mut(), None)
                 }
                 None => match controllers.policy.as_mut() {
-                    Some(p) => p,
+                    Some(p) => (p, online.as_mut()),
                     None => return Err(OfflineError::NoPolicy(i + 1)),
                 },
             };
-        let record = trial(session, r, cfg, c, learned, sample_every(i));
+        let record = trial(session, r, cfg, c, layer, learned, sample_every(i));
         learned = record.learned;
         if i >= first {
             sink(record)?;
@@ -119,6 +132,7 @@ fn trial(
     r: &Run,
     cfg: &Config,
     c: &mut dyn Controller,
+    mut online: Option<&mut ar3n_core::online::OnlineScale>,
     learned: LearnerState,
     sample_every: u64,
 ) -> TrialRecord {
@@ -132,7 +146,13 @@ fn trial(
     let every = sample_every.max(1);
     let mut samples = Vec::new();
     loop {
-        let done = env.step(c.gain(env.observation())).done();
+        let proposed = c.gain(env.observation());
+        let kappa = online.as_deref().map_or(proposed, |o| o.apply(proposed));
+        let outcome = env.step(kappa);
+        if let Some(o) = online.as_deref_mut() {
+            o.observe(outcome.reward);
+        }
+        let done = outcome.done();
         samples.extend(
             env.take_ticks()
                 .iter()
@@ -142,6 +162,9 @@ fn trial(
         if done {
             break;
         }
+    }
+    if let Some(o) = online {
+        o.end_trial();
     }
     let trial_id = r.index as u64 + 1;
     TrialRecord {
@@ -183,5 +206,58 @@ impl PhaseMeans {
             self.mean(before)?,
             self.mean(after)?,
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The online layer scales the policy's gains and nothing else: the unassisted and the
+    /// ER trials run as without it, the policy's trials with other gains.
+    #[test]
+    fn the_online_layer_changes_only_the_policys_runs() {
+        let cfg = Config::default();
+        let protocol = crate::Protocol::parse(crate::PAPER_SHORT, "short", &cfg).unwrap();
+        let text = protocol.session_toml(ar3n_core::Assistance::Policy, 7);
+        let session = Session::parse(&text, "test", None, &cfg).unwrap();
+        let shipped = std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../policies/ar3n-default.onnx"
+        ));
+        let run = |online: Option<ar3n_core::online::OnlineParams>| {
+            let mut c = Controllers::new(Some(shipped)).unwrap().with_online(online);
+            let mut out = Vec::new();
+            subject(&session, 0, &cfg, &mut c, 1, |r| {
+                out.push(r);
+                Ok(())
+            })
+            .unwrap();
+            out
+        };
+        let plain = run(None);
+        // Blocks of 20 decisions (0.4 s), so that the short trials hold several.
+        let layered = run(Some(ar3n_core::online::OnlineParams {
+            block_decisions: 20,
+            ..Default::default()
+        }));
+        for (a, b) in plain.iter().zip(&layered) {
+            let r = &session.runs[a.run];
+            let kappas =
+                |t: &TrialRecord| t.samples.iter().map(|(_, s)| s.kappa).collect::<Vec<_>>();
+            if r.assistance == ar3n_core::Assistance::Policy {
+                assert_ne!(kappas(a), kappas(b), "trial {}", a.run + 1);
+                // Every gain still within [0, 1].
+                assert!(kappas(b).iter().all(|k| (0.0..=1.0).contains(k)));
+            } else {
+                assert_eq!(kappas(a), kappas(b), "trial {}", a.run + 1);
+            }
+        }
+        assert!(
+            session
+                .runs
+                .iter()
+                .any(|r| r.assistance == ar3n_core::Assistance::Policy)
+        );
     }
 }
