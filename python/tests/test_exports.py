@@ -100,7 +100,7 @@ def test_bids_motion_has_the_specifications_required_files_and_columns():
         entities = r"sub-[A-Za-z0-9]+_task-[A-Za-z0-9]+_tracksys-[A-Za-z0-9]+_acq-[A-Za-z0-9]+_run-[0-9]+_motion\.tsv$"
         for m in motions:
             assert re.search(entities, os.path.basename(m)), m
-            ch = pd.read_csv(m.replace("_motion.tsv", "_channels.tsv"), sep="\t")
+            ch = pd.read_csv(m.replace("_motion.tsv", "_channels.tsv"), sep="\t", keep_default_na=False)
             assert list(ch.columns[:5]) == ["name", "component", "type", "tracked_point", "units"]
             assert set(ch.type) <= {"ACCEL", "ANGACCEL", "GYRO", "JNTANG", "LATENCY", "MAGN", "MISC", "ORNT", "POS", "VEL"}
             assert set(ch.component) <= {"x", "y", "z", "quat_x", "quat_y", "quat_z", "quat_w", "n/a"}
