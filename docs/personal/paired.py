@@ -8,7 +8,7 @@ the mean reward per decision over its T2 trials. Per pair of arms: the mean pair
 with its t-based 95 % interval (the t quantile from the standard library's statistics module:
 no scipy on a fresh machine).
 
-    python3 docs/personal/paired.py STUDY.sqlite
+    python3 docs/personal/paired.py STUDY.sqlite [BASE_ARM]   (default: personalised)
 """
 import json
 import sqlite3
@@ -50,7 +50,7 @@ def per_subject(db):
     return subj
 
 
-def main(db):
+def main(db, base="personalised"):
     subj = per_subject(db)
     names = sorted({a for _, a in subj})
     print(f"{db}: {len({i for i, _ in subj})} patients, arms {', '.join(names)}")
@@ -58,14 +58,13 @@ def main(db):
         ch = [v[0] for (i, arm), v in subj.items() if arm == a]
         rw = [v[1] for (i, arm), v in subj.items() if arm == a]
         print(f"  {a:<13} T1->T3 {statistics.mean(ch):+6.2f} %   T2 reward {statistics.mean(rw):+.4f}")
-    base = "personalised"
     for other in [n for n in names if n != base]:
         for k, what, unit in [(0, "T1->T3 change", "points"), (1, "T2 reward per decision", "")]:
             d = [subj[(i, base)][k] - subj[(i, other)][k] for (i, arm) in subj if arm == base and (i, other) in subj]
             m, n = statistics.mean(d), len(d)
             h = t_quantile(0.975, n - 1) * statistics.stdev(d) / n**0.5
-            print(f"  personalised - {other:<6} {what:<23} {m:+.4f} [{m - h:+.4f}, {m + h:+.4f}] {unit} (n = {n})")
+            print(f"  {base} - {other:<6} {what:<23} {m:+.4f} [{m - h:+.4f}, {m + h:+.4f}] {unit} (n = {n})")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:3])

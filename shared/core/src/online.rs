@@ -28,7 +28,10 @@ pub struct OnlineParams {
 impl Default for OnlineParams {
     fn default() -> Self {
         OnlineParams {
-            scales: vec![0.5, 0.7, 1.0, 1.4],
+            // Never more help than the policy's: the layer stays inside the policy's
+            // envelope (peak force, onset). Scales above 1 (0.7, 1, 1.4) were tried: the
+            // bandit gained nothing from them (docs/personalisation.md).
+            scales: vec![0.6, 0.8, 1.0],
             block_decisions: 250,
             min_block_share: 0.5,
             prior_sd: 0.01,
@@ -37,6 +40,25 @@ impl Default for OnlineParams {
 }
 
 impl OnlineParams {
+    /// The settings in `file` (TOML; keys left out keep their defaults), or the defaults;
+    /// checked.
+    pub fn load(file: Option<&std::path::Path>) -> Result<OnlineParams, String> {
+        let p = match file {
+            None => OnlineParams::default(),
+            Some(f) => {
+                let text = std::fs::read_to_string(f).map_err(|e| {
+                    format!(
+                        "cannot read the online layer's settings {}: {e}",
+                        f.display()
+                    )
+                })?;
+                toml::from_str(&text).map_err(|e| format!("{}: {e}", f.display()))?
+            }
+        };
+        p.validate()?;
+        Ok(p)
+    }
+
     /// Every scale finite, positive and at most 4 (κ is clamped to 1 anyway), at least two
     /// of them, a block of at least 10 decisions.
     pub fn validate(&self) -> Result<(), String> {
@@ -228,9 +250,9 @@ mod tests {
 
     #[test]
     fn it_settles_on_the_best_scale_when_the_blocks_tell_them_apart() {
-        // Reward peaks at s = 0.7, 0.01 apart from its neighbours (the blocks' noise: 0.01
-        // per decision, 0.003 per block of 10).
-        let f = |s: f64| -0.02 * ((s - 0.7) / 0.3).powi(2);
+        // Reward peaks at s = 0.8, 0.02 above its neighbours (the blocks' noise: 0.01 per
+        // decision, 0.003 per block of 10).
+        let f = |s: f64| -0.02 * ((s - 0.8) / 0.2).powi(2);
         for seed in 0..5 {
             let o = run(f, 200, seed);
             let best = o

@@ -41,10 +41,11 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE")]
     personalisation: Option<std::path::PathBuf>,
     /// An experiment (docs/personalisation.md): over every policy run of the cohort, a gain
-    /// scale chosen within each session by Thompson sampling over 5 s blocks of decisions
-    /// (`ar3n_core::online`, its default settings). Not used by live runs.
-    #[arg(long, requires = "cohort")]
-    online_scale: bool,
+    /// scale chosen within each session by Thompson sampling over blocks of decisions
+    /// (`ar3n_core::online`); its settings from FILE (TOML: scales, block_decisions, …) or
+    /// the defaults. Not used by live runs.
+    #[arg(long, value_name = "FILE", requires = "cohort")]
+    online_scale: Option<Option<std::path::PathBuf>>,
 }
 
 type Prepared = ar3n_study::SubjectSession;
@@ -83,9 +84,13 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             policy,
             clock: super::cohort::CLOCK,
             personalisation: &settings,
-            online: a
-                .online_scale
-                .then(ar3n_core::online::OnlineParams::default),
+            online: match &a.online_scale {
+                None => None,
+                Some(f) => Some(
+                    ar3n_core::online::OnlineParams::load(f.as_deref())
+                        .map_err(anyhow::Error::msg)?,
+                ),
+            },
         };
         return super::cohort::run(&a.study.db, a.study.study.as_deref(), plan);
     }
