@@ -115,3 +115,40 @@ def test_bids_motion_has_the_specifications_required_files_and_columns():
         again = subprocess.run([ar3n_bin(), "study", "export", db, "--out", out, "--format", "bids"],
                                capture_output=True, text=True)
         assert again.returncode != 0 and "exists already" in again.stderr
+
+
+def test_a_patients_course_exports_alone_as_parquet_and_as_bids_sessions():
+    """Per patient (`ar3n patient export`): a course of two sessions held, beside a study in
+    the same database; the Parquet tables hold only the patient's rows, `sessions` one row
+    per session held, and BIDS puts each session in its own ses-NN directory."""
+    with tempfile.TemporaryDirectory() as d:
+        db = os.path.join(d, "clinic.sqlite")
+        run("study", "init", db, "--name", "x", "--protocol", "paper-short", "--arms", "er,none", "--seed", "3")
+        run("study", "run", db, "--offline", "--cohort", "1", "--sample-every", "5")
+        run("patient", "add", db, "P01", "--plan", "paper-short", "--assistance", "er",
+            "--weekdays", "mon,thu", "--weeks", "1", "--start", "2027-01-04")
+        for day in ["2027-01-04", "2027-01-07"]:
+            run("patient", "session", db, "P01", "--offline", "--date", day, "--sample-every", "5")
+        pq = os.path.join(d, "pq")
+        run("patient", "export", db, "P01", "--out", pq, "--format", "parquet")
+        sessions = pd.read_parquet(os.path.join(pq, "sessions.parquet"))
+        assert list(sessions.session) == [1, 2] and set(sessions.patient_code) == {"P01"}
+        assert list(pl.read_parquet(os.path.join(pq, "sessions.parquet"))["held_date"]) == ["2027-01-04", "2027-01-07"]
+        c = sqlite3.connect(db)
+        mine = c.execute("SELECT COUNT(*) FROM samples x JOIN trials t ON x.trial = t.id JOIN runs r ON t.run = r.id "
+                         "JOIN subjects s ON r.subject = s.id WHERE s.code LIKE 'P01-s%'").fetchone()[0]
+        assert 0 < mine < c.execute("SELECT COUNT(*) FROM samples").fetchone()[0]
+        assert len(pl.read_parquet(os.path.join(pq, "samples.parquet"))) == mine
+        subjects = pd.read_parquet(os.path.join(pq, "subjects.parquet"))
+        assert sorted(subjects.code) == ["P01-s01", "P01-s02"]
+        m = pd.read_parquet(os.path.join(pq, "trial_measures.parquet"))
+        assert set(m.subject) == {"P01-s01", "P01-s02"} and m.mean_kappa.notna().any()
+        bids = os.path.join(d, "bids")
+        run("patient", "export", db, "P01", "--out", bids, "--format", "bids")
+        part = pd.read_csv(os.path.join(bids, "participants.tsv"), sep="\t")
+        assert list(part.participant_id) == ["sub-P01"]
+        ses = pd.read_csv(os.path.join(bids, "sub-P01", "sub-P01_sessions.tsv"), sep="\t")
+        assert list(ses.session_id) == ["ses-01", "ses-02"]
+        for s in ["01", "02"]:
+            files = glob.glob(os.path.join(bids, "sub-P01", f"ses-{s}", "motion", f"sub-P01_ses-{s}_task-tracing_*_motion.tsv"))
+            assert len(files) == 5, files

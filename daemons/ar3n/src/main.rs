@@ -2,6 +2,7 @@
 
 mod analyze;
 mod bench;
+mod course;
 mod device;
 mod eval;
 mod offline;
@@ -74,7 +75,8 @@ enum Command {
     Study(study::Command),
     /// The paper's analysis of a study database: an HTML report with figures, CSV tables.
     Analyze(analyze::Args),
-    /// A subject's patient: `fit` identifies it from the subject's recorded trials.
+    /// Patients and their courses of therapy (add, list, show, session, report, export);
+    /// a study subject's patient identified (`fit`) and personalised.
     #[command(subcommand)]
     Patient(patient::Command),
     /// Print the effective configuration (defaults, or a file merged over them) as TOML.

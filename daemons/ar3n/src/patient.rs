@@ -10,6 +10,21 @@ use std::path::PathBuf;
 
 #[derive(clap::Subcommand)]
 pub enum Command {
+    /// Add a patient (a pseudonymous code) with their course: the session plan, the
+    /// assistance, which weekdays for how many weeks.
+    Add(crate::course::AddArgs),
+    /// Today's patients, and every patient's course as far as it has gone.
+    List(crate::course::DbArgs),
+    /// A patient's course: every session's day and what became of it.
+    Show(crate::course::ShowArgs),
+    /// Run the patient's session of today (live through the daemons, or `--offline` on
+    /// their virtual patient); an interrupted session goes on at its next trial.
+    Session(crate::course::SessionArgs),
+    /// The patient's progress: every measure by session with its trend, and the assistance
+    /// against the error, as HTML and PDF.
+    Report(crate::course::ReportArgs),
+    /// A patient's recordings and measures as CSV, Parquet or BIDS-motion.
+    Export(crate::course::ExportArgs),
     /// Fit the virtual patient's parameters to a subject's recorded trials.
     Fit(FitArgs),
     /// Fine-tune the generalist to a fitted patient and gate it: the personalised file is
@@ -92,6 +107,12 @@ fn parse_trials(list: &str) -> anyhow::Result<Vec<u32>> {
 
 pub fn run(cmd: Command) -> anyhow::Result<()> {
     match cmd {
+        Command::Add(a) => crate::course::add(a),
+        Command::List(a) => crate::course::list(a),
+        Command::Show(a) => crate::course::show(a),
+        Command::Session(a) => crate::course::session(a),
+        Command::Report(a) => crate::course::report(a),
+        Command::Export(a) => crate::course::export(a),
         Command::Fit(a) => fit(a),
         Command::Personalise(a) => personalise(a),
     }

@@ -76,6 +76,25 @@ async function loadPolicies(active) {
   if (r.problem) say(r.problem, true);
 }
 
+// Courses: today's patients, each with their page and (when not done) a start.
+async function loadPatients() {
+  try {
+    const r = await (await fetch("/api/patients", { credentials: "same-origin" })).json();
+    $("today").textContent = r.date ? `(${r.date})` : "";
+    const running = ["countdown", "running", "break", "paused"].includes(task.phase);
+    $("patients").innerHTML = (r.today || []).map((p) =>
+      `<li><span><a href="/patients/${encodeURIComponent(p.code)}">${esc(p.code)}</a> — session ${p.session} of ${p.sessions}: ` +
+      `${esc(p.status)}${p.status === "interrupted" ? ` (${p.done}/${p.trials} trials)` : ""}</span>` +
+      (p.status === "done" ? "<span>done</span>" :
+        `<button data-patient="${esc(p.code)}"${running || !task.operated ? " disabled" : ""}>Start today's session</button>`) +
+      "</li>").join("") || "<li><span>no sessions scheduled today</span></li>";
+    $("allpatients").innerHTML = (r.patients || []).map((p) =>
+      `<li><span><a href="/patients/${encodeURIComponent(p.code)}">${esc(p.code)}</a> — ${esc(p.plan)}, ${esc(p.assistance)}, ` +
+      `${esc(p.weekdays)}: ${Object.entries(p.counts).filter(([, n]) => n).map(([k, n]) => `${n} ${k}`).join(", ")}</span></li>`).join("");
+    if (r.problem) say(r.problem, true);
+  } catch (e) { say("cannot list patients: " + e.message, true); }
+}
+
 function esc(s) { return String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`); }
 
 let lastPolicy = null;
@@ -166,6 +185,12 @@ $("start").onclick = async () => {
   await act("/api/start", { study: $("study").value, subject: $("subject").value });
   setTimeout(loadStudies, 1500);
 };
+$("patients").onclick = async (e) => {
+  const code = e.target.dataset && e.target.dataset.patient;
+  if (!code) return;
+  await act(`/api/patients/${encodeURIComponent(code)}/start`);
+  setTimeout(loadPatients, 1500);
+};
 $("study").onchange = subjects;
 $("subject").onchange = buttons;
 $("policies").onclick = (e) => {
@@ -181,4 +206,5 @@ document.addEventListener("keydown", (e) => {
 });
 AR3N.connect("/ws/console", onMessage, (up) => { if (!up) { task = { phase: "disconnected" }; header(); } });
 loadStudies();
+loadPatients();
 loadPolicies("");

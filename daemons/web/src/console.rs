@@ -101,6 +101,21 @@ impl From<ar3n_study::SubjectSessionError> for ConsoleError {
     }
 }
 
+/// A course request's failure, by kind.
+fn course_error(e: ar3n_study::course::CourseAdminError) -> ConsoleError {
+    use ar3n_study::course::CourseAdminError as E;
+    match e {
+        E::Course(ar3n_store::CourseError::NoPatient { .. }) => {
+            ConsoleError::NotFound(e.to_string())
+        }
+        E::Course(ar3n_store::CourseError::Db(_)) | E::Store(_) => ConsoleError::Internal(e.into()),
+        E::NoneToday { .. } | E::SlotDone { .. } | E::NotYet { .. } | E::NoSlot { .. } => {
+            ConsoleError::Refused(e.to_string())
+        }
+        e => ConsoleError::Internal(e.into()),
+    }
+}
+
 impl Console {
     fn store(&self) -> Result<Store, ConsoleError> {
         let Some(db) = &self.db else {
@@ -181,6 +196,120 @@ impl Console {
                 p.subject.arm
             ),
         })
+    }
+
+    /// Today's patients (a session scheduled today, and what became of it) and every
+    /// patient's course so far: the start page.
+    pub fn patients(&self) -> Result<Value, ConsoleError> {
+        let store = match self.store() {
+            Ok(s) => s,
+            Err(e) => return Ok(json!({"today": [], "patients": [], "problem": format!("{e:#}")})),
+        };
+        let model = self.cfg.model();
+        let today = ar3n_study::course::today();
+        let mut todays = Vec::new();
+        for (v, slot) in
+            ar3n_study::course::todays_patients(&store, today, &model).map_err(course_error)?
+        {
+            let s = &v.slots[slot as usize];
+            todays.push(json!({
+                "code": v.patient.code, "session": slot + 1, "sessions": v.slots.len(),
+                "status": s.status.label(), "done": s.trials_done, "trials": s.trials,
+            }));
+        }
+        let mut all = Vec::new();
+        for p in store.patients().map_err(|e| course_error(e.into()))? {
+            let v = ar3n_study::course::view_of(&store, p, today, &model).map_err(course_error)?;
+            let counts: serde_json::Map<String, Value> = v
+                .counts()
+                .iter()
+                .map(|(k, n)| (k.label().to_owned(), json!(n)))
+                .collect();
+            all.push(json!({
+                "code": v.patient.code, "plan": v.patient.course.plan,
+                "assistance": v.patient.course.assistance, "weekdays": v.patient.course.weekdays,
+                "counts": counts,
+            }));
+        }
+        Ok(json!({"date": today.to_string(), "today": todays, "patients": all}))
+    }
+
+    /// Patient `code`'s session of today, begun (or gone on with), written to the run
+    /// directory.
+    pub fn prepare_course(&self, code: &str) -> Result<Prepared, ConsoleError> {
+        use ar3n_study::course;
+        let mut store = self.store()?;
+        let model = self.cfg.model();
+        let today = course::today();
+        let v = course::view(&store, code, today, &model).map_err(course_error)?;
+        let slot = v.session_slot(today, None).map_err(course_error)?.clone();
+        let (_, p) = course::begin_session(&mut store, &v, &slot, today, unix_ms(), &model)
+            .map_err(course_error)?;
+        let total = p.session.runs.len();
+        mapping_for(&p.protocol, &self.cfg, &v.patient.course.plan)
+            .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
+        let file = self.run_dir.join(format!(
+            "console-session-{}-{}.toml",
+            p.subject.code,
+            unix_ms()
+        ));
+        std::fs::write(&file, &p.session_text)
+            .with_context(|| format!("cannot write the session file {}", file.display()))?;
+        Ok(Prepared {
+            file,
+            first: p.first,
+            subject: p.subject.key.0,
+            origin: p.session.origin.clone(),
+            message: format!(
+                "{code}: session {} of {}, trials {}–{total} ({})",
+                slot.index + 1,
+                v.slots.len(),
+                p.first + 1,
+                v.patient.course.assistance
+            ),
+        })
+    }
+
+    /// Patient `code`'s progress page: the report's, with the console's controls.
+    pub fn patient_page(&self, code: &str) -> Result<String, ConsoleError> {
+        let store = self.store()?;
+        let model = self.cfg.model();
+        let today = ar3n_study::course::today();
+        let v = ar3n_study::course::view(&store, code, today, &model).map_err(course_error)?;
+        let p = ar3n_analysis::progress::of_patient(&store, &v, &model, &Default::default())
+            .map_err(|e| ConsoleError::Internal(e.into()))?;
+        let figs = self
+            .run_dir
+            .join(format!("console-figures-{}", v.patient.code));
+        let esc = |s: &str| {
+            s.replace('&', "&amp;")
+                .replace('<', "&lt;")
+                .replace('"', "&quot;")
+        };
+        let today_slot = v.slots.iter().find(|s| s.date == today);
+        let start = match today_slot {
+            Some(s) if s.status != ar3n_study::course::SlotStatus::Done => format!(
+                "<button class=start id=start-course data-code=\"{c}\">Start today's session ({n} of {all})</button>",
+                c = esc(&v.patient.code),
+                n = s.index + 1,
+                all = v.slots.len()
+            ),
+            Some(_) => "<span>Today's session is done.</span>".into(),
+            None => "<span>No session today.</span>".into(),
+        };
+        let extra = format!(
+            "<p class=noprint><a href=\"/console\">← console</a> {start} <span id=message></span></p>\
+             <script>const b=document.getElementById('start-course');if(b)b.onclick=async()=>{{\
+             const r=await fetch('/api/patients/'+encodeURIComponent(b.dataset.code)+'/start',{{method:'POST',credentials:'same-origin'}});\
+             const j=await r.json();document.getElementById('message').textContent=j.message||j.error;\
+             if(r.ok)location.href='/console';}};</script>"
+        );
+        let stamp = format!(
+            "As of {today}; the console of instance `{}`.",
+            self.instance.name()
+        );
+        ar3n_analysis::patient_page(&p, &figs, &stamp, &extra)
+            .map_err(|e| ConsoleError::Internal(e.into()))
     }
 
     /// The policy files (`*.onnx`) of the policy directory.

@@ -79,6 +79,9 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/ws/patient", get(ws_patient))
         .route("/ws/console", get(ws_console))
         .route("/api/studies", get(studies))
+        .route("/api/patients", get(patients))
+        .route("/api/patients/{code}/start", post(start_course))
+        .route("/patients/{code}", get(patient_page))
         .route("/api/policies", get(policies))
         .route("/api/start", post(start))
         .route("/api/command/{name}", post(command))
@@ -211,6 +214,38 @@ async fn studies(State(app): AppState) -> Result<Json<Value>, ApiError> {
     Ok(Json(v))
 }
 
+async fn patients(State(app): AppState) -> Result<Json<Value>, ApiError> {
+    let c = app.console.clone();
+    let v = tokio::task::spawn_blocking(move || c.patients())
+        .await
+        .map_err(internal)??;
+    Ok(Json(v))
+}
+
+async fn patient_page(
+    State(app): AppState,
+    Path(code): Path<String>,
+) -> Result<Html<String>, ApiError> {
+    let c = app.console.clone();
+    let page = tokio::task::spawn_blocking(move || c.patient_page(&code))
+        .await
+        .map_err(internal)??;
+    Ok(Html(page))
+}
+
+/// Today's session of a patient's course, started on the task as a study subject's is.
+async fn start_course(
+    State(app): AppState,
+    Path(code): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    ready_to_start(&app)?;
+    let c = app.console.clone();
+    let p = tokio::task::spawn_blocking(move || c.prepare_course(&code))
+        .await
+        .map_err(internal)??;
+    start_prepared(&app, p)
+}
+
 async fn policies(State(app): AppState) -> Result<Json<Value>, ApiError> {
     Ok(Json(app.console.policies()?))
 }
@@ -236,6 +271,16 @@ fn send(app: &App, c: OperatorCommand) -> Result<(), ApiError> {
 }
 
 async fn start(State(app): AppState, Json(r): Json<StartRequest>) -> Result<Json<Value>, ApiError> {
+    ready_to_start(&app)?;
+    let c = app.console.clone();
+    let p = tokio::task::spawn_blocking(move || c.prepare(&r.study, &r.subject))
+        .await
+        .map_err(internal)??;
+    start_prepared(&app, p)
+}
+
+/// A session can be started from the console: a task runs, operated, and idle.
+fn ready_to_start(app: &App) -> Result<(), ApiError> {
     let task = app.shared.live().task;
     let Some(task) = task else {
         return Err(ApiError(
@@ -257,16 +302,16 @@ async fn start(State(app): AppState, Json(r): Json<StartRequest>) -> Result<Json
             "a session is running: stop it first".into(),
         ));
     }
-    let c = app.console.clone();
-    let p = tokio::task::spawn_blocking(move || c.prepare(&r.study, &r.subject))
-        .await
-        .map_err(internal)??;
+    Ok(())
+}
+
+fn start_prepared(app: &App, p: console::Prepared) -> Result<Json<Value>, ApiError> {
     let mut cmd = OperatorCommand::new(Command::Start);
     cmd.session = Text::new(&p.file.display().to_string());
     cmd.start_at = p.first as u32;
     cmd.subject = p.subject as u64;
     cmd.origin = Text::new(&p.origin);
-    send(&app, cmd)?;
+    send(app, cmd)?;
     Ok(Json(json!({"ok": true, "message": p.message})))
 }
 

@@ -9,8 +9,10 @@ pub mod cohort;
 mod load;
 pub mod measures;
 pub mod pairing;
+pub mod progress;
 mod report;
 
+pub use report::patient::{patient_page, verdict, write_atomic, write_patient_report};
 pub use report::write_report;
 
 use ar3n_stats as st;

@@ -3,6 +3,7 @@
 //! analysis as JSON.
 
 mod cohort;
+pub mod patient;
 
 use crate::{Analysis, AnalyzeError, Figures};
 use ar3n_plot::study as fig;

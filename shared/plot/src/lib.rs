@@ -2,6 +2,7 @@
 //! report (Figs. 6, 8 and 9, [`study`]).
 
 pub mod cohort;
+pub mod progress;
 pub mod study;
 
 use ar3n_core::{Shape, TracePoint};
@@ -17,7 +18,7 @@ pub struct PlotError {
     message: String,
 }
 
-fn err<E: std::fmt::Display>(file: &Path) -> impl Fn(E) -> PlotError + '_ {
+pub(crate) fn err<E: std::fmt::Display>(file: &Path) -> impl Fn(E) -> PlotError + '_ {
     move |e| PlotError {
         file: file.display().to_string(),
         message: e.to_string(),
@@ -25,7 +26,7 @@ fn err<E: std::fmt::Display>(file: &Path) -> impl Fn(E) -> PlotError + '_ {
 }
 
 /// The font travels with the binary, so plots need no system fonts (DejaVu, see assets/).
-fn fonts() {
+pub(crate) fn fonts() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         let font: &'static [u8] = include_bytes!("../assets/DejaVuSans.ttf");
@@ -56,7 +57,7 @@ pub struct Run<'a> {
     pub trace: &'a [TracePoint],
 }
 
-fn padded(lo: f64, hi: f64, frac: f64) -> std::ops::Range<f64> {
+pub(crate) fn padded(lo: f64, hi: f64, frac: f64) -> std::ops::Range<f64> {
     let pad = ((hi - lo) * frac).max(1e-3);
     (lo - pad)..(hi + pad)
 }

@@ -25,7 +25,7 @@ fn p_text(p: f64) -> String {
 }
 
 /// Panels of a grid of `n`: (rows, columns).
-fn grid(n: usize) -> (usize, usize) {
+pub(crate) fn grid(n: usize) -> (usize, usize) {
     let cols = n.clamp(1, 4);
     (n.div_ceil(cols).max(1), cols)
 }

@@ -4,13 +4,15 @@
 //! Mann–Whitney's U (exact for small samples as scipy's `method="auto"` chooses, normal
 //! approximations with tie corrections otherwise), Cohen's d and confidence intervals; and
 //! for comparing controllers on the same patients, BCa bootstrap intervals and Holm's
-//! correction (`paired`).
+//! correction (`paired`); a measure's straight-line trend over sessions (`trend`, scipy's
+//! `linregress`).
 
 mod paired;
 mod power;
 mod rank;
 #[cfg(test)]
 mod tests;
+mod trend;
 
 pub use paired::{
     BootstrapCi, PairedComparison, bootstrap_mean_bca, compare_paired, compare_paired_family, holm,
@@ -18,6 +20,7 @@ pub use paired::{
 };
 pub use power::{Power, n_for_power_normal, power_by_resampling};
 pub use rank::{mann_whitney_u, wilcoxon_signed_rank};
+pub use trend::{Trend, linear_trend};
 
 use statrs::distribution::{ContinuousCDF, StudentsT};
 

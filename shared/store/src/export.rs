@@ -112,6 +112,12 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
         ),
         ("gaps", "SELECT trial, first_tick, ticks, reason FROM gaps".into()),
         ("study_events", "SELECT study, unix_ms, event FROM study_events".into()),
+        // Courses of therapy: nothing in them is concealed (a course's study is unblinded).
+        ("patients", "SELECT id, code, created_unix_ms, patient_seed FROM patients".into()),
+        ("courses", "SELECT patient, study, plan, assistance, start_date, weekdays, weeks FROM courses".into()),
+        ("sessions", "SELECT cs.patient, p.code AS patient_code, cs.slot + 1 AS session, cs.scheduled_date, \
+                      cs.held_date, cs.subject, cs.started_unix_ms \
+                      FROM course_sessions cs JOIN patients p ON p.id = cs.patient".into()),
     ];
     if !blinded {
         q.push(("arms", "SELECT study, label, assistance FROM arms".into()));
@@ -129,6 +135,32 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
         ));
     }
     q
+}
+
+/// The rows of `table` that belong to `study` (a `WHERE` clause for its query in
+/// [`plain_queries`]); every row when no study is given.
+fn scope(table: &str, study: Option<crate::StudyKey>) -> String {
+    let Some(crate::StudyKey(s)) = study else {
+        return String::new();
+    };
+    let subjects = format!("(SELECT id FROM subjects WHERE study = {s})");
+    let runs = format!("(SELECT id FROM runs WHERE subject IN {subjects})");
+    let trials = format!("(SELECT id FROM trials WHERE run IN {runs})");
+    let patients = format!("(SELECT patient FROM courses WHERE study = {s})");
+    match table {
+        "studies" => format!(" WHERE id = {s}"),
+        "subjects" | "study_events" | "arms" | "courses" => format!(" WHERE study = {s}"),
+        "runs" => format!(" WHERE subject IN {subjects}"),
+        "trials" => format!(" WHERE r.subject IN {subjects}"),
+        "samples" => format!(" WHERE x.trial IN {trials}"),
+        "gains" | "policy_swaps" => format!(" WHERE run IN {runs}"),
+        "gaps" => format!(" WHERE trial IN {trials}"),
+        "personalisations" => format!(" WHERE p.subject IN {subjects}"),
+        "summaries" => format!(" WHERE r.subject IN {subjects}"),
+        "patients" => format!(" WHERE id IN {patients}"),
+        "sessions" => format!(" WHERE cs.patient IN {patients}"),
+        other => unreachable!("the export's table `{other}` has no scope"),
+    }
 }
 
 const SUMMARY_COLUMNS: [(&str, ColumnType); 11] = [
@@ -277,14 +309,48 @@ impl Store {
         blinded: bool,
         sink: &mut dyn TableSink,
     ) -> Result<Vec<Exported>, StoreError> {
+        self.export_scoped(blinded, None, sink)
+    }
+
+    /// As [`Store::export_to`], only the rows of `study` (a study's, or a patient's course's)
+    /// when one is given.
+    pub fn export_scoped(
+        &self,
+        blinded: bool,
+        study: Option<crate::StudyKey>,
+        sink: &mut dyn TableSink,
+    ) -> Result<Vec<Exported>, StoreError> {
         let mut out = Vec::new();
         for (table, sql) in plain_queries(blinded) {
+            let sql = format!("{sql}{}", scope(table, study));
             out.push(self.export_query(sink, table, &sql)?);
             if table == "trials" {
-                out.push(self.export_summaries(sink, blinded)?);
+                out.push(self.export_summaries(sink, blinded, study)?);
             }
         }
         Ok(out)
+    }
+
+    /// [`Store::export_csv`] of one study's (or course's) rows.
+    pub fn export_csv_scoped(
+        &self,
+        dir: &Path,
+        blinded: bool,
+        study: Option<crate::StudyKey>,
+    ) -> Result<Vec<Exported>, StoreError> {
+        std::fs::create_dir_all(dir).map_err(|source| StoreError::Io {
+            what: "create",
+            path: dir.to_owned(),
+            source,
+        })?;
+        self.export_scoped(
+            blinded,
+            study,
+            &mut CsvSink {
+                dir: dir.to_owned(),
+                open: None,
+            },
+        )
     }
 
     fn export_query(
@@ -318,6 +384,7 @@ impl Store {
         &self,
         sink: &mut dyn TableSink,
         blinded: bool,
+        study: Option<crate::StudyKey>,
     ) -> Result<Exported, StoreError> {
         let columns: Vec<(String, ColumnType)> = SUMMARY_COLUMNS
             .iter()
@@ -326,13 +393,14 @@ impl Store {
         sink.begin("summaries", &columns)?;
         let mut stmt = self
             .conn
-            .prepare(
+            .prepare(&format!(
                 "SELECT s.trial, s.interrupted, s.interruption_kind, s.interruption_ms,
                  s.interruption_fault, s.interruption_action, s.interruption_text,
                  s.summary_readable, s.ticks, s.summary_json, t.blinded, sub.arm
                  FROM summaries s JOIN trials t ON s.trial = t.id JOIN runs r ON t.run = r.id
-                 LEFT JOIN subjects sub ON r.subject = sub.id ORDER BY s.trial",
-            )
+                 LEFT JOIN subjects sub ON r.subject = sub.id{} ORDER BY s.trial",
+                scope("summaries", study)
+            ))
             .map_err(StoreError::sql("the summaries"))?;
         let mut rows = stmt.query([]).map_err(StoreError::sql("the summaries"))?;
         while let Some(r) = rows.next().map_err(StoreError::sql("the summaries"))? {

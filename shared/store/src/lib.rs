@@ -5,6 +5,7 @@
 //! No IPC and no clock: the recorder daemon feeds it what it receives, the offline study
 //! runner what the simulator computes, the analysis reads it. Plain values in, rows out.
 
+mod course;
 mod export;
 mod personal;
 mod read;
@@ -13,6 +14,9 @@ mod sensitivity;
 mod study;
 mod trial;
 
+pub use course::{
+    COURSE_ARM, CourseError, CourseRow, CourseSessionRow, NewPatient, PatientRow, course_study_name,
+};
 pub use export::{BLINDED_KIND, ColumnType, Exported, Field, TableSink};
 pub use personal::Personalisation;
 pub use read::{RecordedEnd, RecordedTrial};

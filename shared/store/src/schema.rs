@@ -205,6 +205,47 @@ pub const MIGRATIONS: &[Migration] = &[
     CREATE INDEX personalisations_subject ON personalisations(subject, before_run);
     ",
     ),
+    // 6: patients outside any study and their courses of therapy (issue 25). A course's
+    // sessions are held as subjects of a study of its own (`studies.course = 1`, one
+    // unconcealed arm, never listed with the studies), so that the runner, the recorder,
+    // the measures and the exports treat a session as they treat a study subject's.
+    Migration::Sql(
+        "
+    ALTER TABLE studies ADD COLUMN course INTEGER NOT NULL DEFAULT 0;
+    -- Pseudonymous, as subjects are; a code collides with another whatever its case.
+    CREATE TABLE patients (
+        id INTEGER PRIMARY KEY,
+        code TEXT NOT NULL UNIQUE COLLATE NOCASE,
+        created_unix_ms INTEGER NOT NULL,
+        -- The virtual patient's seed (the simulated device, offline sessions).
+        patient_seed INTEGER NOT NULL
+    );
+    CREATE TABLE courses (
+        patient INTEGER PRIMARY KEY REFERENCES patients(id),
+        study INTEGER NOT NULL UNIQUE REFERENCES studies(id),
+        -- The plan as given (`paper`, `paper-short` or a file's path); its text is the study's.
+        plan TEXT NOT NULL,
+        assistance TEXT NOT NULL,
+        -- YYYY-MM-DD, local dates: a session is a day's.
+        start_date TEXT NOT NULL,
+        weekdays TEXT NOT NULL,
+        weeks INTEGER NOT NULL
+    );
+    -- A session held (or begun) on a day: the slot of the schedule it is, and the subject
+    -- of the course's study whose runs hold its trials.
+    CREATE TABLE course_sessions (
+        patient INTEGER NOT NULL REFERENCES patients(id),
+        slot INTEGER NOT NULL,
+        scheduled_date TEXT NOT NULL,
+        held_date TEXT NOT NULL,
+        subject INTEGER NOT NULL UNIQUE REFERENCES subjects(id),
+        started_unix_ms INTEGER NOT NULL,
+        -- A virtual patient's learning at the session's end (JSON), carried into the next.
+        virtual_state_json TEXT,
+        PRIMARY KEY (patient, slot)
+    ) WITHOUT ROWID;
+    ",
+    ),
 ];
 
 /// Version 4: the sentences of versions 1–3 read back as their kinds (the one place that

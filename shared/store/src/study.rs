@@ -90,25 +90,37 @@ impl From<crate::StoreError> for StudyError {
 }
 
 fn study_row(r: &rusqlite::Row) -> rusqlite::Result<StudyRow> {
-    let at: Option<i64> = r.get(6)?;
-    let by: Option<String> = r.get(7)?;
+    study_row_at(r, 0)
+}
+
+/// A study row from `STUDY_COLUMNS` starting at column `at`.
+pub(crate) fn study_row_at(r: &rusqlite::Row, at: usize) -> rusqlite::Result<StudyRow> {
+    let when: Option<i64> = r.get(at + 6)?;
+    let by: Option<String> = r.get(at + 7)?;
     Ok(StudyRow {
-        key: StudyKey(r.get(0)?),
-        name: r.get(1)?,
-        created_unix_ms: r.get(2)?,
-        protocol_toml: r.get(3)?,
-        allocation_seed: r.get::<_, i64>(4)? as u64,
-        block_size: r.get::<_, i64>(5)? as u32,
-        unblinded: at.zip(by),
+        key: StudyKey(r.get(at)?),
+        name: r.get(at + 1)?,
+        created_unix_ms: r.get(at + 2)?,
+        protocol_toml: r.get(at + 3)?,
+        allocation_seed: r.get::<_, i64>(at + 4)? as u64,
+        block_size: r.get::<_, i64>(at + 5)? as u32,
+        unblinded: when.zip(by),
     })
 }
 
-const STUDY_COLUMNS: &str = "id, name, created_unix_ms, protocol_toml, allocation_seed, \
+pub(crate) const STUDY_COLUMNS: &str = "id, name, created_unix_ms, protocol_toml, allocation_seed, \
                              block_size, unblinded_unix_ms, unblinded_by";
 
 impl Store {
     pub fn create_study(&mut self, s: &NewStudy) -> Result<StudyKey, StudyError> {
-        if self.study(&s.name).is_ok() {
+        // Any study of the name, a course's too (the name is unique in the table).
+        let taken: Option<i64> = self
+            .conn
+            .query_row("SELECT id FROM studies WHERE name = ?1", [&s.name], |r| {
+                r.get(0)
+            })
+            .optional()?;
+        if taken.is_some() {
             return Err(StudyError::Exists(s.name.clone()));
         }
         let tx = self.conn.transaction()?;
@@ -146,7 +158,7 @@ impl Store {
         let row = self
             .conn
             .query_row(
-                &format!("SELECT {STUDY_COLUMNS} FROM studies WHERE name = ?1"),
+                &format!("SELECT {STUDY_COLUMNS} FROM studies WHERE name = ?1 AND course = 0"),
                 [name],
                 study_row,
             )
@@ -168,9 +180,9 @@ impl Store {
     }
 
     fn studies_q(&self) -> rusqlite::Result<Vec<StudyRow>> {
-        let mut q = self
-            .conn
-            .prepare(&format!("SELECT {STUDY_COLUMNS} FROM studies ORDER BY id"))?;
+        let mut q = self.conn.prepare(&format!(
+            "SELECT {STUDY_COLUMNS} FROM studies WHERE course = 0 ORDER BY id"
+        ))?;
         q.query_map([], study_row)?.collect()
     }
 

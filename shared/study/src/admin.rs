@@ -21,7 +21,7 @@ pub enum AdminError {
     #[error("{} holds {} studies ({}); say which with --study", db.display(), names.len(), names.join(", "))]
     WhichStudy { db: PathBuf, names: Vec<String> },
     #[error(
-        "cannot read the protocol file {file} (or use the built-in `paper` or `paper-short`): {source}"
+        "cannot read the protocol file {file} (or use the built-in `paper`, `paper-short` or `course`): {source}"
     )]
     ProtocolFile {
         file: String,

@@ -7,6 +7,7 @@ pub mod admin;
 mod allocation;
 pub mod arm;
 mod code;
+pub mod course;
 #[cfg(feature = "offline")]
 pub mod offline;
 #[cfg(feature = "offline")]

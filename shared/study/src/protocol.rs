@@ -88,11 +88,47 @@ assistance = "none"
 time_limit_s = 8
 "#;
 
-/// A built-in protocol by name: `paper` or `paper-short`.
+/// A session of a course of therapy (docs/courses.md): an assessment without assistance,
+/// practice with the course's assistance, the assessment again. The paper's shapes and trial
+/// length; twice the paper's practice (each test shape twice), so that a session's
+/// assistance is measured over eight tracings; not mirrored (the paper mirrored the device to
+/// make the task new to healthy subjects; a patient's task is new enough).
+pub const COURSE: &str = r#"
+name = "Course session: assess, practise, assess"
+mirror = false
+countdown_s = 3
+
+[[phase]]
+name = "A1"
+instructions = "Trace each shape as accurately as you can."
+shapes = "test"
+assistance = "none"
+time_limit_s = 30
+break_s = 30
+
+[[phase]]
+name = "P"
+instructions = "Practise: trace each shape as accurately as you can. The device may help you."
+shapes = "test"
+repetitions = 2
+assistance = "arm"
+time_limit_s = 30
+break_s = 30
+
+[[phase]]
+name = "A2"
+instructions = "Trace each shape as accurately as you can."
+shapes = "test"
+assistance = "none"
+time_limit_s = 30
+"#;
+
+/// A built-in protocol by name: `paper`, `paper-short` or `course`.
 pub fn builtin(name: &str) -> Option<&'static str> {
     match name {
         "paper" => Some(PAPER),
         "paper-short" => Some(PAPER_SHORT),
+        "course" => Some(COURSE),
         _ => None,
     }
 }

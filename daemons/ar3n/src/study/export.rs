@@ -48,10 +48,10 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
     }
     let written = match a.format {
         Format::Bids => unreachable!("written above"),
-        Format::Csv => store.export_csv(&a.out, blinded)?,
+        Format::Csv => store.export_csv_scoped(&a.out, blinded, Some(study.key))?,
         Format::Parquet => {
             let mut sink = ar3n_export::ParquetSink::new(&a.out)?;
-            let mut out = store.export_to(blinded, &mut sink)?;
+            let mut out = store.export_scoped(blinded, Some(study.key), &mut sink)?;
             let rows = ar3n_analysis::measures::of_study(&store, &study, &Default::default())?;
             for t in ar3n_analysis::measures::tables(&rows) {
                 let fields = t.rows.iter().map(|r| r.iter().map(|c| c.field()).collect());

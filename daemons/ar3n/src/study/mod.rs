@@ -6,9 +6,9 @@
 //! (recorded in the database with who did it); the runner reads it only to assist.
 
 mod cohort;
-mod export;
+pub mod export;
 mod measures;
-mod run;
+pub mod run;
 mod sensitivity;
 
 use anyhow::bail;

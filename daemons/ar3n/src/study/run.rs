@@ -132,20 +132,44 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
     if a.offline {
         offline(&a, &p, &cfg, &sys_cfg)
     } else {
-        live(&a, &p, sys_cfg)
+        let model_seed = p.subject.patient_seed;
+        live(
+            &Live {
+                db: &a.study.db,
+                instance: &a.instance,
+                system: &a.system,
+                personalisation: a.personalisation.as_deref(),
+                model_seed,
+                again: "`ar3n study run` again goes on at the next trial",
+            },
+            &p,
+            sys_cfg,
+        )
     }
+}
+
+/// What a live session runs with: `ar3n study run`'s or a course's (`ar3n patient session`).
+pub struct Live<'a> {
+    pub db: &'a std::path::Path,
+    pub instance: &'a str,
+    pub system: &'a SystemArgs,
+    pub personalisation: Option<&'a std::path::Path>,
+    /// The simulated device's virtual patient (`PatientParams::for_subject`).
+    pub model_seed: u64,
+    /// What to do after a stop, for the message.
+    pub again: &'a str,
 }
 
 /// Through the daemons: `ar3n up` with the subject's session, the recorder writing into
 /// the study database; blinded trials are never named in what this prints.
-fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> anyhow::Result<()> {
-    let instance = ar3n_msg::Instance::new(&a.instance)?;
+pub fn live(a: &Live, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> anyhow::Result<()> {
+    let instance = ar3n_msg::Instance::new(a.instance)?;
     instance.create_dirs()?;
     let session_file = instance.run_dir().join("study-session.toml");
     std::fs::write(&session_file, &p.session_text)?;
     // The subject's own virtual patient, for the simulated device (a hardware device has a
     // person holding it and ignores these keys).
-    sys_cfg.patient = sys_cfg.patient.for_subject(p.subject.patient_seed);
+    sys_cfg.patient = sys_cfg.patient.for_subject(a.model_seed);
     if p.first > 0 && sys_cfg.patient.learns() {
         tracing::warn!(
             "the simulated device's patient starts trial {} without what it learned in the earlier trials \
@@ -166,13 +190,12 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
         false => a.system.policy.clone(),
     };
     // Read for every subject (a bad file must not stop only the personalised arm's).
-    let settings =
-        ar3n_personal::Settings::load(a.personalisation.as_deref()).map_err(anyhow::Error::msg)?;
+    let settings = ar3n_personal::Settings::load(a.personalisation).map_err(anyhow::Error::msg)?;
     let mut brk = None;
     if let (true, Some(generalist), Some(k)) = (p.personalised, &policy, p.personalise_before()) {
         let generalist_bytes = std::fs::read(generalist)?;
         let b = ar3n_study::personal::LiveBreak::new(
-            &std::path::absolute(&a.study.db)?,
+            &std::path::absolute(&a.db)?,
             p.study.clone(),
             p.subject.clone(),
             k,
@@ -189,7 +212,7 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
         if p.first >= k {
             // Resumed at or after the break: the decision made then stands, or (resumed at
             // the arm's first trial, the break gone) is made now, before the daemons start.
-            let mut store = open_existing(&a.study.db)?;
+            let mut store = open_existing(&a.db)?;
             let model = sys_cfg.model();
             let personaliser = ar3n_study::personal::Personaliser {
                 generalist: &generalist_bytes,
@@ -212,9 +235,9 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
         }
     }
     let options = a.system.options();
-    let mut plan = options.plan(&a.instance, Some(&session_file), policy.as_deref());
+    let mut plan = options.plan(a.instance, Some(&session_file), policy.as_deref());
     plan.config = Some(&config_file);
-    let db = std::path::absolute(&a.study.db)?;
+    let db = std::path::absolute(&a.db)?;
     plan.db = Some(&db);
     plan.subject = Some(p.subject.key.0);
     plan.start_at = Some(p.first);
@@ -222,7 +245,7 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
     let stop = ar3n_system::stop_on_signals()?;
     let (mut sup, failure) = ar3n_system::start_all(&prepared, &stop);
     let mut store = match brk {
-        Some(_) => Some(open_existing(&a.study.db)?),
+        Some(_) => Some(open_existing(&a.db)?),
         None => None,
     };
     let mut break_failed = None;
@@ -253,7 +276,7 @@ fn live(a: &RunArgs, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> an
     up::print_summaries(&prepared.summaries);
     crate::recording::print(&prepared.db, &prepared.run_uid);
     if let Some(f) = failure {
-        bail!("the session stopped: {f}; `ar3n study run` again goes on at the next trial");
+        bail!("the session stopped: {f}; {}", a.again);
     }
     if let Some(e) = break_failed {
         bail!("the session ran, but the break's preparation could not be recorded: {e}");

@@ -1,10 +1,12 @@
 //! Studies run offline on virtual patients, in this process (feature `offline`): a subject's
 //! protocol ([`simulate::subject`]) into the study database ([`record`]), a cohort of
 //! virtual subjects in every arm on every core ([`cohort`]), and the sensitivity grid over
-//! the patients' learning and slacking ([`sensitivity`]). The commands are
+//! the patients' learning and slacking ([`sensitivity`]), and a course's session on the
+//! patient's virtual patient ([`course`]). The commands are
 //! `ar3n study run --offline [--cohort N]` and `ar3n study sensitivity`.
 
 pub mod cohort;
+pub mod course;
 pub mod record;
 pub mod sensitivity;
 pub mod simulate;
@@ -51,6 +53,8 @@ pub enum OfflineError {
         trial: usize,
         source: Box<OfflineError>,
     },
+    #[error("{0}")]
+    Course(Box<crate::course::CourseAdminError>),
     #[error("the writer stopped")]
     WriterStopped,
 }
@@ -74,6 +78,7 @@ boxed_from!(
     Session: ar3n_session::SessionError,
     Protocol: crate::ProtocolError,
     Policy: ar3n_policy::PolicyError,
+    Course: crate::course::CourseAdminError,
 );
 
 impl From<crate::personal::BreakError> for OfflineError {

@@ -89,10 +89,35 @@ pub fn subject_with(
     cfg: &Config,
     controllers: &mut Controllers,
     sample_every: &dyn Fn(usize) -> u64,
+    before: impl FnMut(usize, &mut Controllers) -> Result<(), OfflineError>,
+    sink: impl FnMut(TrialRecord) -> Result<(), OfflineError>,
+) -> Result<(), OfflineError> {
+    subject_from(
+        session,
+        first,
+        cfg,
+        controllers,
+        sample_every,
+        LearnerState::default(),
+        before,
+        sink,
+    )
+}
+
+/// As [`subject_with`], the patient starting the session having learned `learned` (a
+/// course's earlier sessions).
+#[allow(clippy::too_many_arguments)]
+pub fn subject_from(
+    session: &Session,
+    first: usize,
+    cfg: &Config,
+    controllers: &mut Controllers,
+    sample_every: &dyn Fn(usize) -> u64,
+    learned: LearnerState,
     mut before: impl FnMut(usize, &mut Controllers) -> Result<(), OfflineError>,
     mut sink: impl FnMut(TrialRecord) -> Result<(), OfflineError>,
 ) -> Result<(), OfflineError> {
-    let mut learned = LearnerState::default();
+    let mut learned = learned;
     let learns = cfg.patient.learns();
     // One layer for the session: what it learned in one trial carries into the next.
     let mut online = controllers.online.clone().map(|p| {
