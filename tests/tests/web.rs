@@ -9,6 +9,8 @@ use ar3n_system_tests::{Interruption, System, ar3n_ok, bin, wait_for};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
+#[path = "web/course.rs"]
+mod course;
 #[path = "web/operator.rs"]
 mod operator;
 #[path = "web/outage.rs"]

@@ -44,6 +44,8 @@ function buttons() {
   $("pause").disabled = !["countdown", "running", "break"].includes(p);
   $("resume").disabled = p !== "paused";
   $("skip").disabled = !running;
+  // Today's patients' starts, as the subject's.
+  for (const b of document.querySelectorAll("#patients button")) b.disabled = running || !task.operated;
 }
 
 async function loadStudies() {
@@ -134,7 +136,7 @@ function header() {
     (shown ? ` · ${trial.shape} · assistance ${trial.assistance}` : "") : "";
   // The subjects' trial counts change as sessions end.
   if (task.phase !== header.lastPhase) {
-    if (["done", "idle"].includes(task.phase) && header.lastPhase) loadStudies();
+    if (["done", "idle"].includes(task.phase) && header.lastPhase) { loadStudies(); loadPatients(); }
     header.lastPhase = task.phase;
   }
   $("origin").textContent = task.origin || "";

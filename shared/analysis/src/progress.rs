@@ -160,6 +160,8 @@ pub struct Progress {
     pub slots: usize,
     pub counts: Vec<(SlotStatus, usize)>,
     pub sessions: Vec<SessionPoint>,
+    /// Sessions whose day passed without them: (session, scheduled day).
+    pub missed: Vec<(u32, String)>,
     pub trends: Vec<MeasureTrend>,
     /// The assistance received (force impulse per assisted trial) over the unassisted error,
     /// session by session: a positive slope is assistance that follows the need.
@@ -292,6 +294,12 @@ pub fn of_patient(
         slots: view.slots.len(),
         counts: view.counts().to_vec(),
         sessions,
+        missed: view
+            .slots
+            .iter()
+            .filter(|s| s.status == SlotStatus::Missed)
+            .map(|s| (s.index + 1, s.date.to_string()))
+            .collect(),
         trends,
         assistance_vs_error: linear_trend(&err, &imp).map_err(|e| e.to_string()),
         own_from_all_trials: !any_unassisted,

@@ -15,6 +15,24 @@ fn num(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "–".to_owned(), |v| format!("{v:.digits$}"))
 }
 
+/// A p-value as a report prints it: three decimals, or "< 0.001".
+fn p_text(p: f64) -> String {
+    if p < 0.001 {
+        "< 0.001".into()
+    } else {
+        format!("= {p:.3}")
+    }
+}
+
+/// A trend read against which way is better: "improving", "worsening" or "".
+fn reading(better: i8, direction: &str) -> &'static str {
+    match (better, direction) {
+        (-1, "falling") | (1, "rising") => "improving",
+        (-1, "rising") | (1, "falling") => "worsening",
+        _ => "",
+    }
+}
+
 fn digits(unit: &str) -> usize {
     match unit {
         "cm" | "fraction" => 3,
@@ -34,8 +52,12 @@ pub fn verdict(p: &Progress) -> Vec<String> {
     };
     let line = |name: &str, unit: &str, key: &str| match dir(key) {
         Some((d, t)) => format!(
-            "{name}: {d} ({:+.4} {unit}/week, 95 % CI [{:+.4}, {:+.4}], p = {:.3}, {} sessions).",
-            t.per_week, t.ci95_per_week.0, t.ci95_per_week.1, t.p, t.n
+            "{name}: {d} ({:+.4} {unit}/week, 95 % CI [{:+.4}, {:+.4}], p {}, {} sessions).",
+            t.per_week,
+            t.ci95_per_week.0,
+            t.ci95_per_week.1,
+            p_text(t.p),
+            t.n
         ),
         None => format!("{name}: too few sessions for a trend (three are needed)."),
     };
@@ -113,7 +135,9 @@ pub fn patient_page(
          table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:3px 7px;text-align:right}}\
          th{{background:#eee}}td:first-child,th:first-child{{text-align:left}}img{{max-width:100%;border:1px solid #ddd}}\
          .stamp{{color:#555;font-size:90%}} .missed{{color:#a00}} .interrupted{{color:#a60}} .verdict{{font-size:110%}}\
-         @media print{{body{{margin:0;max-width:none;font-size:10pt}}figure,table{{break-inside:avoid}}.noprint{{display:none}}}}\
+         .improving{{color:#1a7f37}} .worsening{{color:#b00}} .wide{{overflow-x:auto}} .wide table{{font-size:85%}}\
+         .wide td:nth-child(-n+3){{white-space:nowrap}}\
+         @media print{{body{{margin:0;max-width:none;font-size:10pt}}table{{font-size:7.5pt}}.wide{{overflow:visible}}.wide table{{font-size:6pt}}td,th{{padding:2px 4px}}figure,table{{break-inside:avoid}}.noprint{{display:none}}}}\
          </style></head><body><h1>Patient {code}: progress over the course</h1>{extra}\
          <p class=stamp>Plan {plan}; assistance {assist}; {wd} for {weeks} weeks from {start} ({slots} sessions).<br>{stamp}</p>",
         code = esc(&p.patient),
@@ -148,7 +172,7 @@ pub fn patient_page(
          the slope per week with its 95 % interval, and the two-sided p of a zero slope (t-test, \
          sessions − 2 degrees of freedom). Movement measures are from the unassisted trials, the \
          assistance from the assisted ones.</p><table><tr><th>measure</th><th>sessions</th>\
-         <th>slope per week</th><th>95 % CI</th><th>p</th><th>trend</th><th>better is</th></tr>",
+         <th>slope per week</th><th>95 % CI</th><th>p</th><th>trend</th><th>better is</th><th>reading</th></tr>",
     );
     for t in &p.trends {
         let m = &t.measure;
@@ -162,7 +186,7 @@ pub fn patient_page(
                 let d = digits(m.unit) + 1;
                 let _ = write!(
                     h,
-                    "<tr><td>{} {}</td><td>{}</td><td>{:+.d$}</td><td>[{:+.d$}, {:+.d$}]</td><td>{:.4}</td><td>{}</td><td>{better}</td></tr>",
+                    "<tr><td>{} {}</td><td>{}</td><td>{:+.d$}</td><td>[{:+.d$}, {:+.d$}]</td><td>{:.4}</td><td>{}</td><td>{better}</td><td class={r}>{r}</td></tr>",
                     esc(m.name),
                     unit(m.unit),
                     w.n,
@@ -170,13 +194,14 @@ pub fn patient_page(
                     w.ci95_per_week.0,
                     w.ci95_per_week.1,
                     w.p,
-                    w.direction()
+                    w.direction(),
+                    r = reading(m.better, w.direction())
                 );
             }
             Err(e) => {
                 let _ = write!(
                     h,
-                    "<tr><td>{} {}</td><td colspan=5>{}</td><td>{better}</td></tr>",
+                    "<tr><td>{} {}</td><td colspan=5>{}</td><td>{better}</td><td></td></tr>",
                     esc(m.name),
                     unit(m.unit),
                     esc(e)
@@ -189,13 +214,18 @@ pub fn patient_page(
         let _ = write!(
             h,
             "<p>Assistance against error, session by session: {:+.3} N·s per cm of error (95 % CI \
-             [{:+.3}, {:+.3}], p = {:.4}, r = {:.2}, {} sessions); a positive slope is assistance that \
+             [{:+.3}, {:+.3}], p {}, r = {:.2}, {} sessions); a positive slope is assistance that \
              follows the need.</p>",
-            t.slope, t.ci95.0, t.ci95.1, t.p, t.r, t.n
+            t.slope,
+            t.ci95.0,
+            t.ci95.1,
+            p_text(t.p),
+            t.r,
+            t.n
         );
     }
     // Sessions.
-    h.push_str("<h2>Sessions</h2><table><tr><th>session</th><th>scheduled</th><th>held</th><th>status</th><th>trials measured</th>");
+    h.push_str("<h2>Sessions</h2><div class=wide><table><tr><th>session</th><th>scheduled</th><th>held</th><th>status</th><th>trials measured</th>");
     for m in MEASURES {
         let _ = write!(h, "<th>{} {}</th>", esc(m.name), unit(m.unit));
     }
@@ -220,7 +250,15 @@ pub fn patient_page(
         }
         h.push_str("</tr>");
     }
-    h.push_str("</table>");
+    h.push_str("</table></div>");
+    if !p.missed.is_empty() {
+        let list: Vec<String> = p
+            .missed
+            .iter()
+            .map(|(n, d)| format!("session {n} ({d})"))
+            .collect();
+        let _ = write!(h, "<p class=missed>Missed: {}.</p>", esc(&list.join(", ")));
+    }
     // Figures.
     let figs = figures(p, fig_dir)?;
     h.push_str("<h2>Figures</h2>");
@@ -261,8 +299,11 @@ fn figures(p: &Progress, dir: &Path) -> Result<Vec<(PathBuf, String)>, AnalyzeEr
         .iter()
         .map(|t| match &t.trend {
             Ok(w) => format!(
-                "{:+.4}/week [{:+.4}, {:+.4}], p = {:.3}",
-                w.per_week, w.ci95_per_week.0, w.ci95_per_week.1, w.p
+                "{:+.4}/week [{:+.4}, {:+.4}], p {}",
+                w.per_week,
+                w.ci95_per_week.0,
+                w.ci95_per_week.1,
+                p_text(w.p)
             ),
             Err(_) => "no trend (too few sessions)".into(),
         })
