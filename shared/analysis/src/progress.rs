@@ -175,11 +175,17 @@ pub struct Progress {
 #[derive(Debug, thiserror::Error)]
 pub enum ProgressError {
     #[error(transparent)]
-    Course(#[from] CourseAdminError),
+    Course(Box<CourseAdminError>),
     #[error(transparent)]
     Store(#[from] StoreError),
     #[error("the course's plan: {0}")]
     Plan(String),
+}
+
+impl From<CourseAdminError> for ProgressError {
+    fn from(e: CourseAdminError) -> Self {
+        ProgressError::Course(Box::new(e))
+    }
 }
 
 /// Index of a measure in [`MEASURES`].

@@ -195,7 +195,7 @@ pub fn live(a: &Live, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> a
     if let (true, Some(generalist), Some(k)) = (p.personalised, &policy, p.personalise_before()) {
         let generalist_bytes = std::fs::read(generalist)?;
         let b = ar3n_study::personal::LiveBreak::new(
-            &std::path::absolute(&a.db)?,
+            &std::path::absolute(a.db)?,
             p.study.clone(),
             p.subject.clone(),
             k,
@@ -212,7 +212,7 @@ pub fn live(a: &Live, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> a
         if p.first >= k {
             // Resumed at or after the break: the decision made then stands, or (resumed at
             // the arm's first trial, the break gone) is made now, before the daemons start.
-            let mut store = open_existing(&a.db)?;
+            let mut store = open_existing(a.db)?;
             let model = sys_cfg.model();
             let personaliser = ar3n_study::personal::Personaliser {
                 generalist: &generalist_bytes,
@@ -237,7 +237,7 @@ pub fn live(a: &Live, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> a
     let options = a.system.options();
     let mut plan = options.plan(a.instance, Some(&session_file), policy.as_deref());
     plan.config = Some(&config_file);
-    let db = std::path::absolute(&a.db)?;
+    let db = std::path::absolute(a.db)?;
     plan.db = Some(&db);
     plan.subject = Some(p.subject.key.0);
     plan.start_at = Some(p.first);
@@ -245,7 +245,7 @@ pub fn live(a: &Live, p: &Prepared, mut sys_cfg: ar3n_config::SystemConfig) -> a
     let stop = ar3n_system::stop_on_signals()?;
     let (mut sup, failure) = ar3n_system::start_all(&prepared, &stop);
     let mut store = match brk {
-        Some(_) => Some(open_existing(&a.db)?),
+        Some(_) => Some(open_existing(a.db)?),
         None => None,
     };
     let mut break_failed = None;
