@@ -151,4 +151,4 @@ def test_a_patients_course_exports_alone_as_parquet_and_as_bids_sessions():
         assert list(ses.session_id) == ["ses-01", "ses-02"]
         for s in ["01", "02"]:
             files = glob.glob(os.path.join(bids, "sub-P01", f"ses-{s}", "motion", f"sub-P01_ses-{s}_task-tracing_*_motion.tsv"))
-            assert len(files) == 5, files
+            assert len(files) == 4, files  # paper-short: T0–T3, a trial each

@@ -433,15 +433,7 @@ pub fn export(a: ExportArgs) -> anyhow::Result<()> {
             }
         }
         Format::Parquet => {
-            let mut sink = ar3n_export::ParquetSink::new(&a.out)?;
-            let mut out = store.export_scoped(false, Some(study.key), &mut sink)?;
-            let rows = ar3n_analysis::measures::of_study(&store, &study, &Default::default())?;
-            for t in ar3n_analysis::measures::tables(&rows) {
-                let fields = t.rows.iter().map(|r| r.iter().map(|c| c.field()).collect());
-                out.push(ar3n_export::write_table(
-                    &a.out, t.name, &t.columns, fields,
-                )?);
-            }
+            let out = crate::study::export::parquet(&store, &study, false, &a.out)?;
             for t in &out {
                 println!("{:<16} {:>9} rows → {}", t.table, t.rows, t.file.display());
             }

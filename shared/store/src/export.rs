@@ -71,7 +71,7 @@ fn column_type(decl: Option<&str>, name: &str) -> ColumnType {
         Some(_) => ColumnType::Text,
         None => match name {
             "kappa" => ColumnType::Real,
-            "policy_id" => ColumnType::Integer,
+            "policy_id" | "session" => ColumnType::Integer,
             _ => ColumnType::Text,
         },
     }
