@@ -40,6 +40,8 @@ fn run_course(db: &str, code: &str, config: Option<&str>) -> Vec<String> {
         .collect();
     assert_eq!(dates.len(), 12, "{out}");
     for d in &dates {
+        // Every 5th tick (200 Hz; the measures find the rate from the ticks): at 1 kHz a
+        // course writes 5.8 M rows a patient, most of this test's time.
         let mut args = vec![
             "patient",
             "session",
@@ -48,6 +50,8 @@ fn run_course(db: &str, code: &str, config: Option<&str>) -> Vec<String> {
             "--offline",
             "--date",
             d,
+            "--sample-every",
+            "5",
             "--policy",
         ];
         let p = policy();

@@ -228,6 +228,7 @@ struct CsvSink {
 struct Csv {
     table: &'static str,
     file: PathBuf,
+    partial: PathBuf,
     w: std::io::BufWriter<std::fs::File>,
     rows: u64,
 }
@@ -236,7 +237,7 @@ impl Csv {
     fn io(&self, source: std::io::Error) -> StoreError {
         StoreError::Io {
             what: "write",
-            path: self.file.clone(),
+            path: self.partial.clone(),
             source,
         }
     }
@@ -249,14 +250,17 @@ impl TableSink for CsvSink {
         columns: &[(String, ColumnType)],
     ) -> Result<(), StoreError> {
         let file = self.dir.join(format!("{table}.csv"));
-        let f = std::fs::File::create(&file).map_err(|source| StoreError::Io {
+        // Written as `.TABLE.csv.partial`, renamed when whole: a reader never sees half a table.
+        let partial = self.dir.join(format!(".{table}.csv.partial"));
+        let f = std::fs::File::create(&partial).map_err(|source| StoreError::Io {
             what: "write",
-            path: file.clone(),
+            path: partial.clone(),
             source,
         })?;
         let mut csv = Csv {
             table,
             file,
+            partial,
             w: std::io::BufWriter::new(f),
             rows: 0,
         };
@@ -277,6 +281,11 @@ impl TableSink for CsvSink {
     fn end(&mut self) -> Result<Exported, StoreError> {
         let mut csv = self.open.take().expect("end after begin");
         csv.w.flush().map_err(|e| csv.io(e))?;
+        std::fs::rename(&csv.partial, &csv.file).map_err(|source| StoreError::Io {
+            what: "rename into place",
+            path: csv.file.clone(),
+            source,
+        })?;
         Ok(Exported {
             table: csv.table,
             rows: csv.rows,

@@ -97,7 +97,8 @@ pub fn write_patient_report(
     out: &Path,
     stamp: &str,
 ) -> Result<PathBuf, AnalyzeError> {
-    std::fs::create_dir_all(out).map_err(werr)?;
+    std::fs::create_dir_all(out)
+        .map_err(|e| AnalyzeError::Write(format!("cannot create {}: {e}", out.display())))?;
     let html = patient_page(p, out, stamp, "")?;
     let page = out.join("report.html");
     write_atomic(&page, html.as_bytes())?;
