@@ -18,46 +18,75 @@ pub struct TrialRow {
     pub measures: Result<TrialMeasures, MeasureError>,
 }
 
-/// Every ended trial of every subject of `study`, measured on this machine's cores (the
-/// reading is one connection's; the measuring is spread over threads).
+/// Every ended trial of every subject of `study`, measured as it is read: this thread reads
+/// trial after trial from the one connection while the others measure (reading is about half
+/// the work: 3.6 M ticks at 1 kHz read in ~4 s here), and no more than a few trials' samples
+/// are held at once.
 pub fn of_study(
     store: &Store,
     study: &StudyRow,
     p: &MeasureParams,
 ) -> Result<Vec<TrialRow>, StoreError> {
     let masked = study.unblinded.is_none();
-    let mut todo = Vec::new();
-    for subject in store.subjects(study)? {
-        for t in store.subject_trials(subject.key)? {
-            let samples = store.samples(t.trial)?;
-            todo.push((subject.code.clone(), t, samples));
-        }
-    }
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let chunk = todo.len().div_ceil(threads).max(1);
-    let rows = std::thread::scope(|sc| {
-        let handles: Vec<_> = todo
-            .chunks(chunk)
-            .map(|part| {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let workers = cores.saturating_sub(1).max(1);
+    type Job = (
+        usize,
+        String,
+        ar3n_store::SubjectTrial,
+        Vec<(u64, ar3n_store::Sample)>,
+    );
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(2 * workers);
+    let rx = std::sync::Mutex::new(rx);
+    std::thread::scope(|sc| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                let rx = &rx;
                 sc.spawn(move || {
-                    part.iter()
-                        .map(|(code, t, samples)| TrialRow {
-                            subject: code.clone(),
-                            trial: t.index + 1,
-                            phase: t.name.clone(),
-                            shape: t.shape.clone(),
-                            measures: measure_trial(samples, 1000.0, masked && t.blinded, p),
-                        })
-                        .collect::<Vec<_>>()
+                    let mut out = Vec::new();
+                    loop {
+                        let job = rx.lock().expect("the queue's lock").recv();
+                        let Ok((i, code, t, samples)) = job else {
+                            break;
+                        };
+                        out.push((
+                            i,
+                            TrialRow {
+                                subject: code,
+                                trial: t.index + 1,
+                                phase: t.name.clone(),
+                                shape: t.shape.clone(),
+                                measures: measure_trial(&samples, 1000.0, masked && t.blinded, p),
+                            },
+                        ));
+                    }
+                    out
                 })
             })
             .collect();
-        handles
+        let read = || -> Result<(), StoreError> {
+            let mut i = 0;
+            for subject in store.subjects(study)? {
+                for t in store.subject_trials(subject.key)? {
+                    let samples = store.samples(t.trial)?;
+                    if tx.send((i, subject.code.clone(), t, samples)).is_err() {
+                        return Ok(());
+                    }
+                    i += 1;
+                }
+            }
+            Ok(())
+        };
+        let read = read();
+        drop(tx);
+        let mut rows: Vec<(usize, TrialRow)> = handles
             .into_iter()
             .flat_map(|h| h.join().expect("a measuring thread panicked"))
-            .collect()
-    });
-    Ok(rows)
+            .collect();
+        read?;
+        rows.sort_by_key(|(i, _)| *i);
+        Ok(rows.into_iter().map(|(_, r)| r).collect())
+    })
 }
 
 /// An owned value of a measures table (for CSV and, through `ar3n_store::Field`, Parquet).

@@ -3,7 +3,7 @@
 //! their reference code (`smoothness.py`): the same padding, threshold and cut-off, so that
 //! figures compare with the literature's.
 
-use rustfft::{FftPlanner, num_complex::Complex};
+use realfft::{RealFftPlanner, num_complex::Complex};
 
 /// SPARC's three settings; the defaults are the paper's.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -63,17 +63,30 @@ pub fn sparc(speed: &[f64], fs: f64, p: &SparcParams) -> Result<f64, SmoothnessE
     check(speed, fs)?;
     let n = speed.len();
     let nfft = 1usize << ((n as f64).log2().ceil() as u32 + p.padlevel);
-    let mut buf: Vec<Complex<f64>> = speed
+    // The speed is real: a real-input FFT (half the work of a complex one) gives the bins up
+    // to fs/2, which hold every frequency below the cut-off and, the spectrum of a real
+    // signal being symmetric, its largest magnitude.
+    let mut input: Vec<f64> = speed
         .iter()
-        .map(|&v| Complex::new(v, 0.0))
-        .chain(std::iter::repeat(Complex::new(0.0, 0.0)))
+        .copied()
+        .chain(std::iter::repeat(0.0))
         .take(nfft)
         .collect();
-    FftPlanner::new().plan_fft_forward(nfft).process(&mut buf);
+    // One planner a thread: a plan of 2^19 points (a 30 s stroke at 1 kHz, padded) costs
+    // about as much to make as to run, and a cohort measures hundreds of strokes of a size.
+    thread_local! {
+        static PLANNER: std::cell::RefCell<RealFftPlanner<f64>> =
+            std::cell::RefCell::new(RealFftPlanner::new());
+    }
+    let fft = PLANNER.with(|p| p.borrow_mut().plan_fft_forward(nfft));
+    let mut buf: Vec<Complex<f64>> = fft.make_output_vec();
+    fft.process(&mut input, &mut buf)
+        .expect("the buffers are the plan's lengths");
     let df = fs / nfft as f64;
     // Frequencies up to the cut-off (those of the reference code's `f <= fc`).
-    let kept = ((p.cutoff_hz / df).floor() as usize + 1).min(nfft);
-    let mag: Vec<f64> = buf.iter().map(|c| c.norm()).collect();
+    let kept = ((p.cutoff_hz / df).floor() as usize + 1).min(buf.len());
+    // |c| as √(re² + im²): `norm` is `hypot`, overflow-safe and several times slower.
+    let mag: Vec<f64> = buf.iter().map(|c| c.norm_sqr().sqrt()).collect();
     let max = mag.iter().fold(0.0f64, |m, v| m.max(*v));
     let sel: Vec<f64> = mag[..kept].iter().map(|m| m / max).collect();
     let above = |m: &&f64| **m >= p.amplitude_threshold;
