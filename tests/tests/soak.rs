@@ -7,6 +7,9 @@ use std::process::Command;
 #[test]
 fn a_short_soak_with_every_fault_keeps_every_invariant() {
     // Its CPU load and kills must not reach other tests, nor theirs its timing bounds.
+    // 100 s: the 11 kinds of fault, one 5 s after the last one's recovery, take about 70 s
+    // (two of them under a 5 s load); 10 windows, 5 swaps. The long soaks run on demand
+    // (docs/soak.md).
     let _alone = ar3n_system_tests::machine_alone();
     let sys = System::new("soak");
     let out_dir = sys.dir.path().join("report");
@@ -16,15 +19,15 @@ fn a_short_soak_with_every_fault_keeps_every_invariant() {
         .args([
             "soak",
             "--duration",
-            "150s",
+            "100s",
             "--window",
-            "15s",
+            "10s",
             "--fault-every",
             "5s",
             "--swap-every",
             "20s",
             "--load-for",
-            "8s",
+            "5s",
             "--instance",
             sys.instance.name(),
             "--out",

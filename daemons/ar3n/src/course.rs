@@ -433,7 +433,7 @@ pub fn export(a: ExportArgs) -> anyhow::Result<()> {
             }
         }
         Format::Parquet => {
-            let out = crate::study::export::parquet(&store, &study, false, &a.out)?;
+            let out = ar3n_export::study_parquet(&store, &study, false, &a.out)?;
             for t in &out {
                 println!("{:<16} {:>9} rows → {}", t.table, t.rows, t.file.display());
             }

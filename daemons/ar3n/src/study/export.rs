@@ -49,7 +49,7 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
     let written = match a.format {
         Format::Bids => unreachable!("written above"),
         Format::Csv => store.export_csv_scoped(&a.out, blinded, Some(study.key))?,
-        Format::Parquet => parquet(&store, &study, blinded, &a.out)?,
+        Format::Parquet => ar3n_export::study_parquet(&store, &study, blinded, &a.out)?,
     };
     for t in &written {
         println!("{:<16} {:>9} rows → {}", t.table, t.rows, t.file.display());
@@ -61,38 +61,4 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-/// The study's tables as Parquet and its measures beside them: the measures computed on a
-/// second connection while the tables are written (the two take about as long; on two cores
-/// the export then takes the longer of them, not their sum).
-pub fn parquet(
-    store: &ar3n_store::Store,
-    study: &ar3n_store::StudyRow,
-    blinded: bool,
-    out_dir: &std::path::Path,
-) -> anyhow::Result<Vec<ar3n_store::Exported>> {
-    let mut sink = ar3n_export::ParquetSink::new(out_dir)?;
-    let path = store.path().to_owned();
-    let (tables, rows) = std::thread::scope(|sc| {
-        let measuring = sc.spawn(move || -> anyhow::Result<_> {
-            let second = ar3n_store::Store::open(&path)?;
-            Ok(ar3n_analysis::measures::of_study(
-                &second,
-                study,
-                &Default::default(),
-            )?)
-        });
-        let tables = store.export_scoped(blinded, Some(study.key), &mut sink);
-        let rows = measuring.join().expect("the measuring thread panicked");
-        (tables, rows)
-    });
-    let mut out = tables?;
-    for t in ar3n_analysis::measures::tables(&rows?) {
-        let fields = t.rows.iter().map(|r| r.iter().map(|c| c.field()).collect());
-        out.push(ar3n_export::write_table(
-            out_dir, t.name, &t.columns, fields,
-        )?);
-    }
-    Ok(out)
 }
