@@ -13,13 +13,30 @@ use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
 
+mod work;
+
+pyo3::create_exception!(
+    _ar3n,
+    Stopped,
+    pyo3::exceptions::PyException,
+    "A training run stopped by its on_validation callback (early stopping)."
+);
+
+/// What the model configuration's keys are called, and the command that lists them.
+const CONFIG_KEYS: (&str, &str) = ("config", "ar3n config");
+
 fn bad(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
 
 /// Writes `over` into `base`, key by key; a key `base` does not have is an error that names
-/// it (and says what `ar3n config` lists).
-fn merge(base: &mut serde_json::Value, over: &serde_json::Value, at: &str) -> PyResult<()> {
+/// it (`what` and the command that lists the keys: `config`, `ar3n config`).
+fn merge(
+    base: &mut serde_json::Value,
+    over: &serde_json::Value,
+    at: &str,
+    (what, lists): (&str, &str),
+) -> PyResult<()> {
     use serde_json::Value;
     match (base, over) {
         (Value::Object(b), Value::Object(o)) => {
@@ -30,10 +47,10 @@ fn merge(base: &mut serde_json::Value, over: &serde_json::Value, at: &str) -> Py
                     format!("{at}.{k}")
                 };
                 match b.get_mut(k) {
-                    Some(slot) => merge(slot, v, &key)?,
+                    Some(slot) => merge(slot, v, &key, (what, lists))?,
                     None => {
                         return Err(bad(format!(
-                            "config: no key `{key}` (`ar3n config` prints every key with its default)"
+                            "{what}: no key `{key}` (`{lists}` prints every key with its default)"
                         )));
                     }
                 }
@@ -53,7 +70,7 @@ fn config(overrides: Option<&str>) -> PyResult<Config> {
     let mut v = serde_json::to_value(Config::default()).map_err(bad)?;
     if let Some(o) = overrides {
         let o: serde_json::Value = serde_json::from_str(o).map_err(bad)?;
-        merge(&mut v, &o, "")?;
+        merge(&mut v, &o, "", CONFIG_KEYS)?;
     }
     let cfg: Config = serde_json::from_value(v).map_err(|e| bad(format!("config: {e}")))?;
     cfg.validate("the Python configuration").map_err(bad)?;
@@ -353,6 +370,10 @@ fn _ar3n(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<VecCore>()?;
     m.add_function(wrap_pyfunction!(shape_sets, m)?)?;
     m.add_function(wrap_pyfunction!(default_config_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(work::train, m)?)?;
+    m.add_function(wrap_pyfunction!(work::evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(work::check, m)?)?;
+    m.add("Stopped", m.py().get_type::<Stopped>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

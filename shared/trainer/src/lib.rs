@@ -17,7 +17,7 @@ pub mod ship;
 pub mod warm;
 
 pub use finetune::FineTuneFrom;
-pub use sac::{fine_tune, train};
+pub use sac::{fine_tune, train, train_until};
 
 use ar3n_core::{AssistLaw, Config, Shape};
 use ar3n_policy::writer::Mlp;
@@ -177,6 +177,9 @@ pub enum TrainError {
         "training diverged at step {step}: the {what} became non-finite; lower `learning_rate` or check the reward settings"
     )]
     Diverged { step: u64, what: &'static str },
+    /// The progress callback asked to stop (an early-stopping scheduler; [`train_until`]).
+    #[error("training was stopped at step {step} by its caller")]
+    Stopped { step: u64 },
 }
 
 impl SacParams {
@@ -322,6 +325,9 @@ pub struct Progress {
     pub steps_per_s: f64,
     pub recent_mean_reward: Option<f64>,
     pub critic_loss: Option<f64>,
+    /// The newest validation of the deterministic policy so far (what an early-stopping
+    /// scheduler ranks runs by; the same point is seen again until the next validation).
+    pub latest_validation: Option<ValidationPoint>,
 }
 
 pub const PROGRESS_EVERY: u64 = 250;

@@ -12,6 +12,7 @@ use ar3n_core::rng::derive_seed;
 use ar3n_core::{AssistLaw, Config, Env, Shape};
 use rand::{Rng, SeedableRng};
 use std::collections::VecDeque;
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 /// The buffers one update works in, kept between updates so that steady state allocates
@@ -527,9 +528,13 @@ impl<'a> Run<'a> {
         self.validation.push(v);
     }
 
-    fn maybe_report(&mut self, done_steps: u64, progress: &mut impl FnMut(&Progress)) {
+    fn maybe_report(
+        &mut self,
+        done_steps: u64,
+        progress: &mut impl FnMut(&Progress) -> ControlFlow<()>,
+    ) -> ControlFlow<()> {
         if done_steps % PROGRESS_EVERY != 0 && done_steps != self.params.steps {
-            return;
+            return ControlFlow::Continue(());
         }
         let dt = self.last_report.0.elapsed().as_secs_f64();
         if dt > 0.0 {
@@ -543,7 +548,8 @@ impl<'a> Run<'a> {
             steps_per_s: self.rate,
             recent_mean_reward: self.curve.last().map(|c| c.recent_mean_reward),
             critic_loss: (self.ep.n > 0).then(|| self.ep.critic / self.ep.n as f64),
-        });
+            latest_validation: self.validation.last().cloned(),
+        })
     }
 
     /// The exported policy: the best validated actor when asked, else the last.
@@ -584,7 +590,23 @@ pub fn train(
     params: &SacParams,
     shapes: &[Shape],
     seed: u64,
-    progress: impl FnMut(&Progress),
+    mut progress: impl FnMut(&Progress),
+) -> Result<Trained, TrainError> {
+    let go_on = move |p: &Progress| {
+        progress(p);
+        ControlFlow::Continue(())
+    };
+    run(cfg, params, shapes, seed, None, go_on)
+}
+
+/// As [`train`], with a callback that may stop the run ([`ControlFlow::Break`]: the run ends
+/// with [`TrainError::Stopped`] and exports nothing). For a sweep's early stopping.
+pub fn train_until(
+    cfg: &Config,
+    params: &SacParams,
+    shapes: &[Shape],
+    seed: u64,
+    progress: impl FnMut(&Progress) -> ControlFlow<()>,
 ) -> Result<Trained, TrainError> {
     run(cfg, params, shapes, seed, None, progress)
 }
@@ -598,10 +620,14 @@ pub fn fine_tune(
     shapes: &[Shape],
     seed: u64,
     from: &FineTuneFrom,
-    progress: impl FnMut(&Progress),
+    mut progress: impl FnMut(&Progress),
 ) -> Result<Trained, TrainError> {
     from.validate(params)?;
-    run(cfg, params, shapes, seed, Some(from), progress)
+    let go_on = move |p: &Progress| {
+        progress(p);
+        ControlFlow::Continue(())
+    };
+    run(cfg, params, shapes, seed, Some(from), go_on)
 }
 
 fn run<'a>(
@@ -610,7 +636,7 @@ fn run<'a>(
     shapes: &'a [Shape],
     seed: u64,
     from: Option<&FineTuneFrom<'a>>,
-    mut progress: impl FnMut(&Progress),
+    mut progress: impl FnMut(&Progress) -> ControlFlow<()>,
 ) -> Result<Trained, TrainError> {
     params.validate()?;
     if shapes.is_empty() {
@@ -648,7 +674,9 @@ fn run<'a>(
         run.step_env(step, kappa);
         run.learn(step)?;
         run.maybe_validate(step + 1);
-        run.maybe_report(step + 1, &mut progress);
+        if run.maybe_report(step + 1, &mut progress).is_break() {
+            return Err(TrainError::Stopped { step: step + 1 });
+        }
     }
     run.finish(started)
 }

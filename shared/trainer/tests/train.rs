@@ -249,3 +249,40 @@ fn the_additions_are_refused_by_name_when_out_of_range() {
         assert!(e.contains(key), "{key}: {e}");
     }
 }
+
+/// A caller that stops the run once it has seen the second validation (as an early-stopping
+/// scheduler does): the run ends there with `Stopped`, and each validation reached the
+/// callback, the newest one each time.
+#[test]
+fn train_until_stops_when_its_callback_says_so() {
+    let cfg = Config::default();
+    let shapes = Shape::split(Split::Train, &cfg).unwrap();
+    let params = SacParams {
+        steps: 2000,
+        learning_starts: 100,
+        validate_every: 500,
+        validation_episodes: 3,
+        ..SacParams::default()
+    };
+    let mut seen = Vec::new();
+    let e = ar3n_trainer::train_until(&cfg, &params, &shapes, 1, |p| {
+        if let Some(v) = &p.latest_validation
+            && seen.last() != Some(&v.step)
+        {
+            assert_eq!(v.step, p.step, "a validation is reported at its own step");
+            seen.push(v.step);
+        }
+        if seen.len() == 2 {
+            std::ops::ControlFlow::Break(())
+        } else {
+            std::ops::ControlFlow::Continue(())
+        }
+    })
+    .err()
+    .unwrap();
+    assert_eq!(seen, [500, 1000]);
+    assert!(
+        matches!(e, ar3n_trainer::TrainError::Stopped { step: 1000 }),
+        "{e}"
+    );
+}

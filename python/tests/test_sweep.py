@@ -1,0 +1,129 @@
+"""The Rust work from Python (ar3n_gym.train, evaluate, check) and the sweep on a real local
+Ray (issue 26). Needs `pip install ./python[sweep]` (Ray Tune, matplotlib) and the `ar3n`
+binary (AR3N_BIN, or target/debug/ar3n) for the cross-check against `ar3n train`."""
+
+import csv
+import json
+import subprocess
+import tempfile
+from pathlib import Path
+
+import pytest
+
+import ar3n_gym
+from ar3n_gym import sweep
+from test_env import ar3n_bin
+
+# Short enough for CI: validations at 500 and 1000, 3 episodes each.
+TINY = {"validate_every": 500, "validation_episodes": 3, "learning_starts": 200}
+
+
+def test_train_is_ar3n_train_and_reports_each_validation():
+    """The same seed and settings give the same policy file as `ar3n train` (one trainer, one
+    parser of the parameter file), and every validation reaches the callback."""
+    with tempfile.TemporaryDirectory() as d:
+        params = Path(d, "p.toml")
+        params.write_text("".join(f"{k} = {v}\n" for k, v in TINY.items()))
+        seen = []
+        policy, card = ar3n_gym.train(params_file=params, steps=1000, seed=3, eval_episodes=4,
+                                      file_name="cli.onnx",
+                                      on_validation=lambda v: seen.append(v["step"]))
+        assert seen == [500, 1000]
+        assert [v["step"] for v in card["validation"]] == [500, 1000]
+        assert card["sac"]["validate_every"] == 500 and card["seed"] == 3
+        out = subprocess.run(
+            [ar3n_bin(), "train", "--out", str(Path(d, "cli.onnx")), "--params", str(params),
+             "--steps", "1000", "--seed", "3", "--eval-episodes", "4"],
+            capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        assert Path(d, "cli.onnx").read_bytes() == policy
+
+
+def test_train_stops_when_asked_and_names_bad_keys():
+    with pytest.raises(ar3n_gym.Stopped, match="stopped at step 500"):
+        ar3n_gym.train(params=TINY, steps=2000, on_validation=lambda v: False)
+    with pytest.raises(ValueError, match="no key `gama`.*ar3n train --print-params"):
+        ar3n_gym.train(params={"gama": 0.9}, steps=10)
+    with pytest.raises(ValueError, match="no key `reward.alpa`.*ar3n config"):
+        ar3n_gym.train(config={"reward.alpa": 1.0}, steps=10)
+    with pytest.raises(ValueError, match="gamma"):
+        ar3n_gym.check(params={"gamma": 1.5})
+
+
+def test_evaluate_pairs_the_policy_with_every_baseline():
+    shipped = Path(__file__).resolve().parents[2] / "policies/ar3n-default.onnx"
+    r = ar3n_gym.evaluate(shipped.read_bytes(), episodes=6, resamples=500)
+    names = {c["baseline"] for c in r["paired_reward"]}
+    assert {"er", "const:0.5", "const:1"} <= names and any(n.startswith("schedule:") for n in names)
+    er = ar3n_gym.work.paired(r, "er")
+    assert er["n"] == 6 and er["ci"]["low"] <= er["mean_difference"] <= er["ci"]["high"]
+    with pytest.raises(ValueError, match="at least 3 episodes"):
+        ar3n_gym.evaluate(shipped.read_bytes(), episodes=2)
+
+
+def write_spec(d, space, extra=""):
+    Path(d, "p.toml").write_text("".join(f"{k} = {v}\n" for k, v in TINY.items()))
+    Path(d, "spec.toml").write_text(f"""
+[base]
+params_file = "p.toml"
+steps = 1000
+eval_episodes = 4
+[space]
+{space}
+[early_stopping]
+asha = false
+[best]
+keep = 1
+episodes = 6
+{extra}""")
+    return Path(d, "spec.toml")
+
+
+@pytest.mark.parametrize("space, message", [
+    ('"params.gama" = { grid = [0.9] }', "no key `gama`"),
+    ('"params.gamma" = { grid = ["high"] }', "params.gamma"),
+    ('"params.gamma" = { grid = [0.9, 1.5] }', "gamma"),
+    ('seed = { grid = [1.5] }', "seed takes an integer"),
+    ('"config.reward.alpha" = { loguniform = [0, 2] }', "0 < low < high"),
+    ('colour = { grid = [1] }', "an axis is one of"),
+    ('seed = { sweep = [1] }', "give one of"),
+])
+def test_a_bad_spec_is_refused_before_ray_starts(space, message):
+    with tempfile.TemporaryDirectory() as d:
+        with pytest.raises(sweep.SpecError, match=message):
+            sweep.load_spec(write_spec(d, space))
+
+
+def test_an_unknown_spec_key_is_named():
+    with tempfile.TemporaryDirectory() as d:
+        with pytest.raises(sweep.SpecError, match="unknown key `cpus`"):
+            sweep.load_spec(write_spec(d, "seed = { grid = [1] }", "[budget]\ncpus = 2\n"))
+
+
+def test_a_sweep_of_two_points_on_local_ray_one_of_them_failing():
+    """Two points on a real local Ray, one that fails after training (an evaluation of 1
+    episode cannot be paired): the failure is a row with its error, the other point's policy
+    and card are kept, re-evaluated on the report stream, and the table and plot written."""
+    with tempfile.TemporaryDirectory() as d:
+        spec = sweep.load_spec(write_spec(d, "eval_episodes = { grid = [4, 1] }"))
+        summary = sweep.run(spec, Path(d, "out"))
+        out = Path(d, "out")
+        rows = list(csv.DictReader(open(out / "points.csv")))
+        assert len(rows) == 2, rows
+        by = {r["eval_episodes"]: r for r in rows}
+        assert by["4"]["status"] == "done", by["4"]
+        assert float(by["4"]["margin_over_er"]) == pytest.approx(
+            float(by["4"]["validation_margin_over_er"]))
+        assert by["1"]["status"] == "failed"
+        assert "at least 3 episodes" in by["1"]["error"], by["1"]["error"]
+        assert len((out / "points.jsonl").read_text().splitlines()) == 2
+        point = out / "points" / by["4"]["id"]
+        assert (point / "policy.onnx").read_bytes()[:2] == b"\x08\x08"  # ONNX: ir_version 8
+        card = json.loads((point / "card.json").read_text())
+        assert card["steps"] == 1000
+        assert summary["done"] == 1 and summary["failed"] == 1
+        (best,) = summary["best"]
+        report = json.loads((out / best["dir"] / "report.json").read_text())
+        assert report["stream"] == "report" and report["episodes"] == 6
+        assert (out / "objective.png").read_bytes()[:4] == b"\x89PNG"
+        assert summary["ray_startup_s"] > 0
