@@ -32,15 +32,19 @@ fn overridden<T: serde::Serialize + serde::de::DeserializeOwned>(
 
 /// The model configuration as `ar3n --config FILE` reads it, with `overrides` (JSON).
 fn model(config_file: Option<&str>, overrides: Option<&str>) -> PyResult<Config> {
-    let sys = ar3n_config::SystemConfig::load_or_default(config_file.map(Path::new))
-        .map_err(bad)?;
+    let sys =
+        ar3n_config::SystemConfig::load_or_default(config_file.map(Path::new)).map_err(bad)?;
     let cfg: Config = overridden(&sys.model(), overrides, crate::CONFIG_KEYS)?;
     cfg.validate("the Python configuration").map_err(bad)?;
     Ok(cfg)
 }
 
 /// SAC's parameters as `ar3n train --params FILE` reads them, with `overrides` (JSON).
-fn sac(params_file: Option<&str>, overrides: Option<&str>, steps: Option<u64>) -> PyResult<SacParams> {
+fn sac(
+    params_file: Option<&str>,
+    overrides: Option<&str>,
+    steps: Option<u64>,
+) -> PyResult<SacParams> {
     let base: SacParams = match params_file {
         Some(f) => {
             let (text, origin) = ar3n_core::config::read_file(Path::new(f)).map_err(bad)?;
@@ -96,7 +100,7 @@ pub fn train<'py>(
             seen = Some(v.step);
             let text = serde_json::to_string(v).expect("a validation point serialises");
             Python::attach(|py| match f.call1(py, (text,)) {
-                Ok(r) if r.bind(py).is(&pyo3::types::PyBool::new(py, false)) => {
+                Ok(r) if r.bind(py).is(pyo3::types::PyBool::new(py, false)) => {
                     ControlFlow::Break(())
                 }
                 Ok(_) => ControlFlow::Continue(()),
