@@ -354,8 +354,10 @@ def run(spec, out):
         param_space=_param_space(spec["axes"], tune),
         tune_config=tune.TuneConfig(
             metric=OBJECTIVE, mode="max", scheduler=scheduler, num_samples=b["samples"],
-            search_alg=BasicVariantGenerator(random_state=b["random_seed"]),
-            max_concurrent_trials=b["max_concurrent"] or None,
+            # The generator's own limit: TuneConfig's max_concurrent_trials did not hold with a
+            # search algorithm given (Ray 2.61: two points ran at once with a limit of one).
+            search_alg=BasicVariantGenerator(random_state=b["random_seed"],
+                                             max_concurrent=b["max_concurrent"]),
             time_budget_s=b.get("time_budget_s")),
         run_config=tune.RunConfig(
             name="sweep", storage_path=str(out / "ray"), callbacks=[writer.callback()],

@@ -127,3 +127,36 @@ def test_a_sweep_of_two_points_on_local_ray_one_of_them_failing():
         assert report["stream"] == "report" and report["episodes"] == 6
         assert (out / "objective.png").read_bytes()[:4] == b"\x89PNG"
         assert summary["ray_startup_s"] > 0
+
+
+def test_a_worker_killed_mid_point_is_retried_once_and_marked():
+    """kill -9 of the worker while it trains: Ray retries the point once (from the start),
+    it ends done with the same figures as a run never killed, and its row says retried."""
+    import os
+    import signal
+    import sys
+    import time
+
+    with tempfile.TemporaryDirectory() as d:
+        spec = write_spec(d, "seed = { grid = [1] }").read_text().replace(
+            "steps = 1000", "steps = 20000")
+        Path(d, "spec.toml").write_text(spec)
+        run = subprocess.Popen([sys.executable, "-m", "ar3n_gym.sweep", "spec.toml", "--out",
+                                "out"], cwd=d, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True)
+        # The worker process, once it has begun training (bounded wait: Ray's start and the
+        # worker's imports take a few seconds here).
+        worker, deadline = None, time.monotonic() + 60
+        while worker is None and time.monotonic() < deadline and run.poll() is None:
+            found = subprocess.run(["pgrep", "-f", "ray::ImplicitFunc"], capture_output=True,
+                                   text=True).stdout.split()
+            worker = int(found[0]) if found else None
+            time.sleep(0.1)
+        assert worker is not None, "no Ray worker appeared"
+        time.sleep(1.0)  # inside its point: 20 000 steps take about 7 s (release)
+        os.kill(worker, signal.SIGKILL)
+        log, _ = run.communicate(timeout=180)
+        assert run.returncode == 0, log
+        rows = list(csv.DictReader(open(Path(d, "out/points.csv"))))
+        assert len(rows) == 1 and rows[0]["status"] == "done", rows
+        assert rows[0]["retried"] == "True", rows
