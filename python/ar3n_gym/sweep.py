@@ -427,6 +427,9 @@ def _plot(out, axes, rows):
             if pts:
                 ax.scatter(*zip(*pts), marker=marker, label=label)
         ax.axhline(0.0, color="grey", lw=0.8)
+        xs = sorted({r[key] for r in rows if isinstance(r[key], (int, float))})
+        if xs and len(xs) <= 10 and (axes[key][0] in ("grid", "choice")):
+            ax.set_xticks(xs)  # a grid's own values, not a continuous scale's
         ax.set_xlabel(key)
         if axes[key][0] == "loguniform":
             ax.set_xscale("log")
