@@ -218,13 +218,26 @@ def _trainable(base):
         policy, card = work.train(**args, on_validation=on_validation)
         wall = time.monotonic() - started
         figures = _card_figures(card)
+        objective = figures["validation_margin_over_er"]
+        if args["config"]:
+            # A point that changes the model (the reward's weights, say) is judged by the base
+            # model's reward on the validation patients: its card's figures are in its own.
+            std = work.evaluate(policy, config_file=base.get("config_file"),
+                                shapes=base.get("shapes", "train"), stream="validation",
+                                episodes=max(3, int(args.get("eval_episodes", 20))),
+                                resamples=2000)
+            er = work.paired(std, "er")
+            figures["base_reward_margin_over_er"] = er["mean_difference"]
+            figures["base_reward_margin_over_er_low"] = er["ci"]["low"]
+            objective = er["mean_difference"]
         with tempfile.TemporaryDirectory() as d:
             Path(d, "policy.onnx").write_bytes(policy)
             Path(d, "card.json").write_text(json.dumps(card, indent=1))
             exported = [v for v in card["validation"] if v["step"] == card["exported_step"]]
             final = {"step": steps, "final": True, "wall_s": wall,
-                     OBJECTIVE: figures["validation_margin_over_er"],
-                     "margin_low": figures["validation_margin_over_er_low"],
+                     OBJECTIVE: objective,
+                     "margin_low": figures.get("base_reward_margin_over_er_low",
+                                               figures["validation_margin_over_er_low"]),
                      "mean_reward": exported[0]["mean_reward"] if exported else None,
                      **figures}
             tune.report(final, checkpoint=tune.Checkpoint.from_directory(d))
@@ -272,7 +285,8 @@ class _Writer:
                   "train_wall_s", "steps_per_s", "validation_margin_over_er",
                   "validation_margin_over_er_low", "validation_margin_over_schedule",
                   "report_margin_over_er", "report_margin_over_er_low",
-                  "report_margin_over_schedule"):
+                  "report_margin_over_schedule", "base_reward_margin_over_er",
+                  "base_reward_margin_over_er_low"):
             row[k] = r.get(k)
         if status == "stopped":
             row[OBJECTIVE] = r.get(OBJECTIVE)

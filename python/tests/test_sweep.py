@@ -103,17 +103,23 @@ def test_an_unknown_spec_key_is_named():
 def test_a_sweep_of_two_points_on_local_ray_one_of_them_failing():
     """Two points on a real local Ray, one that fails after training (an evaluation of 1
     episode cannot be paired): the failure is a row with its error, the other point's policy
-    and card are kept, re-evaluated on the report stream, and the table and plot written."""
+    and card are kept, re-evaluated on the report stream, and the table and plot written. The
+    points change the reward, so the objective is the margin in the base model's reward."""
     with tempfile.TemporaryDirectory() as d:
-        spec = sweep.load_spec(write_spec(d, "eval_episodes = { grid = [4, 1] }"))
+        # The reward's δ an axis: the objective is then the base reward's margin.
+        spec = sweep.load_spec(write_spec(
+            d, 'eval_episodes = { grid = [4, 1] }\n"config.reward.delta" = { grid = [0.25] }'))
         summary = sweep.run(spec, Path(d, "out"))
         out = Path(d, "out")
         rows = list(csv.DictReader(open(out / "points.csv")))
         assert len(rows) == 2, rows
         by = {r["eval_episodes"]: r for r in rows}
         assert by["4"]["status"] == "done", by["4"]
+        assert by["4"]["config.reward.delta"] == "0.25"
         assert float(by["4"]["margin_over_er"]) == pytest.approx(
-            float(by["4"]["validation_margin_over_er"]))
+            float(by["4"]["base_reward_margin_over_er"]))
+        # Its card's figure is in its own reward (δ 0.25), another number.
+        assert float(by["4"]["validation_margin_over_er"]) != float(by["4"]["margin_over_er"])
         assert by["1"]["status"] == "failed"
         assert "at least 3 episodes" in by["1"]["error"], by["1"]["error"]
         assert len((out / "points.jsonl").read_text().splitlines()) == 2
