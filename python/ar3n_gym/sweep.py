@@ -44,7 +44,6 @@ evaluation on the report stream), ``objective.png`` (the objective over each axi
 import argparse
 import csv
 import json
-import math
 import os
 import shutil
 import sys
@@ -252,14 +251,9 @@ def _card_figures(card):
     out = {"exported_step": card["exported_step"], "train_wall_s": card["wall_time_s"],
            "steps_per_s": card["steps_per_s"]}
     for name, s in zip(("validation", "report"), card["final_evaluation"]):
-        for baseline in ("er", None):
-            if baseline is None:
-                schedules = [c for c in s["paired_reward"] if c["baseline"].startswith("schedule:")]
-                if not schedules:
-                    continue
-                c, label = schedules[0], "schedule"
-            else:
-                c, label = work.paired(s, baseline), baseline
+        schedules = [c for c in s["paired_reward"] if c["baseline"].startswith("schedule:")]
+        pairs = [("er", work.paired(s, "er"))] + [("schedule", c) for c in schedules[:1]]
+        for label, c in pairs:
             out[f"{name}_margin_over_{label}"] = c["mean_difference"]
             out[f"{name}_margin_over_{label}_low"] = c["ci"]["low"]
     return out
@@ -288,8 +282,6 @@ class _Writer:
                   "report_margin_over_schedule", "base_reward_margin_over_er",
                   "base_reward_margin_over_er_low"):
             row[k] = r.get(k)
-        if status == "stopped":
-            row[OBJECTIVE] = r.get(OBJECTIVE)
         row["error"] = error
         self.rows[trial.trial_id] = row
         with open(self.out / "points.jsonl", "a") as f:

@@ -158,6 +158,18 @@ impl Console {
     }
 
     /// Subject `code`'s next session, written to the run directory.
+    /// The session's trials as a file for the task daemon, in the run directory.
+    fn write_session_file(&self, p: &SubjectSession) -> Result<std::path::PathBuf, ConsoleError> {
+        let file = self.run_dir.join(format!(
+            "console-session-{}-{}.toml",
+            p.subject.code,
+            unix_ms()
+        ));
+        std::fs::write(&file, &p.session_text)
+            .with_context(|| format!("cannot write the session file {}", file.display()))?;
+        Ok(file)
+    }
+
     pub fn prepare(&self, study: &str, code: &str) -> Result<Prepared, ConsoleError> {
         let store = self.store()?;
         let row = store.study(study)?;
@@ -171,13 +183,7 @@ impl Console {
         mapping_for(&p.protocol, &self.cfg, study)
             .and_then(|()| runnable_here(p.study_personalised, study))
             .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
-        let file = self.run_dir.join(format!(
-            "console-session-{}-{}.toml",
-            p.subject.code,
-            unix_ms()
-        ));
-        std::fs::write(&file, &p.session_text)
-            .with_context(|| format!("cannot write the session file {}", file.display()))?;
+        let file = self.write_session_file(&p)?;
         store
             .log_event(
                 p.study.key,
@@ -248,13 +254,7 @@ impl Console {
         let total = p.session.runs.len();
         mapping_for(&p.protocol, &self.cfg, &v.patient.course.plan)
             .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
-        let file = self.run_dir.join(format!(
-            "console-session-{}-{}.toml",
-            p.subject.code,
-            unix_ms()
-        ));
-        std::fs::write(&file, &p.session_text)
-            .with_context(|| format!("cannot write the session file {}", file.display()))?;
+        let file = self.write_session_file(&p)?;
         Ok(Prepared {
             file,
             first: p.first,

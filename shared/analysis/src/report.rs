@@ -11,6 +11,31 @@ use base64::Engine;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+/// Each figure inlined as a PNG data URL with its caption: the page stands alone.
+pub(crate) fn embed_figures(
+    h: &mut String,
+    figs: &[(PathBuf, String)],
+) -> Result<(), AnalyzeError> {
+    for (file, caption) in figs {
+        let png = std::fs::read(file).map_err(werr)?;
+        let b64 = base64::engine::general_purpose::STANDARD.encode(png);
+        let _ = write!(
+            h,
+            "<figure><img alt=\"{cap}\" src=\"data:image/png;base64,{b64}\"><figcaption>{cap}</figcaption></figure>",
+            cap = esc(caption)
+        );
+    }
+    Ok(())
+}
+
+/// Set by the browser once every figure has decoded: what the browser tests read.
+pub(crate) fn figures_shown_stamp(h: &mut String) {
+    h.push_str(
+        "<script>addEventListener('load',()=>{const i=[...document.images];\
+         document.body.dataset.figuresShown=i.filter(x=>x.complete&&x.naturalWidth>0).length+'/'+i.length;});</script>",
+    );
+}
+
 pub(crate) fn werr(e: impl std::fmt::Display) -> AnalyzeError {
     AnalyzeError::Write(e.to_string())
 }
@@ -489,20 +514,8 @@ pub fn write_report(a: &Analysis, f: &Figures, out: &Path) -> Result<PathBuf, An
         let _ = write!(h, "<p><em>{}</em></p>", esc(n));
     }
     h.push_str("<h2>Figures</h2>");
-    for (file, caption) in &figs {
-        let png = std::fs::read(file).map_err(werr)?;
-        let b64 = base64::engine::general_purpose::STANDARD.encode(png);
-        let _ = write!(
-            h,
-            "<figure><img alt=\"{cap}\" src=\"data:image/png;base64,{b64}\"><figcaption>{cap}</figcaption></figure>",
-            cap = esc(caption)
-        );
-    }
-    // Set by the browser once every figure has decoded: what the browser test reads.
-    h.push_str(
-        "<script>addEventListener('load',()=>{const i=[...document.images];\
-         document.body.dataset.figuresShown=i.filter(x=>x.complete&&x.naturalWidth>0).length+'/'+i.length;});</script>",
-    );
+    embed_figures(&mut h, &figs)?;
+    figures_shown_stamp(&mut h);
     h.push_str("</body></html>\n");
     let html = out.join("report.html");
     std::fs::write(&html, h).map_err(werr)?;

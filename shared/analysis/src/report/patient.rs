@@ -7,7 +7,6 @@ use super::{esc, werr};
 use crate::AnalyzeError;
 use crate::progress::{MEASURES, Progress};
 use ar3n_plot::progress as fig;
-use base64::Engine;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -263,23 +262,12 @@ pub fn patient_page(
     // Figures.
     let figs = figures(p, fig_dir)?;
     h.push_str("<h2>Figures</h2>");
-    for (file, caption) in &figs {
-        let png = std::fs::read(file).map_err(werr)?;
-        let b64 = base64::engine::general_purpose::STANDARD.encode(png);
-        let _ = write!(
-            h,
-            "<figure><img alt=\"{cap}\" src=\"data:image/png;base64,{b64}\"><figcaption>{cap}</figcaption></figure>",
-            cap = esc(caption)
-        );
-    }
+    super::embed_figures(&mut h, &figs)?;
     h.push_str(
         "<p class=stamp>Measures: docs/measures.md (SPARC: Balasubramanian et al. 2015; log \
          dimensionless jerk: Balasubramanian et al. 2012; strokes between stops of the pen).</p>",
     );
-    h.push_str(
-        "<script>addEventListener('load',()=>{const i=[...document.images];\
-         document.body.dataset.figuresShown=i.filter(x=>x.complete&&x.naturalWidth>0).length+'/'+i.length;});</script>",
-    );
+    super::figures_shown_stamp(&mut h);
     h.push_str("</body></html>\n");
     Ok(h)
 }
