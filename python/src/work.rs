@@ -110,7 +110,13 @@ pub fn train<'py>(
                 }
             })
         });
-        let trained = trained.map_err(|e| e.to_string())?;
+        // Stopped by the callback: told apart by its variant, not its words.
+        let trained = trained.map_err(|e| {
+            (
+                matches!(e, ar3n_trainer::TrainError::Stopped { .. }),
+                e.to_string(),
+            )
+        })?;
         let input = ar3n_trainer::ship::ShipInput {
             cfg: &cfg,
             params: &p,
@@ -119,17 +125,15 @@ pub fn train<'py>(
             file_name,
             eval_episodes,
         };
-        ar3n_trainer::ship::ship(&input, trained).map_err(|e| e.to_string())
+        ar3n_trainer::ship::ship(&input, trained).map_err(|e| (false, e.to_string()))
     });
     if let Some(e) = raised {
         return Err(e);
     }
     let shipped = match shipped {
         Ok(s) => s,
-        Err(e) if e.starts_with("training was stopped") => {
-            return Err(crate::Stopped::new_err(e));
-        }
-        Err(e) => return Err(PyRuntimeError::new_err(e)),
+        Err((true, e)) => return Err(crate::Stopped::new_err(e)),
+        Err((false, e)) => return Err(PyRuntimeError::new_err(e)),
     };
     let card = serde_json::to_string(&shipped.card).map_err(bad)?;
     Ok((PyBytes::new(py, &shipped.bytes), card))
