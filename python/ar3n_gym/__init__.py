@@ -15,10 +15,10 @@ physics. ``action="kappa"`` takes kappa in [0, 1]; ``action="squashed"`` takes a
 from ._ar3n import __version__, default_config_toml, shape_sets
 from .env import AR3nEnv
 from .vector import AR3nVecEnv
-from .work import Stopped, check, evaluate, train
+from .work import Stopped, between, check, cohort, evaluate, train
 
-__all__ = ["AR3nEnv", "AR3nVecEnv", "Stopped", "check", "default_config_toml", "evaluate", "shape_sets",
-           "train", "__version__"]
+__all__ = ["AR3nEnv", "AR3nVecEnv", "Stopped", "between", "check", "cohort", "default_config_toml",
+           "evaluate", "shape_sets", "train", "__version__"]
 
 import gymnasium as _gym
 

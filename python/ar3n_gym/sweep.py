@@ -1,9 +1,11 @@
 """Sweeps on Ray Tune: ``python -m ar3n_gym.sweep SPEC.toml [--out DIR]``.
 
-Each point of the space is one training run of the Rust trainer (``ar3n_gym.train``, the
-interpreter released while it trains) inside a Ray worker; Ray schedules them, a fixed number
-of CPUs per point, and ASHA stops the poor ones early from their validation margins. Ray is
-started on this machine unless ``RAY_ADDRESS`` names a cluster (docs/sweeps.md).
+Each point of a ``train`` sweep is one training run of the Rust trainer (``ar3n_gym.train``,
+the interpreter released while it trains) inside a Ray worker; Ray schedules them, a fixed
+number of CPUs per point, and ASHA stops the poor ones early from their validation margins.
+Each point of a ``cohort`` sweep is one virtual cohort (``ar3n_gym.cohort``: a study run
+offline and analysed), judged by the between-arm difference and its power. Ray is started on
+this machine unless ``RAY_ADDRESS`` names a cluster (docs/sweeps.md).
 
 The spec (TOML)::
 
@@ -33,11 +35,26 @@ The spec (TOML)::
     keep = 3                    # the best points re-evaluated on the report stream
     episodes = 200
 
+A cohort sweep (no early stopping, no [best]: every point is a figure to read)::
+
+    kind = "cohort"
+    [base]
+    config_file = "learn-slack.toml"    # the patients' model (`ar3n --config`)
+    policy_file = "../../policies/ar3n-default.onnx"   # for a `policy` arm
+    arms = "policy,er"          # first − second is the objective
+    protocol = "paper"          # or paper-short, or a protocol file (relative to the spec)
+    subjects = 20               # per arm; power needs 10 or more
+    seed = 1                    # the study's: its patients
+    sample_every = 20
+    [space]                     # `seed`, `subjects`, `sample_every`, `config.SECTION.KEY`
+    "config.patient.learning.slow_rate" = { grid = [0.002, 0.004, 0.008] }
+    subjects = { grid = [10, 40] }
+
 Written in DIR as the points finish: ``points.jsonl`` and ``points.csv`` (a row per point:
-its values, status, objective and figures, or its error), ``points/ID/policy.onnx`` with its
-``card.json``; at the end ``best/N-ID/`` (policy, card, ``report.json``: the paired
-evaluation on the report stream), ``objective.png`` (the objective over each axis) and
-``sweep.json``. The sweep never replaces the shipped policy: a person does
+its values, status, objective and figures, or its error), for a training sweep
+``points/ID/policy.onnx`` with its ``card.json``; at the end, for a training sweep,
+``best/N-ID/`` (policy, card, ``report.json``: the paired evaluation on the report stream);
+``objective.png`` (the objective over each axis) and ``sweep.json``. The sweep never replaces the shipped policy: a person does
 (docs/policies.md).
 """
 
@@ -57,6 +74,16 @@ from . import work
 OBJECTIVE = "margin_over_er"
 TOP_KEYS = {"kind", "base", "space", "budget", "early_stopping", "best"}
 BASE_KEYS = {"params_file", "config_file", "steps", "shapes", "eval_episodes"}
+# A cohort point's objective: the first arm's mean T1→T3 change − the second's (points;
+# negative: the first arm's patients reduced their error more).
+COHORT_OBJECTIVE = "difference_pct"
+COHORT_BASE_KEYS = {"config_file", "policy_file", "arms", "protocol", "subjects", "seed",
+                    "sample_every", "before", "after"}
+COHORT_POINT_KEYS = ("seed", "subjects", "sample_every")
+COHORT_FIGURES = ("difference_pct", "ci95_low", "ci95_high", "test", "p", "p_holm", "hedges_g",
+                  "power_at_n", "power_n", "n80", "n80_normal", "paired_difference_pct",
+                  "paired_ci95_low", "paired_ci95_high", "paired_p", "first_change_pct",
+                  "second_change_pct", "sessions", "wall_s")
 BUDGET_KEYS = {"samples", "cpus_per_point", "max_concurrent", "time_budget_s", "random_seed"}
 ASHA_KEYS = {"asha", "grace_validations", "reduction_factor"}
 BEST_KEYS = {"keep", "episodes"}
@@ -93,17 +120,35 @@ def load_spec(path):
         raise SpecError(f"{path}: not TOML: {e}") from None
     _unknown(spec, TOP_KEYS, str(path))
     kind = spec.get("kind", "train")
-    if kind != "train":
-        raise SpecError(f"{path}: kind = {kind!r}: only \"train\" sweeps are built (cohort "
-                        "sweeps are not yet: run `ar3n study sensitivity` for the grid)")
+    if kind not in ("train", "cohort"):
+        raise SpecError(f"{path}: kind = {kind!r}: a sweep is \"train\" or \"cohort\"")
+    cohort = kind == "cohort"
+    point_keys = COHORT_POINT_KEYS if cohort else POINT_KEYS
+    prefixes = ("config.",) if cohort else ("params.", "config.")
     base = dict(spec.get("base", {}))
-    _unknown(base, BASE_KEYS, "[base]")
-    for f in ("params_file", "config_file"):
+    _unknown(base, COHORT_BASE_KEYS if cohort else BASE_KEYS, "[base]")
+    files = ["params_file", "config_file", "policy_file"]
+    if cohort and "protocol" in base and base["protocol"] not in ("paper", "paper-short"):
+        files.append("protocol")  # a protocol file, relative to the spec as the others
+    for f in files:
         if f in base:
             p = (path.parent / base[f]).resolve()
             if not p.is_file():
                 raise SpecError(f"[base] {f} = {base[f]!r}: no such file ({p})")
             base[f] = str(p)
+    if cohort:
+        for k in ("early_stopping", "best"):
+            if k in spec:
+                raise SpecError(f"[{k}]: a cohort sweep has none (a point is one cohort of "
+                                "seconds, and every point is a figure to read); remove it")
+        for k in ("subjects", "seed", "sample_every"):
+            if k in base and (isinstance(base[k], bool) or not isinstance(base[k], int)
+                              or base[k] < 1):
+                raise SpecError(f"[base] {k} = {base[k]!r}: give a positive integer")
+        try:
+            base["given_arms"] = work.check_cohort(**_cohort_check_args(base, {}))
+        except ValueError as e:
+            raise SpecError(f"[base]: {e}") from None
     budget = dict(spec.get("budget", {}))
     _unknown(budget, BUDGET_KEYS, "[budget]")
     asha = dict(spec.get("early_stopping", {}))
@@ -116,10 +161,12 @@ def load_spec(path):
                         "seed = { grid = [1, 2] }")
     axes = {}
     for key, axis in space.items():
-        if key not in POINT_KEYS and not key.startswith(("params.", "config.")):
-            raise SpecError(f"[space] `{key}`: an axis is one of {', '.join(POINT_KEYS)}, "
-                            "`params.KEY` (`ar3n train --print-params`) or `config.SECTION.KEY` "
-                            "(`ar3n config`)")
+        if key not in point_keys and not key.startswith(prefixes):
+            others = ("`config.SECTION.KEY` (`ar3n config`)" if cohort else
+                      "`params.KEY` (`ar3n train --print-params`) or `config.SECTION.KEY` "
+                      "(`ar3n config`)")
+            raise SpecError(f"[space] `{key}`: an axis of a {kind} sweep is one of "
+                            f"{', '.join(point_keys)}, {others}")
         if not isinstance(axis, dict) or len(axis) != 1 or next(iter(axis)) not in DISTRIBUTIONS:
             raise SpecError(f"[space] `{key}`: give one of {', '.join(sorted(DISTRIBUTIONS))}, "
                             f"e.g. {{ grid = [1, 2] }}; got {axis!r}")
@@ -141,11 +188,15 @@ def load_spec(path):
         for v in values:
             probe = {key: (int(v) if how == "randint" else v)}
             try:
-                _point_inputs(base, probe, check_only=True)
+                if cohort:
+                    _cohort_inputs(base, probe, check_only=True)
+                else:
+                    _point_inputs(base, probe, check_only=True)
             except (ValueError, TypeError) as e:
                 raise SpecError(f"[space] `{key}` = {v!r}: {e}") from None
     return {
         "path": str(path),
+        "kind": kind,
         "base": base,
         "axes": axes,
         "budget": {"samples": 1, "cpus_per_point": 1, "max_concurrent": 0, "random_seed": 0,
@@ -177,6 +228,31 @@ def _point_inputs(base, point, check_only=False):
         work.check(**{k: args.get(k) for k in ("params_file", "params", "config_file", "config")},
                    steps=args["steps"], shapes=args.get("shapes", "train"))
     return args
+
+
+def _cohort_check_args(base, config):
+    return {"arms": base.get("arms", "policy,er"), "protocol": base.get("protocol", "paper"),
+            "config_file": base.get("config_file"), "config": config or None,
+            "policy_file": base.get("policy_file"), "before": base.get("before", "T1"),
+            "after": base.get("after", "T3")}
+
+
+def _cohort_inputs(base, point, check_only=False):
+    """The cohort() arguments of one point: the base with the point's values on top."""
+    args = {k: base[k] for k in ("subjects", "seed", "sample_every") if k in base}
+    args.setdefault("subjects", 20)
+    config = {}
+    for key, v in point.items():
+        if key in COHORT_POINT_KEYS:
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise TypeError(f"{key} takes a positive integer, not {v!r}")
+            args[key] = v
+        else:
+            config[key[len("config."):]] = v
+    checked = _cohort_check_args(base, config)
+    if check_only:
+        work.check_cohort(**checked)
+    return {**checked, **args}
 
 
 def _param_space(axes, tune):
@@ -244,6 +320,40 @@ def _trainable(base):
     return point
 
 
+def _cohort_trainable(base, cpus):
+    """The function each Ray worker runs for a cohort point: the cohort on the point's
+    ``cpus`` threads, into a database in a temporary directory, reported once with its
+    figures."""
+
+    def point(values):
+        from ray import tune
+
+        args = _cohort_inputs(base, values)
+        result = work.cohort(**args, threads=max(1, int(cpus)))
+        first, second = base["given_arms"][:2]
+        b = work.between(result, first, second)
+        means = {r["arm"]: r["mean_change_pct"] for r in result["analysis"]["arms"]}
+        shown = {a: f"{l} ({a})" for l, a in result["arms"].items()}
+        figures = {
+            "difference_pct": b["difference_pct"],
+            "ci95_low": (b["ci95_pct"] or [None, None])[0],
+            "ci95_high": (b["ci95_pct"] or [None, None])[1],
+            "test": b["test"], "p": b["p"], "p_holm": b["p_holm"], "hedges_g": b["hedges_g"],
+            "power_at_n": b["power_at_n"], "power_n": b["power_n"], "n80": b["n80"],
+            "n80_normal": b["n80_normal"],
+            "paired_difference_pct": b["paired_difference_pct"],
+            "paired_ci95_low": (b["paired_ci95_pct"] or [None, None])[0],
+            "paired_ci95_high": (b["paired_ci95_pct"] or [None, None])[1],
+            "paired_p": b["paired_p"],
+            "first_change_pct": means.get(shown[first]),
+            "second_change_pct": means.get(shown[second]),
+            "sessions": result["sessions"], "wall_s": result["wall_s"],
+        }
+        tune.report({"final": True, **figures})
+
+    return point
+
+
 def _card_figures(card):
     """The exported policy's paired figures from its card's final evaluation: the first set
     is the training shapes on validation patients, the second the held-out shapes on report
@@ -263,9 +373,10 @@ class _Writer:
     """Writes each point's row as it ends (Ray Tune callback): nothing that finished is lost
     if the sweep is stopped."""
 
-    def __init__(self, out, axes):
+    def __init__(self, out, axes, figures):
         self.out = Path(out)
         self.axes = list(axes)
+        self.figures = figures
         self.rows = {}
         self.retried = set()
         (self.out / "points").mkdir(parents=True, exist_ok=True)
@@ -275,12 +386,7 @@ class _Writer:
         row = {"id": trial.trial_id, "status": status,
                **{k: trial.config.get(k) for k in self.axes},
                "retried": trial.trial_id in self.retried}
-        for k in ("step", OBJECTIVE, "margin_low", "mean_reward", "wall_s", "exported_step",
-                  "train_wall_s", "steps_per_s", "validation_margin_over_er",
-                  "validation_margin_over_er_low", "validation_margin_over_schedule",
-                  "report_margin_over_er", "report_margin_over_er_low",
-                  "report_margin_over_schedule", "base_reward_margin_over_er",
-                  "base_reward_margin_over_er_low"):
+        for k in self.figures:
             row[k] = r.get(k)
         row["error"] = error
         self.rows[trial.trial_id] = row
@@ -322,6 +428,15 @@ class _Writer:
         return Cb()
 
 
+# A training point's figures, in its row.
+TRAIN_FIGURES = ("step", OBJECTIVE, "margin_low", "mean_reward", "wall_s", "exported_step",
+                 "train_wall_s", "steps_per_s", "validation_margin_over_er",
+                 "validation_margin_over_er_low", "validation_margin_over_schedule",
+                 "report_margin_over_er", "report_margin_over_er_low",
+                 "report_margin_over_schedule", "base_reward_margin_over_er",
+                 "base_reward_margin_over_er_low")
+
+
 def _error_of(trial):
     text = getattr(trial, "error_msg", None)
     path = getattr(trial, "error_file", None)
@@ -348,18 +463,26 @@ def run(spec, out):
     startup_s = time.monotonic() - t0
     cpus = int(ray.cluster_resources().get("CPU", 1))
     b, a = spec["budget"], spec["asha"]
-    steps = spec["base"].get("steps") or work.check(
-        params_file=spec["base"].get("params_file"))["steps"]
+    cohort = spec["kind"] == "cohort"
     scheduler = None
-    if a["asha"]:
-        scheduler = ASHAScheduler(time_attr="step", max_t=max(int(steps), 1),
-                                  grace_period=_grace(spec, a), reduction_factor=a["reduction_factor"])
-    writer = _Writer(out, spec["axes"])
+    if cohort:
+        trainable = _cohort_trainable(spec["base"], b["cpus_per_point"])
+        metric, mode = COHORT_OBJECTIVE, "min"
+        writer = _Writer(out, spec["axes"], COHORT_FIGURES)
+    else:
+        trainable, metric, mode = _trainable(spec["base"]), OBJECTIVE, "max"
+        writer = _Writer(out, spec["axes"], TRAIN_FIGURES)
+        steps = spec["base"].get("steps") or work.check(
+            params_file=spec["base"].get("params_file"))["steps"]
+        if a["asha"]:
+            scheduler = ASHAScheduler(time_attr="step", max_t=max(int(steps), 1),
+                                      grace_period=_grace(spec, a),
+                                      reduction_factor=a["reduction_factor"])
     tuner = tune.Tuner(
-        tune.with_resources(_trainable(spec["base"]), {"cpu": b["cpus_per_point"]}),
+        tune.with_resources(trainable, {"cpu": b["cpus_per_point"]}),
         param_space=_param_space(spec["axes"], tune),
         tune_config=tune.TuneConfig(
-            metric=OBJECTIVE, mode="max", scheduler=scheduler, num_samples=b["samples"],
+            metric=metric, mode=mode, scheduler=scheduler, num_samples=b["samples"],
             # The generator's own limit: TuneConfig's max_concurrent_trials did not hold with a
             # search algorithm given (Ray 2.61: two points ran at once with a limit of one).
             search_alg=BasicVariantGenerator(random_state=b["random_seed"],
@@ -373,6 +496,36 @@ def run(spec, out):
     tuner.fit()
     sweep_s = time.monotonic() - started
     rows = list(writer.rows.values())
+    best = [] if cohort else _best(spec, out, rows)
+    summary = {
+        "spec": spec["path"], "kind": spec["kind"], "ray_address": address or "local",
+        "cpus": cpus, "ray_startup_s": startup_s, "sweep_s": sweep_s, "points": len(rows),
+        "done": sum(r["status"] == "done" for r in rows),
+        "stopped": sum(r["status"] == "stopped" for r in rows),
+        "failed": sum(r["status"] == "failed" for r in rows),
+    }
+    if cohort:
+        first, second = spec["base"]["given_arms"][:2]
+        summary["objective"] = f"{first} − {second}: mean {spec['base'].get('before', 'T1')}→" \
+                               f"{spec['base'].get('after', 'T3')} change, percentage points"
+        summary["resolved"] = sum(1 for r in rows if r.get("ci95_low") is not None
+                                  and (r["ci95_low"] > 0 or r["ci95_high"] < 0))
+        summary["paired_resolved"] = sum(
+            1 for r in rows if r.get("paired_ci95_low") is not None
+            and (r["paired_ci95_low"] > 0 or r["paired_ci95_high"] < 0))
+        _plot_cohort(out, spec["axes"], rows, summary["objective"])
+    else:
+        summary["best"] = best
+        summary["note"] = "the shipped policy is replaced by a person, never by the sweep"
+        _plot(out, spec["axes"], rows)
+    (out / "sweep.json").write_text(json.dumps(summary, indent=1))
+    ray.shutdown()
+    return summary
+
+
+def _best(spec, out, rows):
+    """The best training points, re-evaluated on the report stream (held-out shapes and
+    patients the validation never saw) before they are offered."""
     done = [r for r in rows if r["status"] == "done" and r[OBJECTIVE] is not None]
     done.sort(key=lambda r: r[OBJECTIVE], reverse=True)
     best = []
@@ -392,18 +545,7 @@ def run(spec, out):
                      "report_over_er": er["mean_difference"],
                      "report_over_er_ci": [er["ci"]["low"], er["ci"]["high"]],
                      "dir": str(dest.relative_to(out))})
-    summary = {
-        "spec": spec["path"], "ray_address": address or "local", "cpus": cpus,
-        "ray_startup_s": startup_s, "sweep_s": sweep_s, "points": len(rows),
-        "done": sum(r["status"] == "done" for r in rows),
-        "stopped": sum(r["status"] == "stopped" for r in rows),
-        "failed": sum(r["status"] == "failed" for r in rows), "best": best,
-        "note": "the shipped policy is replaced by a person, never by the sweep",
-    }
-    _plot(out, spec["axes"], rows)
-    (out / "sweep.json").write_text(json.dumps(summary, indent=1))
-    ray.shutdown()
-    return summary
+    return best
 
 
 def _grace(spec, a):
@@ -446,6 +588,46 @@ def _plot(out, axes, rows):
     plt.close(fig)
 
 
+def _plot_cohort(out, axes, rows, objective):
+    """The between-arm difference against each axis, with Welch's interval (a study of
+    different people) and, offset beside it, the paired interval on the same patients."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(axes)
+    fig, panels = plt.subplots(1, len(keys), figsize=(4.6 * len(keys), 3.8), squeeze=False)
+    for ax, key in zip(panels[0], keys):
+        done = [r for r in rows if r["status"] == "done" and isinstance(r[key], (int, float))]
+        xs = sorted({r[key] for r in done})
+        step = (min(b - a for a, b in zip(xs, xs[1:])) if len(xs) > 1 else 1.0) * 0.12
+        log = axes[key][0] == "loguniform"
+        for field, lo, hi, shift, label in (
+                ("difference_pct", "ci95_low", "ci95_high", -1, "between arms (Welch 95 %)"),
+                ("paired_difference_pct", "paired_ci95_low", "paired_ci95_high", 1,
+                 "same patients (paired 95 %)")):
+            pts = [r for r in done if r.get(field) is not None]
+            if not pts:
+                continue
+            x = [r[key] * (1.06 ** shift) if log else r[key] + shift * step for r in pts]
+            y = [r[field] for r in pts]
+            err = [[r[field] - (r[lo] if r[lo] is not None else r[field]) for r in pts],
+                   [(r[hi] if r[hi] is not None else r[field]) - r[field] for r in pts]]
+            ax.errorbar(x, y, yerr=err, fmt="o", ms=4, capsize=2, label=label)
+        ax.axhline(0.0, color="grey", lw=0.8)
+        if xs and len(xs) <= 10 and axes[key][0] in ("grid", "choice"):
+            ax.set_xticks(xs)
+        if log:
+            ax.set_xscale("log")
+        ax.set_xlabel(key)
+        ax.set_ylabel("difference, percentage points")
+        ax.legend(fontsize=7)
+    fig.suptitle(objective, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "objective.png", dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m ar3n_gym.sweep",
                                 description="A sweep of AR3n training runs on Ray Tune.")
@@ -461,7 +643,10 @@ def main(argv=None):
     print(f"{s['points']} points: {s['done']} done, {s['stopped']} stopped early, "
           f"{s['failed']} failed; Ray started in {s['ray_startup_s']:.1f} s, the sweep took "
           f"{s['sweep_s']:.1f} s; {a.out}/points.csv")
-    for b in s["best"]:
+    if s["kind"] == "cohort":
+        print(f"  {s['objective']}: resolved between arms at {s['resolved']} points, on the "
+              f"same patients at {s['paired_resolved']}")
+    for b in s.get("best", []):
         lo, hi = b["report_over_er_ci"]
         print(f"  best {b['rank']}: {b['id']} validation {b[OBJECTIVE]:+.4f}/step over ER; "
               f"report stream {b['report_over_er']:+.4f} [{lo:+.4f}, {hi:+.4f}] → {b['dir']}")

@@ -13,6 +13,7 @@ use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
 
+mod cohort;
 mod work;
 
 pyo3::create_exception!(
@@ -373,6 +374,8 @@ fn _ar3n(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(work::train, m)?)?;
     m.add_function(wrap_pyfunction!(work::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(work::check, m)?)?;
+    m.add_function(wrap_pyfunction!(cohort::cohort, m)?)?;
+    m.add_function(wrap_pyfunction!(cohort::check_cohort, m)?)?;
     m.add("Stopped", m.py().get_type::<Stopped>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

@@ -31,7 +31,7 @@ fn overridden<T: serde::Serialize + serde::de::DeserializeOwned>(
 }
 
 /// The model configuration as `ar3n --config FILE` reads it, with `overrides` (JSON).
-fn model(config_file: Option<&str>, overrides: Option<&str>) -> PyResult<Config> {
+pub(crate) fn model(config_file: Option<&str>, overrides: Option<&str>) -> PyResult<Config> {
     let sys =
         ar3n_config::SystemConfig::load_or_default(config_file.map(Path::new)).map_err(bad)?;
     let cfg: Config = overridden(&sys.model(), overrides, crate::CONFIG_KEYS)?;

@@ -85,7 +85,7 @@ episodes = 6
     ('"params.gamma" = { grid = [0.9, 1.5] }', "gamma"),
     ('seed = { grid = [1.5] }', "seed takes an integer"),
     ('"config.reward.alpha" = { loguniform = [0, 2] }', "0 < low < high"),
-    ('colour = { grid = [1] }', "an axis is one of"),
+    ('colour = { grid = [1] }', "an axis of a train sweep is one of"),
     ('seed = { sweep = [1] }', "give one of"),
 ])
 def test_a_bad_spec_is_refused_before_ray_starts(space, message):
@@ -166,3 +166,115 @@ def test_a_worker_killed_mid_point_is_retried_once_and_marked():
         rows = list(csv.DictReader(open(Path(d, "out/points.csv"))))
         assert len(rows) == 1 and rows[0]["status"] == "done", rows
         assert rows[0]["retried"] == "True", rows
+
+
+ROOT = Path(__file__).resolve().parents[2]
+LEARN = ROOT / "docs/cohort/learn-slack.toml"
+SHIPPED = ROOT / "policies/ar3n-default.onnx"
+
+
+def test_cohort_is_ar3n_study_run_then_analyze():
+    """The binding's cohort is the CLI's: the same study seed gives the same patients, arms
+    and analysis as `ar3n study init`, `study run --offline --cohort`, `unblind`, `analyze`;
+    `between` reads a pair either way round."""
+    with tempfile.TemporaryDirectory() as d:
+        db = Path(d, "py.sqlite")
+        r = ar3n_gym.cohort(10, protocol="paper-short", seed=4, config_file=LEARN,
+                            policy_file=SHIPPED, threads=2, db=db)
+        assert db.is_file() and r["sessions"] == 20 and r["given_arms"] == ["policy", "er"]
+        cli = Path(d, "cli.sqlite")
+        for args in (["study", "init", str(cli), "--name", "cohort", "--arms", "policy,er",
+                      "--seed", "4", "--block-size", "2", "--protocol", "paper-short"],
+                     ["study", "run", str(cli), "--offline", "--cohort", "10", "--config",
+                      str(LEARN), "--policy", str(SHIPPED)],
+                     ["study", "unblind", str(cli), "--by", "the test"],
+                     ["analyze", str(cli), "--out", str(Path(d, "report"))]):
+            out = subprocess.run([ar3n_bin(), *args], capture_output=True, text=True)
+            assert out.returncode == 0, (args, out.stderr)
+        a = json.loads(Path(d, "report/analysis.json").read_text())
+        assert [x["arm"] for x in a["arms"]] == [x["arm"] for x in r["analysis"]["arms"]]
+        for mine, theirs in zip(r["analysis"]["arms"], a["arms"]):
+            assert mine["mean_change_pct"] == pytest.approx(theirs["mean_change_pct"], abs=1e-12)
+        assert r["analysis"]["between"][0]["difference_pct"] == pytest.approx(
+            a["between"][0]["difference_pct"], abs=1e-12)
+        b, back = ar3n_gym.between(r), ar3n_gym.between(r, "er", "policy")
+        assert (b["first"], b["second"]) == ("policy", "er")
+        assert b["difference_pct"] == pytest.approx(-back["difference_pct"])
+        assert b["ci95_pct"] == pytest.approx([-x for x in reversed(back["ci95_pct"])])
+        lo, hi = b["paired_ci95_pct"]
+        assert lo <= b["paired_difference_pct"] <= hi
+        # The same patients in both arms: the paired and the between-arm means agree.
+        assert b["paired_difference_pct"] == pytest.approx(b["difference_pct"])
+        assert b["power_n"] == 10 and 0.0 <= b["power_at_n"] <= 1.0
+        with pytest.raises(ValueError, match="already exists"):
+            ar3n_gym.cohort(10, config_file=LEARN, policy_file=SHIPPED, db=db)
+        with pytest.raises(KeyError, match="no arm 'none'"):
+            ar3n_gym.between(r, "none", "er")
+
+
+@pytest.mark.parametrize("args, message", [
+    ({"arms": "policy,ER"}, "arms: "),
+    ({"arms": "er"}, "is one arm"),
+    ({"policy_file": None}, "no policy_file was given"),
+    ({"policy_file": "missing.onnx"}, "missing.onnx is not a file"),
+    ({"before": "T9"}, 'no phase "T9"'),
+    ({"protocol": "no-such-protocol.toml"}, "protocol: "),
+    ({"config": {"patient.learning.rat": 1.0}}, "no key `patient.learning.rat`"),
+    ({"subjects": 0}, "at least 1 subject"),
+])
+def test_a_bad_cohort_is_refused_with_its_reason(args, message):
+    given = {"subjects": 2, "config_file": LEARN, "policy_file": SHIPPED, **args}
+    with pytest.raises(ValueError, match=message):
+        ar3n_gym.cohort(given.pop("subjects"), **given)
+
+
+def write_cohort_spec(d, space, extra="", base=""):
+    Path(d, "spec.toml").write_text(f"""
+kind = "cohort"
+[base]
+config_file = "{LEARN}"
+policy_file = "{SHIPPED}"
+protocol = "paper-short"
+subjects = 10
+{base}
+[space]
+{space}
+{extra}""")
+    return Path(d, "spec.toml")
+
+
+@pytest.mark.parametrize("space, extra, base, message", [
+    ('"params.gamma" = { grid = [0.9] }', "", "", "an axis of a cohort sweep is one of"),
+    ('subjects = { grid = [0] }', "", "", "positive integer"),
+    ('"config.patient.learning.rat" = { grid = [0.1] }', "", "", "no key"),
+    ('seed = { grid = [1] }', "[best]\nkeep = 1\n", "", "a cohort sweep has none"),
+    ('seed = { grid = [1] }', "", 'arms = "er"', "is one arm"),
+    ('seed = { grid = [1] }', "", "steps = 10", "unknown key `steps`"),
+])
+def test_a_bad_cohort_spec_is_refused_before_ray_starts(space, extra, base, message):
+    with tempfile.TemporaryDirectory() as d:
+        with pytest.raises(sweep.SpecError, match=message):
+            sweep.load_spec(write_cohort_spec(d, space, extra, base))
+
+
+def test_a_cohort_sweep_on_local_ray():
+    """Two cohorts on a real local Ray over the patients' slow learning rate: each row's
+    figures are those of the same cohort run directly, and the table and plot are written."""
+    with tempfile.TemporaryDirectory() as d:
+        spec = sweep.load_spec(write_cohort_spec(
+            d, '"config.patient.learning.slow_rate" = { grid = [0.002, 0.008] }',
+            "[budget]\nmax_concurrent = 2\n"))
+        summary = sweep.run(spec, Path(d, "out"))
+        assert summary["kind"] == "cohort" and summary["done"] == 2, summary
+        rows = list(csv.DictReader(open(Path(d, "out/points.csv"))))
+        assert len(rows) == 2 and all(r["status"] == "done" for r in rows), rows
+        row = next(r for r in rows if r["config.patient.learning.slow_rate"] == "0.008")
+        direct = ar3n_gym.between(ar3n_gym.cohort(
+            10, protocol="paper-short", config_file=LEARN, policy_file=SHIPPED,
+            config={"patient.learning.slow_rate": 0.008}))
+        assert float(row["difference_pct"]) == pytest.approx(direct["difference_pct"], abs=1e-9)
+        assert float(row["paired_ci95_low"]) == pytest.approx(direct["paired_ci95_pct"][0],
+                                                              abs=1e-9)
+        assert int(row["sessions"]) == 20 and row["error"] == ""
+        assert Path(d, "out/objective.png").read_bytes()[:4] == b"\x89PNG"
+        assert json.loads(Path(d, "out/sweep.json").read_text())["points"] == 2

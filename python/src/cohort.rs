@@ -1,0 +1,219 @@
+//! The offline cohort run for Python (`ar3n_gym.cohort`): the study `ar3n study init` would
+//! create, its cohort run as `ar3n study run --offline --cohort N` runs it, unblinded, and the
+//! analysis `ar3n analyze` makes of it — the same library calls, with the interpreter
+//! released. The study lives in a database file the caller names (a Ray point gives it a
+//! temporary directory), so what a point simulated can be opened and reported afterwards.
+
+use crate::bad;
+use ar3n_study::admin::{self, NewStudyRequest};
+use ar3n_study::offline::cohort::{self as offline, CohortPlan};
+use pyo3::exceptions::PyRuntimeError;
+use pyo3::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// The study's name in the database.
+const STUDY: &str = "cohort";
+
+/// The wall clock, Unix milliseconds (what each record is stamped with).
+fn now_ms() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as i64)
+}
+
+/// Runs a virtual cohort of `subjects` per arm of `arms` (`ar3n study init --arms`) under
+/// `protocol` on the model of `config_file` with `config` (JSON) over it, into a new database
+/// `db`; returns JSON text: `arms` (label → assistance), `given_arms` (the assistances in
+/// the order given), `analysis` (`ar3n analyze --json`'s
+/// content: per-arm changes, the between-arm tests, the power curves and the paired
+/// comparison on the same patients), `sessions` and `wall_s`.
+#[pyfunction]
+#[pyo3(signature = (db, *, subjects, arms="policy,er", protocol="paper", seed=1,
+                    config_file=None, config=None, policy_file=None, sample_every=20,
+                    threads=1, before="T1", after="T3"))]
+#[allow(clippy::too_many_arguments)]
+pub fn cohort(
+    py: Python<'_>,
+    db: PathBuf,
+    subjects: u32,
+    arms: &str,
+    protocol: &str,
+    seed: u64,
+    config_file: Option<&str>,
+    config: Option<&str>,
+    policy_file: Option<PathBuf>,
+    sample_every: u64,
+    threads: usize,
+    before: &str,
+    after: &str,
+) -> PyResult<String> {
+    if subjects == 0 {
+        return Err(bad("subjects: give at least 1 subject per arm"));
+    }
+    if sample_every == 0 {
+        return Err(bad("sample_every: give 1 (every tick) or more"));
+    }
+    if db.exists() {
+        return Err(bad(format!(
+            "{}: already exists; a cohort is run into a new database (give another path)",
+            db.display()
+        )));
+    }
+    let Prepared { cfg, given } = prepare(
+        arms,
+        protocol,
+        config_file,
+        config,
+        policy_file.as_deref(),
+        (before, after),
+    )?;
+    let n_arms = given.len() as u32;
+    let policy = policy_file.ok_or_else(|| NO_POLICY.to_owned());
+    let settings = ar3n_personal::Settings::default();
+    let config_toml = cfg.to_toml();
+    let plan = CohortPlan {
+        subjects,
+        sample_every,
+        threads: threads.max(1),
+        config_toml: &config_toml,
+        cfg: &cfg,
+        policy,
+        clock: now_ms,
+        personalisation: &settings,
+        online: None,
+    };
+    let request = NewStudyRequest {
+        name: STUDY,
+        protocol,
+        arms,
+        seed: Some(seed),
+        // One subject of every arm a block: the cohort enrols whole blocks.
+        block_size: n_arms,
+        created_unix_ms: now_ms(),
+    };
+    let opt = ar3n_analysis::Options {
+        before: before.to_owned(),
+        after: after.to_owned(),
+        ..Default::default()
+    };
+    let out = py.detach(|| run(&db, &request, &plan, &opt, &given));
+    out.map_err(PyRuntimeError::new_err)
+}
+
+/// The shipped policy, named where a policy is asked for and none was given.
+const NO_POLICY: &str = "an arm runs the policy and no policy_file was given \
+                         (the shipped one is policies/ar3n-default.onnx)";
+
+/// What a cohort is run with, checked.
+struct Prepared {
+    cfg: ar3n_core::Config,
+    /// The arms' assistances, in the order given.
+    given: Vec<String>,
+}
+
+/// The model, the arms, the protocol (its phases `before` and `after` among them) and the
+/// policy file, each checked by the parser the CLI uses.
+fn prepare(
+    arms: &str,
+    protocol: &str,
+    config_file: Option<&str>,
+    config: Option<&str>,
+    policy_file: Option<&Path>,
+    (before, after): (&str, &str),
+) -> PyResult<Prepared> {
+    let cfg = crate::work::model(config_file, config)?;
+    let given = admin::parse_arms(arms).map_err(|e| bad(format!("arms: {e}")))?;
+    if given.len() < 2 {
+        return Err(bad(format!(
+            "arms: {arms:?} is one arm; a cohort compares two or more (e.g. \"policy,er\")"
+        )));
+    }
+    let (text, origin) =
+        admin::protocol_text(protocol).map_err(|e| bad(format!("protocol: {e}")))?;
+    let p = ar3n_study::Protocol::parse(&text, &origin, &cfg).map_err(bad)?;
+    for phase in [before, after] {
+        if !p.phases.iter().any(|x| x.name == phase) {
+            let names: Vec<&str> = p.phases.iter().map(|x| x.name.as_str()).collect();
+            return Err(bad(format!(
+                "no phase {phase:?} in protocol {origin} (its phases: {})",
+                names.join(", ")
+            )));
+        }
+    }
+    let needs_policy = given.iter().any(|a| {
+        a.parse::<ar3n_study::Arm>()
+            .is_ok_and(|a| a.uses_policy() || a == ar3n_study::Arm::Personalised)
+    });
+    match policy_file {
+        Some(f) if !f.is_file() => {
+            return Err(bad(format!(
+                "policy_file: {} is not a file (the shipped one is policies/ar3n-default.onnx)",
+                f.display()
+            )));
+        }
+        None if needs_policy => return Err(bad(NO_POLICY)),
+        _ => {}
+    }
+    Ok(Prepared { cfg, given })
+}
+
+/// Checks what [`cohort`] would be given without running it (raises `ValueError` naming
+/// the argument); returns the arms' assistances in the order given (JSON text).
+#[pyfunction]
+#[pyo3(signature = (*, arms="policy,er", protocol="paper", config_file=None, config=None,
+                    policy_file=None, before="T1", after="T3"))]
+pub fn check_cohort(
+    arms: &str,
+    protocol: &str,
+    config_file: Option<&str>,
+    config: Option<&str>,
+    policy_file: Option<PathBuf>,
+    before: &str,
+    after: &str,
+) -> PyResult<String> {
+    let p = prepare(
+        arms,
+        protocol,
+        config_file,
+        config,
+        policy_file.as_deref(),
+        (before, after),
+    )?;
+    serde_json::to_string(&p.given).map_err(bad)
+}
+
+fn run(
+    db: &Path,
+    request: &NewStudyRequest,
+    plan: &CohortPlan,
+    opt: &ar3n_analysis::Options,
+    given: &[String],
+) -> Result<String, String> {
+    let created = admin::create_study(db, request).map_err(|e| e.to_string())?;
+    let mut store = admin::open_existing(db).map_err(|e| e.to_string())?;
+    let study = admin::find_study(&store, Some(STUDY)).map_err(|e| e.to_string())?;
+    let sessions = offline::sessions(&mut store, &study, plan).map_err(|e| e.to_string())?;
+    let policy = offline::policy_for(&sessions, plan).map_err(|e| e.to_string())?;
+    let t0 = std::time::Instant::now();
+    offline::simulate_all(&mut store, plan, &sessions, policy.as_deref(), |_, _| {})
+        .map_err(|e| e.to_string())?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    // A simulation has nothing to conceal: the analysis names the arms.
+    let arms = store
+        .unblind(&study, "ar3n_gym.cohort", now_ms())
+        .map_err(|e| e.to_string())?;
+    let study = admin::find_study(&store, Some(STUDY)).map_err(|e| e.to_string())?;
+    let hash = ar3n_analysis::db_hash(&store).map_err(|e| e.to_string())?;
+    let (analysis, _) = ar3n_analysis::analyze(&store, &study, &created.protocol.name, hash, opt)
+        .map_err(|e| e.to_string())?;
+    let arms: serde_json::Map<String, serde_json::Value> =
+        arms.into_iter().map(|(l, a)| (l, a.into())).collect();
+    serde_json::to_string(&serde_json::json!({
+        "arms": arms,
+        "given_arms": given,
+        "analysis": analysis,
+        "sessions": sessions.len(),
+        "wall_s": wall_s,
+    }))
+    .map_err(|e| e.to_string())
+}
