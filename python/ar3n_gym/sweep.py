@@ -588,39 +588,56 @@ def _plot(out, axes, rows):
     plt.close(fig)
 
 
+def _geometric(how, xs):
+    """Whether an axis reads best on a log scale: loguniform, or a grid of positive values
+    spanning a factor of 8 or more (0.001 … 0.016)."""
+    return how == "loguniform" or (len(xs) > 2 and min(xs) > 0 and max(xs) / min(xs) >= 8)
+
+
 def _plot_cohort(out, axes, rows, objective):
-    """The between-arm difference against each axis, with Welch's interval (a study of
-    different people) and, offset beside it, the paired interval on the same patients."""
+    """The difference against each axis: on the same patients (paired 95 % interval) as
+    points joined along the axis, one line per value of the other axes; between arms as a
+    study of different people would see it (Welch's 95 % interval) as grey bars behind."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     keys = list(axes)
-    fig, panels = plt.subplots(1, len(keys), figsize=(4.6 * len(keys), 3.8), squeeze=False)
+    fig, panels = plt.subplots(1, len(keys), figsize=(5.0 * len(keys), 4.0), squeeze=False)
+    done = [r for r in rows if r["status"] == "done" and r.get("difference_pct") is not None]
     for ax, key in zip(panels[0], keys):
-        done = [r for r in rows if r["status"] == "done" and isinstance(r[key], (int, float))]
-        xs = sorted({r[key] for r in done})
-        step = (min(b - a for a, b in zip(xs, xs[1:])) if len(xs) > 1 else 1.0) * 0.12
-        log = axes[key][0] == "loguniform"
-        for field, lo, hi, shift, label in (
-                ("difference_pct", "ci95_low", "ci95_high", -1, "between arms (Welch 95 %)"),
-                ("paired_difference_pct", "paired_ci95_low", "paired_ci95_high", 1,
-                 "same patients (paired 95 %)")):
-            pts = [r for r in done if r.get(field) is not None]
-            if not pts:
-                continue
-            x = [r[key] * (1.06 ** shift) if log else r[key] + shift * step for r in pts]
-            y = [r[field] for r in pts]
-            err = [[r[field] - (r[lo] if r[lo] is not None else r[field]) for r in pts],
-                   [(r[hi] if r[hi] is not None else r[field]) - r[field] for r in pts]]
-            ax.errorbar(x, y, yerr=err, fmt="o", ms=4, capsize=2, label=label)
+        pts = [r for r in done if isinstance(r[key], (int, float))]
+        xs = sorted({r[key] for r in pts})
+        log = _geometric(axes[key][0], xs)
+        others = [k for k in keys if k != key]
+        groups = {}
+        for r in pts:
+            groups.setdefault(tuple(r[k] for k in others), []).append(r)
+        for i, (g, members) in enumerate(sorted(groups.items(), key=lambda kv: str(kv[0]))):
+            members.sort(key=lambda r: r[key])
+            # Each line a little to the side of the last, so that the bars do not overlap.
+            shift = (i - (len(groups) - 1) / 2) * 0.03
+            x = [r[key] * (10 ** shift) if log else r[key] + shift * (xs[-1] - xs[0] or 1)
+                 for r in members]
+            for xi, r in zip(x, members):
+                if r["ci95_low"] is not None:
+                    ax.plot([xi, xi], [r["ci95_low"], r["ci95_high"]], color="0.8", lw=3,
+                            zorder=1, solid_capstyle="butt")
+            y = [r["paired_difference_pct"] for r in members]
+            err = [[r["paired_difference_pct"] - r["paired_ci95_low"] for r in members],
+                   [r["paired_ci95_high"] - r["paired_difference_pct"] for r in members]]
+            label = ", ".join(f"{k.split('.')[-1]} {v:g}" if isinstance(v, (int, float))
+                              else f"{k} {v}" for k, v in zip(others, g)) or "paired"
+            ax.errorbar(x, y, yerr=err, fmt="o-", ms=4, lw=1, capsize=2, label=label, zorder=2)
+        ax.plot([], [], color="0.8", lw=3, label="between arms, Welch 95 %")
         ax.axhline(0.0, color="grey", lw=0.8)
-        if xs and len(xs) <= 10 and axes[key][0] in ("grid", "choice"):
-            ax.set_xticks(xs)
         if log:
             ax.set_xscale("log")
+            ax.minorticks_off()
+        if xs and len(xs) <= 10 and axes[key][0] in ("grid", "choice"):
+            ax.set_xticks(xs, [f"{x:g}" for x in xs])
         ax.set_xlabel(key)
-        ax.set_ylabel("difference, percentage points")
+        ax.set_ylabel("difference, percentage points\n(same patients: paired 95 %)")
         ax.legend(fontsize=7)
     fig.suptitle(objective, fontsize=9)
     fig.tight_layout()
