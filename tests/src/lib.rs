@@ -3,6 +3,7 @@
 //! `ar3n up` runs and their summaries, and the machine lock.
 
 pub mod browser;
+pub mod device;
 mod drained;
 
 pub use drained::Drained;

@@ -3,7 +3,7 @@
 //! sets it. Called on the HD scheduler's thread: no allocation, blocking or logging.
 
 use crate::hd::{HDErrorInfo, HDerror, HHD, Hd, consts};
-use crate::plane::{ForceLimit, PlaneMap, PlaneSpring};
+use crate::plane::{self, ForceLimit, PlaneMap, PlaneSpring};
 use ar3n_config::SystemConfig;
 use ar3n_device::{Device, Reading};
 use ar3n_msg::{DeviceStatus, Trial};
@@ -118,8 +118,8 @@ impl TouchDevice {
         TouchDevice {
             hd,
             handle,
-            map: PlaneMap::new(t),
-            spring: PlaneSpring::new(t, cfg.env.physics_dt()),
+            map: plane::map(t),
+            spring: plane::spring(t, cfg.env.physics_dt()),
             limit: ForceLimit::new(
                 cfg.device.force_limit_n,
                 info.nominal_max_force_n,

@@ -34,15 +34,29 @@ use ar3n_rt::unix_ms;
 
 /// The console starts sessions on the daemons as they run, so it cannot set the device's
 /// mapping as `ar3n study run` does: a protocol that mirrors the device (the paper's) is
-/// refused on a Touch that runs unmirrored. The simulated patient sees the task's own
-/// coordinates and has nothing to mirror.
+/// refused on a hardware device that runs unmirrored. The simulated patient sees the
+/// task's own coordinates and has nothing to mirror.
 fn mapping_for(p: &ar3n_study::Protocol, cfg: &SystemConfig, study: &str) -> anyhow::Result<()> {
-    let mirrored = cfg.touch.mirror_x && cfg.touch.mirror_depth;
-    if p.mirror && cfg.device.kind == ar3n_config::DeviceKind::Touch && !mirrored {
+    use ar3n_config::DeviceKind;
+    let (mirrored, device, section) = match cfg.device.kind {
+        DeviceKind::Touch => (
+            cfg.touch.mirror_x && cfg.touch.mirror_depth,
+            "Touch",
+            "touch",
+        ),
+        DeviceKind::Dhd => (
+            cfg.dhd.mirror_x && cfg.dhd.mirror_depth,
+            "Force Dimension device",
+            "dhd",
+        ),
+        DeviceKind::Sim => return Ok(()),
+    };
+    if p.mirror && !mirrored {
         bail!(
-            "`{study}`'s protocol mirrors the device (x and depth), and this Touch runs unmirrored: \
-             set mirror_x = true and mirror_depth = true under [touch] in the configuration and \
-             restart the system, or run the subject with `ar3n study run`, which sets them"
+            "`{study}`'s protocol mirrors the device (x and depth), and this {device} runs \
+             unmirrored: set mirror_x = true and mirror_depth = true under [{section}] in the \
+             configuration and restart the system, or run the subject with `ar3n study run`, \
+             which sets them"
         );
     }
     Ok(())

@@ -12,7 +12,9 @@ use ar3n_core::reward::RewardParams;
 use ar3n_core::shapes::ShapeParams;
 use serde::{Deserialize, Serialize};
 
+mod dhd;
 mod touch;
+pub use dhd::{DHD_TYPES, DhdParams, DhdType};
 pub use touch::{Axis, DeviceKind, TouchParams};
 mod web;
 pub use web::{MIN_TOKEN_LEN, WebParams};
@@ -43,7 +45,8 @@ impl Default for RtParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DeviceParams {
-    /// Which device process runs: `sim` or `touch` (the `[touch]` section configures it).
+    /// Which device process runs: `sim`, `touch` (the `[touch]` section configures it) or
+    /// `dhd` (`[dhd]`).
     pub kind: DeviceKind,
     pub rt: RtParams,
     /// The device's own force clamp, N, enforced whatever the servo sends (Touch: 3.3).
@@ -240,6 +243,7 @@ pub struct SystemConfig {
     pub shapes: ShapeParams,
     pub device: DeviceParams,
     pub touch: TouchParams,
+    pub dhd: DhdParams,
     pub servo: ServoParams,
     pub task: TaskParams,
     pub policy: PolicyParams,
@@ -362,6 +366,7 @@ impl SystemConfig {
         }
         self.validate_timing(origin)?;
         self.touch.validate(origin)?;
+        self.dhd.validate(origin)?;
         self.web.validate(origin)?;
         for (key, rt) in [
             ("device.rt.fifo_priority", d.rt),

@@ -14,6 +14,9 @@ pub enum DeviceKind {
     Sim,
     /// `ar3n-device-touch`: a Geomagic Touch through OpenHaptics' HDAPI.
     Touch,
+    /// `ar3n-device-dhd`: a Force Dimension device (omega, sigma, delta, lambda) or a
+    /// Novint Falcon through Force Dimension's SDK (`[dhd]`).
+    Dhd,
 }
 
 impl DeviceKind {
@@ -22,6 +25,7 @@ impl DeviceKind {
         match self {
             DeviceKind::Sim => "ar3n-device-sim",
             DeviceKind::Touch => "ar3n-device-touch",
+            DeviceKind::Dhd => "ar3n-device-dhd",
         }
     }
 }
@@ -32,12 +36,16 @@ impl std::str::FromStr for DeviceKind {
         match s {
             "sim" => Ok(DeviceKind::Sim),
             "touch" => Ok(DeviceKind::Touch),
-            _ => Err(format!("unknown device `{s}`: expected `sim` or `touch`")),
+            "dhd" => Ok(DeviceKind::Dhd),
+            _ => Err(format!(
+                "unknown device `{s}`: expected `sim`, `touch` or `dhd`"
+            )),
         }
     }
 }
 
-/// A device axis, in OpenHaptics' frame: x to the user's right, y up, z towards the user.
+/// A device axis, in the device's own frame: for OpenHaptics x to the user's right, y up, z
+/// towards the user; for Force Dimension's SDK x towards the user, y to the right, z up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Axis {
@@ -47,6 +55,14 @@ pub enum Axis {
 }
 
 impl Axis {
+    /// The axis neither of `plane` names: the plane's depth.
+    pub fn depth_of(plane: [Axis; 2]) -> Axis {
+        [Axis::X, Axis::Y, Axis::Z]
+            .into_iter()
+            .find(|a| !plane.contains(a))
+            .unwrap_or(Axis::Z)
+    }
+
     pub fn index(self) -> usize {
         match self {
             Axis::X => 0,
@@ -114,10 +130,7 @@ impl Default for TouchParams {
 impl TouchParams {
     /// The depth axis: the one the plane does not use.
     pub fn depth_axis(&self) -> Axis {
-        [Axis::X, Axis::Y, Axis::Z]
-            .into_iter()
-            .find(|a| !self.plane_axes.contains(a))
-            .unwrap_or(Axis::Z)
+        Axis::depth_of(self.plane_axes)
     }
 
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {

@@ -16,7 +16,9 @@
 mod core;
 mod event;
 mod fault;
+pub mod library;
 mod limits;
+pub mod plane;
 mod ports;
 
 pub use crate::core::DeviceCore;

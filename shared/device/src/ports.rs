@@ -137,10 +137,17 @@ where
 
     /// Runs on the absolute-deadline clock until a stop is requested; returns the final
     /// status (also written to the run directory).
-    pub fn run(mut self, signals: &Signals, heartbeat: &Heartbeat) -> LoopStatus {
+    pub fn run(self, signals: &Signals, heartbeat: &Heartbeat) -> LoopStatus {
+        self.run_until(|| signals.stop_requested(), heartbeat)
+    }
+
+    /// Runs on the absolute-deadline clock until `stop()` (asked once a period); returns
+    /// the final status. For a driver whose own thread watches the device and decides
+    /// when the loop ends.
+    pub fn run_until(mut self, stop: impl Fn() -> bool, heartbeat: &Heartbeat) -> LoopStatus {
         let mut clock = Periodic::new(self.period);
         let started = monotonic_ns();
-        while !signals.stop_requested() {
+        while !stop() {
             let wake = clock.wait();
             self.stats
                 .wake(wake.latency_ns(), wake.woke_ns, clock.period_ns());

@@ -29,6 +29,14 @@ bitflags::bitflags! {
         const EXCEEDED_VELOCITY = 512;
         const COMM_ERROR = 1024;
         const DEVICE_ERROR = 2048;
+        /// Force switched off by the device itself (Force Dimension's SDK, each also
+        /// `FAULT`): its force button was pressed, its watchdog expired (the host stopped
+        /// refreshing it), or software switched it off. A disconnected USB cable is
+        /// `COMM_ERROR`, the velocity threshold `EXCEEDED_VELOCITY`, the dead-man sensor
+        /// `DEAD_MAN`.
+        const FORCE_BUTTON = 4096;
+        const WATCHDOG = 8192;
+        const SOFTWARE_OFF = 16384;
     }
 }
 
@@ -58,6 +66,9 @@ impl DeviceStatus {
             DeviceStatus::EXCEEDED_VELOCITY => "velocity limit exceeded",
             DeviceStatus::COMM_ERROR => "communication error",
             DeviceStatus::DEVICE_ERROR => "device error",
+            DeviceStatus::FORCE_BUTTON => "forces off at the device's button",
+            DeviceStatus::WATCHDOG => "device watchdog expired",
+            DeviceStatus::SOFTWARE_OFF => "forces off by software",
             _ => "?",
         }
     }

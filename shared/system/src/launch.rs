@@ -201,14 +201,17 @@ pub fn prepare(plan: &Plan) -> Result<Prepared, PrepareError> {
             binary: l.binary(),
             args: l.argv(),
             restart_args: l.restart_argv(),
-            // Calibration may wait for the operator at the inkwell.
-            ready_timeout_s: matches!(
-                l.args,
+            // Calibration may wait for the operator at the inkwell, and a Force Dimension
+            // device for its enable button.
+            ready_timeout_s: match l.args {
                 DaemonArgs::Device {
-                    kind: ar3n_config::DeviceKind::Touch
-                }
-            )
-            .then_some(cfg.touch.calibration_timeout_s + 10.0),
+                    kind: ar3n_config::DeviceKind::Touch,
+                } => Some(cfg.touch.calibration_timeout_s + 10.0),
+                DaemonArgs::Device {
+                    kind: ar3n_config::DeviceKind::Dhd,
+                } => Some(cfg.dhd.enable_timeout_s + 10.0),
+                _ => None,
+            },
         })
         .collect();
     Ok(Prepared {

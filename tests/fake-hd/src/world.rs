@@ -4,12 +4,10 @@
 //! the test asked for in `AR3N_FAKE_HD`.
 
 use ar3n_config::SystemConfig;
-use ar3n_device::Device;
-use ar3n_device_sim::SimDevice;
 use ar3n_device_touch::hd::{HDErrorInfo, consts};
 use ar3n_device_touch::plane::PlaneMap;
-use ar3n_msg::{Phase, Trial};
-use std::io::Write;
+use ar3n_fake_hand::Hand;
+use ar3n_msg::Trial;
 
 /// Faults and scenarios, from `AR3N_FAKE_HD` (comma-separated).
 #[derive(Debug, Clone, Default)]
@@ -73,28 +71,14 @@ impl Scenario {
 
 /// Appends a line to `$AR3N_FAKE_HD_LOG` (what the tests read), if set.
 pub fn log(line: &str) {
-    if let Ok(path) = std::env::var("AR3N_FAKE_HD_LOG")
-        && let Ok(mut f) = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-    {
-        let _ = writeln!(f, "{line}");
-    }
+    ar3n_fake_hand::log_to("AR3N_FAKE_HD_LOG", line);
 }
-
-/// The hand's hold on the pen across the plane: mass (kg) and damping (N·s/cm).
-const HAND_MASS_KG: f64 = 0.1;
-const HAND_DAMPING: f64 = 0.05;
 
 pub struct World {
     pub scenario: Scenario,
     pub cfg: SystemConfig,
     map: PlaneMap,
-    patient: SimDevice,
-    trial_id: u64,
-    depth_cm: f64,
-    depth_v: f64,
+    hand: Hand,
     pub pos_mm: [f64; 3],
     pub vel_mm_s: [f64; 3],
     /// The force the driver set in the newest frame, N, and whether output was enabled.
@@ -115,18 +99,15 @@ impl World {
             .ok()
             .and_then(|p| SystemConfig::load(std::path::Path::new(&p)).ok())
             .unwrap_or_default();
-        let map = PlaneMap::new(&cfg.touch);
+        let map = ar3n_device_touch::plane::map(&cfg.touch);
         let pos_mm = scenario
             .hold_mm
             .unwrap_or_else(|| map.to_device([0.0; 2], 0.0));
         World {
-            patient: SimDevice::new(cfg.model()),
+            hand: Hand::new(&cfg),
             map,
             cfg,
             scenario,
-            trial_id: 0,
-            depth_cm: 0.0,
-            depth_v: 0.0,
             pos_mm,
             vel_mm_s: [0.0; 3],
             force: [0.0; 3],
@@ -163,24 +144,9 @@ impl World {
         }
     }
 
-    /// A new running trial starts the patient on its path; a trial shown before it runs
-    /// brings the pen to its start (held there); anything else ends the trial.
+    /// A trial of the system: the hand follows it.
     pub fn on_trial(&mut self, t: &Trial) {
-        if t.phase() == Some(Phase::Ready) {
-            if self.patient.start_trial(t).is_ok() {
-                self.patient.end_trial();
-                self.depth_cm = 0.0;
-                self.depth_v = 0.0;
-            }
-            self.trial_id = 0;
-        } else if t.phase() != Some(Phase::Running) {
-            if self.trial_id != 0 {
-                self.patient.end_trial();
-            }
-            self.trial_id = 0;
-        } else if t.trial_id != self.trial_id && self.patient.start_trial(t).is_ok() {
-            self.trial_id = t.trial_id;
-        }
+        self.hand.on_trial(t);
     }
 
     /// After the frame: the scheduled fault, the stylus moved one tick under the force.
@@ -197,14 +163,9 @@ impl World {
             return;
         }
         let (plane_n, depth_n) = self.map.force_to_plane(applied);
-        self.patient.write(Some(plane_n));
-        let r = self.patient.read(0);
-        let dt = self.cfg.env.physics_dt();
-        let a = (depth_n + self.scenario.drift_n - HAND_DAMPING * self.depth_v) / HAND_MASS_KG;
-        self.depth_v += a * 100.0 * dt;
-        self.depth_cm += self.depth_v * dt;
-        self.pos_mm = self.map.to_device(r.position, self.depth_cm);
-        self.vel_mm_s = self.map.velocity_to_device(r.velocity, self.depth_v);
+        let pen = self.hand.step(plane_n, depth_n, self.scenario.drift_n);
+        self.pos_mm = self.map.to_device(pen.position, pen.depth_cm);
+        self.vel_mm_s = self.map.velocity_to_device(pen.velocity, pen.depth_v);
     }
 
     fn watch_fault(&mut self, applied: [f64; 3]) {
@@ -249,59 +210,18 @@ impl World {
 
 /// The trials of the system the patient works in (`instance=` in `AR3N_FAKE_HD`), read
 /// from the feed process beside this library (see `ar3n-fake-hd-feed`).
-pub struct TrialFeed {
-    newest: std::sync::Arc<std::sync::Mutex<Vec<Box<Trial>>>>,
-    child: std::process::Child,
-}
+pub struct TrialFeed(ar3n_fake_hand::TrialFeed);
 
 impl TrialFeed {
     pub fn open() -> Option<TrialFeed> {
-        use std::io::Read;
         let name = Scenario::from_env().instance?;
         let dir = std::env::var("AR3N_HD_LIB")
             .ok()
             .and_then(|p| std::path::Path::new(&p).parent().map(|d| d.to_path_buf()))?;
-        let mut child = std::process::Command::new(dir.join("ar3n-fake-hd-feed"))
-            .arg(&name)
-            .stdin(std::process::Stdio::null())
-            .stdout(std::process::Stdio::piped())
-            .spawn()
-            .map_err(|e| log(&format!("cannot start the trial feed: {e}")))
-            .ok()?;
-        let mut pipe = child.stdout.take()?;
-        let newest = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let sink = newest.clone();
-        std::thread::spawn(move || {
-            loop {
-                let mut t = Box::new(Trial::idle(0));
-                // SAFETY: the feed writes whole `Trial`s as their bytes.
-                let bytes = unsafe {
-                    std::slice::from_raw_parts_mut(
-                        (&mut *t as *mut Trial).cast::<u8>(),
-                        size_of::<Trial>(),
-                    )
-                };
-                if pipe.read_exact(bytes).is_err() {
-                    return;
-                }
-                sink.lock().unwrap_or_else(|e| e.into_inner()).push(t);
-            }
-        });
-        log(&format!("the patient follows the trials of `{name}`"));
-        Some(TrialFeed { newest, child })
+        ar3n_fake_hand::TrialFeed::open(&name, &dir, log).map(TrialFeed)
     }
 
-    pub fn drain(&self, mut f: impl FnMut(&Trial)) {
-        let mut q = self.newest.lock().unwrap_or_else(|e| e.into_inner());
-        for t in q.drain(..) {
-            f(&t);
-        }
-    }
-}
-
-impl Drop for TrialFeed {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+    pub fn drain(&self, f: impl FnMut(&Trial)) {
+        self.0.drain(f);
     }
 }
