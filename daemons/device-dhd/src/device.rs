@@ -5,7 +5,7 @@
 
 use crate::dhd::{Dhd, consts};
 use ar3n_config::{DhdParams, SystemConfig};
-use ar3n_device::plane::{ForceLimit, PlaneMap, PlaneSpring};
+use ar3n_device::plane::{ForceLimit, PlaneForce, PlaneMap, PlaneSpring};
 use ar3n_device::{Device, Reading};
 use ar3n_msg::{DeviceStatus, Trial};
 use std::convert::Infallible;
@@ -127,9 +127,7 @@ const COM_FREQ_EVERY: u64 = 1000;
 pub struct DhdDevice {
     dhd: Arc<Dhd>,
     id: i8,
-    map: PlaneMap,
-    spring: PlaneSpring,
-    limit: ForceLimit,
+    path: PlaneForce,
     dead_man: u32,
     enable_buttons: u32,
     /// Buttons read each tick: enough for the dead-man and enable masks, and two shown.
@@ -167,21 +165,23 @@ impl DhdDevice {
         DhdDevice {
             dhd,
             id,
-            map: plane_map(p, scale_cm_per_mm),
-            spring: PlaneSpring::new(
-                p.plane_stiffness_n_per_cm,
-                p.plane_damping_n_s_per_cm,
-                p.plane_max_force_n,
-                cfg.env.physics_dt(),
-            ),
-            // The SDK's cap is the nominal maximum; no continuous rating is reported.
-            limit: ForceLimit::new(
-                cfg.device.force_limit_n,
-                p.max_force_n,
-                0.0,
-                1.0,
-                cfg.env.physics_dt(),
-            ),
+            path: PlaneForce {
+                map: plane_map(p, scale_cm_per_mm),
+                spring: PlaneSpring::new(
+                    p.plane_stiffness_n_per_cm,
+                    p.plane_damping_n_s_per_cm,
+                    p.plane_max_force_n,
+                    cfg.env.physics_dt(),
+                ),
+                // The SDK's cap is the nominal maximum; no continuous rating is reported.
+                limit: ForceLimit::new(
+                    cfg.device.force_limit_n,
+                    p.max_force_n,
+                    0.0,
+                    1.0,
+                    cfg.env.physics_dt(),
+                ),
+            },
             dead_man: p.dead_man_buttons,
             enable_buttons: p.enable_buttons,
             button_count: (32 - masks.leading_zeros()).max(2),
@@ -230,7 +230,7 @@ impl Device for DhdDevice {
     type TrialError = Infallible;
 
     fn max_force_n(&self) -> f64 {
-        self.limit.peak_n()
+        self.path.limit.peak_n()
     }
 
     fn start_trial(&mut self, _: &Trial) -> Result<(), Infallible> {
@@ -272,6 +272,7 @@ impl Device for DhdDevice {
             }
         }
         let at = self
+            .path
             .map
             .to_plane(pos.map(|m| m * 1e3), vel.map(|m| m * 1e3));
         let mut status = DeviceStatus::CALIBRATED;
@@ -286,20 +287,12 @@ impl Device for DhdDevice {
             status |= DeviceStatus::DEAD_MAN;
         }
         let usable = self.force.filter(|_| self.enabled && !dead);
-        let (plane, device) = if let Some(force) = usable {
-            let wanted = self.map.force_to_device(force, self.spring.force(&at));
-            let (f, limited) = self.limit.apply(wanted);
-            if limited {
-                status |= DeviceStatus::CLAMPED;
-            }
-            (self.map.force_to_plane(f).0, f)
-        } else {
-            self.spring.release();
-            self.limit.apply([0.0; 3]);
-            ([0.0; 2], [0.0; 3])
-        };
+        let f = self.path.apply(usable, &at);
+        if f.limited {
+            status |= DeviceStatus::CLAMPED;
+        }
         // Zero force is still sent when disabled: the SDK's watchdog wants its refresh.
-        match self.dhd.set_force(id, device) {
+        match self.dhd.set_force(id, f.device) {
             r if r < 0 => self.on_fault(DhdFault::Comm),
             consts::DHD_MOTOR_SATURATED => {
                 status |= DeviceStatus::CLAMPED;
@@ -324,7 +317,7 @@ impl Device for DhdDevice {
             force: if self.fault.is_some() {
                 [0.0; 2]
             } else {
-                plane
+                f.plane
             },
             depth_cm: at.depth,
             buttons,

@@ -3,7 +3,7 @@
 //! sets it. Called on the HD scheduler's thread: no allocation, blocking or logging.
 
 use crate::hd::{HDErrorInfo, HDerror, HHD, Hd, consts};
-use crate::plane::{self, ForceLimit, PlaneMap, PlaneSpring};
+use crate::plane::{self, ForceLimit, PlaneForce};
 use ar3n_config::SystemConfig;
 use ar3n_device::{Device, Reading};
 use ar3n_msg::{DeviceStatus, Trial};
@@ -101,9 +101,7 @@ impl HdFault {
 pub struct TouchDevice {
     hd: Arc<Hd>,
     handle: HHD,
-    map: PlaneMap,
-    spring: PlaneSpring,
-    limit: ForceLimit,
+    path: PlaneForce,
     dead_man: u32,
     /// The plane force to apply; `None`: no usable command, no force at all.
     force: Option<[f64; 2]>,
@@ -118,15 +116,17 @@ impl TouchDevice {
         TouchDevice {
             hd,
             handle,
-            map: plane::map(t),
-            spring: plane::spring(t, cfg.env.physics_dt()),
-            limit: ForceLimit::new(
-                cfg.device.force_limit_n,
-                info.nominal_max_force_n,
-                info.nominal_continuous_force_n,
-                t.sustained_force_window_s,
-                cfg.env.physics_dt(),
-            ),
+            path: PlaneForce {
+                map: plane::map(t),
+                spring: plane::spring(t, cfg.env.physics_dt()),
+                limit: ForceLimit::new(
+                    cfg.device.force_limit_n,
+                    info.nominal_max_force_n,
+                    info.nominal_continuous_force_n,
+                    t.sustained_force_window_s,
+                    cfg.env.physics_dt(),
+                ),
+            },
             dead_man: t.dead_man_buttons,
             force: None,
             calibrated: false,
@@ -171,7 +171,7 @@ impl Device for TouchDevice {
     type TrialError = Infallible;
 
     fn max_force_n(&self) -> f64 {
-        self.limit.peak_n()
+        self.path.limit.peak_n()
     }
 
     fn start_trial(&mut self, _: &Trial) -> Result<(), Infallible> {
@@ -188,7 +188,7 @@ impl Device for TouchDevice {
         let pos = hd.doubles::<3>(consts::HD_CURRENT_POSITION);
         let vel = hd.doubles::<3>(consts::HD_CURRENT_VELOCITY);
         let buttons = hd.integer(consts::HD_CURRENT_BUTTONS) as u32;
-        let at = self.map.to_plane(pos, vel);
+        let at = self.path.map.to_plane(pos, vel);
         let mut status = DeviceStatus::empty();
         if self.calibrated {
             status |= DeviceStatus::CALIBRATED;
@@ -204,23 +204,15 @@ impl Device for TouchDevice {
             status |= DeviceStatus::DEAD_MAN;
         }
         let usable = self.force.filter(|_| self.force_enabled && !dead);
-        let (plane, device) = if let Some(force) = usable {
-            let wanted = self.map.force_to_device(force, self.spring.force(&at));
-            let (f, limited) = self.limit.apply(wanted);
-            if limited {
-                status |= DeviceStatus::CLAMPED;
-            }
-            (self.map.force_to_plane(f).0, f)
-        } else {
-            self.spring.release();
-            self.limit.apply([0.0; 3]);
-            ([0.0; 2], [0.0; 3])
-        };
-        hd.set_doubles(consts::HD_CURRENT_FORCE, &device);
+        let f = self.path.apply(usable, &at);
+        if f.limited {
+            status |= DeviceStatus::CLAMPED;
+        }
+        hd.set_doubles(consts::HD_CURRENT_FORCE, &f.device);
         Reading {
             position: at.position,
             velocity: at.velocity,
-            force: plane,
+            force: f.plane,
             depth_cm: at.depth,
             buttons,
             status,

@@ -223,6 +223,54 @@ impl ForceLimit {
     }
 }
 
+/// A 3D device's force path, the same for every hardware driver: the servo's command in
+/// the plane plus the virtual plane's spring along the depth axis, limited.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlaneForce {
+    pub map: PlaneMap,
+    pub spring: PlaneSpring,
+    pub limit: ForceLimit,
+}
+
+/// This tick's force, as [`PlaneForce::apply`] made it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AppliedForce {
+    /// In the plane, N (what the state reports).
+    pub plane: [f64; 2],
+    /// On the device's axes, N (what the driver sends).
+    pub device: [f64; 3],
+    /// The limit took some of it.
+    pub limited: bool,
+}
+
+impl PlaneForce {
+    /// The force at `at` for `command` (`None`: no usable command, or the device may not
+    /// push: no force at all, not even the spring's, which then ramps in again).
+    #[inline]
+    pub fn apply(&mut self, command: Option<[f64; 2]>, at: &PlanePoint) -> AppliedForce {
+        match command {
+            Some(force) => {
+                let wanted = self.map.force_to_device(force, self.spring.force(at));
+                let (f, limited) = self.limit.apply(wanted);
+                AppliedForce {
+                    plane: self.map.force_to_plane(f).0,
+                    device: f,
+                    limited,
+                }
+            }
+            None => {
+                self.spring.release();
+                self.limit.apply([0.0; 3]);
+                AppliedForce {
+                    plane: [0.0; 2],
+                    device: [0.0; 3],
+                    limited: false,
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
