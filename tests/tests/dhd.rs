@@ -76,11 +76,19 @@ fn a_session_on_the_fake_falcon_matches_the_offline_simulator() {
         );
     }
     assert!(!log.contains("BEFORE THE MAX FORCE WAS SET"), "{log}");
+    assert!(!log.contains("BEFORE THE DEVICE WAS READY"), "{log}");
 }
 
 /// A fault mid-run: zero force one frame later, the cause named in the state and the
 /// log, forces off and the device closed at exit, exit code 3.
 fn fault_zeroes_the_force(scenario: &str, name: &str, bit: DeviceStatus) {
+    // A device that switched its forces off did so itself; one that stopped answering may
+    // not have received the zero.
+    let said = if scenario == "comm-error" {
+        "zero force and forces off were sent, which a device that no longer answers may not"
+    } else {
+        "force was set to zero and disabled"
+    };
     let tag = format!(
         "dhd-{}",
         scenario.split(['=', '@']).next_back().unwrap_or("x")
@@ -117,7 +125,7 @@ fn fault_zeroes_the_force(scenario: &str, name: &str, bit: DeviceStatus) {
     let daemon = sys.log("device");
     assert!(
         daemon.contains(name)
-            && daemon.contains("force was set to zero and disabled")
+            && daemon.contains(said)
             && daemon.contains("not restarted automatically"),
         "{daemon}"
     );
@@ -215,6 +223,68 @@ fn force_is_enabled_only_after_the_operator_presses_the_enable_button() {
     );
     assert!(log.contains("(buttons 1)"), "{log}");
     assert!(!log.contains("BEFORE THE MAX FORCE WAS SET"), "{log}");
+}
+
+#[test]
+fn a_button_held_at_start_enables_nothing() {
+    // Held (or stuck) from the start: never seen released, so never a press.
+    let mut sys = fake("dhd-held", "buttons=1");
+    let cfg = config(
+        &mut sys,
+        "[dhd]\nenable_buttons = 1\nenable_timeout_s = 2\n",
+    );
+    sys.start("device", "ar3n-device-dhd", &["--config", &cfg]);
+    wait_for(20.0, "the driver to exit", || {
+        (!sys.alive("device")).then_some(())
+    });
+    let daemon = sys.log("device");
+    assert!(
+        daemon.contains("forces were not enabled within 2 s"),
+        "{daemon}"
+    );
+    let log = fake_log(&sys);
+    assert!(!log.contains("force enabled"), "{log}");
+    assert!(log.contains("device closed"), "{log}");
+}
+
+#[test]
+fn force_waits_for_the_device_to_be_ready_and_an_old_cause_or_a_missing_button_is_no_fault() {
+    // No power for 1 s, a force-off cause left from an earlier session, and a device with
+    // no buttons (every dhdGetButton refused).
+    let mut sys = fake(
+        "dhd-ready",
+        "not-ready@1.0,stale-cause=4,few-buttons=0,buttons=3",
+    );
+    sys.start("device", "ar3n-device-dhd", &[]);
+    let states = states_until(&sys, 30.0, "1 s of states with force enabled", |v| {
+        v.iter()
+            .filter(|s| s.status().contains(DeviceStatus::ENABLED))
+            .count()
+            > 1000
+    });
+    let first = states
+        .iter()
+        .position(|s| s.status().contains(DeviceStatus::ENABLED))
+        .unwrap();
+    assert!(first > 900, "enabled after {first} states");
+    // Not ready: not calibrated in the states either.
+    assert!(!states[0].status().contains(DeviceStatus::CALIBRATED));
+    assert!(
+        states
+            .iter()
+            .all(|s| !s.status().contains(DeviceStatus::FAULT))
+    );
+    assert!(states.iter().all(|s| s.buttons == 0));
+    sys.stop_all();
+    let log = fake_log(&sys);
+    assert!(!log.contains("BEFORE THE DEVICE WAS READY"), "{log}");
+    let frame: u64 = log
+        .lines()
+        .find_map(|l| l.strip_prefix("force enabled at frame "))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("force was never enabled:\n{log}"));
+    assert!(frame >= 1000, "force enabled at frame {frame}");
 }
 
 #[test]
@@ -368,7 +438,24 @@ fn a_saturated_motor_is_reported_as_clamped() {
 #[test]
 fn a_loop_rate_the_sdk_reports_off_the_configured_one_stops_the_driver() {
     let mut sys = fake("dhd-comfreq", "com-freq=500");
+    let _commands = Commands::start(&sys, [1.0, 0.0]);
     sys.start("device", "ar3n-device-dhd", &[]);
+    // The loop latches it: zero force with the fault's bits from then on.
+    let states = states_until(&sys, 30.0, "the rate's fault in the state", |v| {
+        v.iter().rev().take(20).any(|s| {
+            s.status()
+                .contains(DeviceStatus::FAULT | DeviceStatus::DEVICE_ERROR)
+        })
+    });
+    let faulted = states
+        .iter()
+        .position(|s| s.status().contains(DeviceStatus::FAULT))
+        .unwrap();
+    assert!(
+        states[..faulted].iter().any(|s| norm(s.force) > 0.9),
+        "force before it"
+    );
+    assert!(!states[faulted].status().contains(DeviceStatus::ENABLED));
     wait_for(30.0, "the driver to exit", || {
         (!sys.alive("device")).then_some(())
     });
@@ -378,7 +465,11 @@ fn a_loop_rate_the_sdk_reports_off_the_configured_one_stops_the_driver() {
         "{daemon}"
     );
     assert_eq!(sys.exit_code("device"), Some(3), "{daemon}");
-    assert!(fake_log(&sys).contains("device closed"));
+    let log = fake_log(&sys);
+    assert!(
+        log.contains("force disabled") && log.contains("device closed"),
+        "{log}"
+    );
 }
 
 #[test]

@@ -61,7 +61,7 @@ pub fn run(
                 dev.dhd.last_error()
             );
         };
-        let buttons = dev.dhd.buttons(dev.id, 2).unwrap_or(0);
+        let buttons = dev.dhd.buttons(dev.id, 2);
         let mm = p.map(|m| m * 1e3);
         let at = map.to_plane(mm, v.map(|m| m * 1e3));
         readings += 1;

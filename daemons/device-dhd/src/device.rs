@@ -19,6 +19,9 @@ pub enum DhdFault {
     ForceOff(i32),
     /// A call failed: the SDK lost the device.
     Comm,
+    /// The SDK's measured loop rate stayed off the configured one (the watching thread
+    /// asked the loop to stop).
+    Rate,
 }
 
 impl DhdFault {
@@ -27,6 +30,7 @@ impl DhdFault {
         match self {
             DhdFault::ForceOff(c) => c.clamp(1, 999) as u32,
             DhdFault::Comm => 1000,
+            DhdFault::Rate => 1001,
         }
     }
 
@@ -34,6 +38,7 @@ impl DhdFault {
         match code {
             0 => None,
             1000 => Some(DhdFault::Comm),
+            1001 => Some(DhdFault::Rate),
             c => Some(DhdFault::ForceOff(c as i32)),
         }
     }
@@ -51,7 +56,7 @@ impl DhdFault {
                     DeviceStatus::COMM_ERROR
                 }
                 DhdFault::ForceOff(consts::DHD_FORCEOFF_DEADMAN) => DeviceStatus::DEAD_MAN,
-                DhdFault::ForceOff(_) => DeviceStatus::DEVICE_ERROR,
+                DhdFault::ForceOff(_) | DhdFault::Rate => DeviceStatus::DEVICE_ERROR,
             }
     }
 
@@ -66,6 +71,7 @@ impl DhdFault {
             DhdFault::ForceOff(consts::DHD_FORCEOFF_DEADMAN) => "DHD_FORCEOFF_DEADMAN",
             DhdFault::ForceOff(_) => "an unknown force-off cause",
             DhdFault::Comm => "a failed SDK call",
+            DhdFault::Rate => "the SDK's loop rate",
         }
     }
 
@@ -94,6 +100,7 @@ impl DhdFault {
             }
             DhdFault::ForceOff(_) => "the device switched its forces off",
             DhdFault::Comm => "the SDK lost the device: check its USB cable and power",
+            DhdFault::Rate => "the SDK measured the loop far from the configured rate",
         }
     }
 }
@@ -103,8 +110,12 @@ impl DhdFault {
 pub struct Shared {
     /// [`DhdFault::code`] of the first fault (0: none).
     pub fault: AtomicU32,
-    /// Forces are enabled (the enable condition held, no fault).
+    /// Forces were asked for (the enable condition held), and the device says they are
+    /// on (`DHD_STATUS_FORCE`): force is sent only then.
+    pub requested: AtomicBool,
     pub enabled: AtomicBool,
+    /// The watching thread asks the loop to latch [`DhdFault::Rate`].
+    pub trip: AtomicBool,
     /// The refresh rate the SDK measures, Hz, as f64 bits (0 before the first reading),
     /// and how many readings there have been.
     pub com_freq_hz: AtomicU64,
@@ -133,7 +144,16 @@ pub struct DhdDevice {
     /// Buttons read each tick: enough for the dead-man and enable masks, and two shown.
     button_count: u32,
     force: Option<[f64; 2]>,
+    /// The device is powered, connected and reports no error (`dhdGetStatus`).
+    ready: bool,
+    /// An enable button was seen released since start: a press counts only after one (a
+    /// button held, or stuck, at start enables nothing).
+    released: bool,
+    requested: bool,
     enabled: bool,
+    /// The newest good position and velocity (m, m/s): what a state shows after a failed
+    /// read.
+    last: ([f64; 3], [f64; 3]),
     fault: Option<DhdFault>,
     status: [std::ffi::c_int; consts::STATUS_LEN],
     shared: Arc<Shared>,
@@ -186,7 +206,11 @@ impl DhdDevice {
             enable_buttons: p.enable_buttons,
             button_count: (32 - masks.leading_zeros()).max(2),
             force: None,
+            ready: false,
+            released: false,
+            requested: false,
             enabled: false,
+            last: ([0.0; 3], [0.0; 3]),
             fault: None,
             status: [0; consts::STATUS_LEN],
             shared,
@@ -207,15 +231,24 @@ impl DhdDevice {
         self.shared.fault.store(f.code(), Ordering::Release);
     }
 
-    /// The device's own status: forces it switched off (with the cause) once enabled.
+    /// The device's own status: ready (powered, connected, no error); forces on once asked
+    /// for (then force is sent), and switched off after that (a fault, named by the cause
+    /// the device gives; a cause it reports while forces are on is an old one and ignored).
     fn watch_status(&mut self) {
         if !self.dhd.status(self.id, &mut self.status) {
             self.on_fault(DhdFault::Comm);
             return;
         }
-        let cause = self.status[consts::DHD_STATUS_FORCEOFFCAUSE];
-        let forces_on = self.status[consts::DHD_STATUS_FORCE] != 0;
-        if self.enabled && (!forces_on || cause != consts::DHD_FORCEOFF_NONE) {
+        let st = &self.status;
+        self.ready = st[consts::DHD_STATUS_POWER] != 0
+            && st[consts::DHD_STATUS_CONNECTED] != 0
+            && st[consts::DHD_STATUS_ERROR] == 0;
+        let forces_on = st[consts::DHD_STATUS_FORCE] != 0;
+        let cause = st[consts::DHD_STATUS_FORCEOFFCAUSE];
+        if self.requested && forces_on && !self.enabled {
+            self.enabled = true;
+            self.shared.enabled.store(true, Ordering::Release);
+        } else if self.enabled && !forces_on {
             // Off with no cause given is still off: the software's.
             self.on_fault(DhdFault::ForceOff(if cause == consts::DHD_FORCEOFF_NONE {
                 consts::DHD_FORCEOFF_SOFTWARE
@@ -223,6 +256,16 @@ impl DhdDevice {
                 cause
             }));
         }
+    }
+}
+
+/// On every exit of the loop's thread (its end, an error, a panic unwinding): zero force
+/// and forces off, from the thread that was sending them.
+impl Drop for DhdDevice {
+    fn drop(&mut self) {
+        self.dhd.set_force(self.id, [0.0; 3]);
+        self.dhd.enable_force(self.id, false);
+        self.shared.enabled.store(false, Ordering::Release);
     }
 }
 
@@ -245,37 +288,46 @@ impl Device for DhdDevice {
     fn read(&mut self, _now_ns: u64) -> Reading {
         self.ticks += 1;
         let id = self.id;
-        let (pos, vel, buttons) = match (
-            self.dhd.position(id),
-            self.dhd.velocity(id),
-            self.dhd.buttons(id, self.button_count),
-        ) {
-            (Some(p), Some(v), Some(b)) => (p, v, b),
+        let (pos, vel) = match (self.dhd.position(id), self.dhd.velocity(id)) {
+            (Some(p), Some(v)) => {
+                self.last = (p, v);
+                (p, v)
+            }
             _ => {
                 self.on_fault(DhdFault::Comm);
-                ([0.0; 3], [0.0; 3], 0)
+                self.last
             }
         };
+        let buttons = self.dhd.buttons(id, self.button_count);
         if self.fault.is_none() {
             self.watch_status();
         }
-        // The operator's enable condition, once the device is open and nothing is wrong.
-        if !self.enabled
-            && self.fault.is_none()
-            && (self.enable_buttons == 0 || buttons & self.enable_buttons != 0)
-        {
+        if self.shared.trip.load(Ordering::Acquire) {
+            self.on_fault(DhdFault::Rate);
+        }
+        // The operator's enable condition: a press of an enable button (after it was seen
+        // released), once the device is ready and nothing is wrong.
+        if buttons & self.enable_buttons == 0 {
+            self.released = true;
+        }
+        let pressed =
+            self.enable_buttons == 0 || (self.released && buttons & self.enable_buttons != 0);
+        if !self.requested && self.ready && self.fault.is_none() && pressed {
             if self.dhd.enable_force(id, true) < 0 {
                 self.on_fault(DhdFault::Comm);
             } else {
-                self.enabled = true;
-                self.shared.enabled.store(true, Ordering::Release);
+                self.requested = true;
+                self.shared.requested.store(true, Ordering::Release);
             }
         }
         let at = self
             .path
             .map
             .to_plane(pos.map(|m| m * 1e3), vel.map(|m| m * 1e3));
-        let mut status = DeviceStatus::CALIBRATED;
+        let mut status = DeviceStatus::empty();
+        if self.ready {
+            status |= DeviceStatus::CALIBRATED;
+        }
         if self.enabled {
             status |= DeviceStatus::ENABLED;
         }

@@ -44,7 +44,8 @@ pub const LIBRARY_ENV: &str = "AR3N_DHD_LIB";
 const FAULT_GRACE: Duration = Duration::from_millis(50);
 
 /// Readings of the SDK's rate in a row outside the tolerance before the driver stops (one
-/// a second: a host stall of a few hundred milliseconds does not stop it).
+/// every 1000 ticks, a second at 1 kHz: a host stall of a few hundred milliseconds does
+/// not stop it).
 const COM_FREQ_STRIKES: u32 = 3;
 
 /// The library to load: `$AR3N_DHD_LIB`, then `dhd.library`, else the search.
@@ -145,7 +146,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         info.workspace(),
         scale
     );
-    // The SDK's own cap, then zero force, before the loop starts.
+    // Forces off whatever the SDK's default, the SDK's own cap, then zero force, before the
+    // loop starts.
+    dev.dhd.enable_force(dev.id, false);
     dev.dhd.set_max_force(dev.id, s.cfg.dhd.max_force_n)?;
     dev.dhd.set_force(dev.id, [0.0; 3]);
     let shared = Arc::new(Shared::default());
@@ -168,11 +171,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 device.set_granted(ar3n_daemon::make_realtime("device", &s.cfg.device.rt));
                 Ok(device.run_until(|| stop.load(Ordering::Acquire), &s.heartbeat))
             })?;
-        let watched = supervise(&s, &shared, &looped);
-        stop.store(true, Ordering::Release);
+        let watched = {
+            // Whatever way the watching ends (a panic too), the loop is told to stop: it
+            // must not run on, feeding the watchdog, behind a dead watcher.
+            let _stop = StopOnDrop(&stop);
+            supervise(&s, &shared, &looped)
+        };
         let status = looped
             .join()
-            .map_err(|_| anyhow::anyhow!("the device loop panicked"))
+            .map_err(|_| loop_died("panicked"))
             .and_then(|r| r);
         match status {
             Ok(st) => tracing::info!(
@@ -193,18 +200,45 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     outcome
 }
 
+/// Sets the flag when dropped.
+struct StopOnDrop<'a>(&'a AtomicBool);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Release);
+    }
+}
+
+/// The loop's thread ended without being asked: the operator looks before force comes back
+/// (exit 3: not restarted into force).
+fn loop_died(how: &str) -> anyhow::Error {
+    ar3n_daemon::NeedsOperator(format!(
+        "the device loop {how}: zero force and forces off were sent as its thread ended; \
+         see the log above"
+    ))
+    .into()
+}
+
 /// The first fault, as the operator needs it.
 fn fault(shared: &Shared, dev_path: &str) -> anyhow::Result<()> {
-    if let Some(f) = DhdFault::from_code(shared.fault.load(Ordering::Acquire)) {
-        return Err(ar3n_daemon::NeedsOperator(format!(
-            "the device switched its forces off ({}): {}; force was set to zero and disabled \
-             (SDK {dev_path})",
+    let Some(f) = DhdFault::from_code(shared.fault.load(Ordering::Acquire)) else {
+        return Ok(());
+    };
+    let what = match f {
+        DhdFault::ForceOff(_) => format!(
+            "the device switched its forces off ({}): {}; force was set to zero and disabled",
             f.name(),
             f.describe()
-        ))
-        .into());
-    }
-    Ok(())
+        ),
+        DhdFault::Comm => format!(
+            "{} ({}): zero force and forces off were sent, which a device that no longer \
+             answers may not have received: check it before anyone holds it",
+            f.describe(),
+            f.name()
+        ),
+        DhdFault::Rate => return Ok(()), // the watcher's own stop, said where it trips
+    };
+    Err(ar3n_daemon::NeedsOperator(format!("{what} (SDK {dev_path})")).into())
 }
 
 /// Waits for the enable condition, reports readiness, and watches the device until a
@@ -224,6 +258,7 @@ fn supervise<T>(
     };
     let start = Instant::now();
     let mut told = None::<Instant>;
+    let mut told_force_button = false;
     while !shared.enabled.load(Ordering::Acquire) {
         if s.signals.stop_requested() {
             tracing::info!("stopped while waiting for the enable condition");
@@ -233,9 +268,22 @@ fn supervise<T>(
             return grace(e);
         }
         if looped.is_finished() {
-            bail!("the device loop ended before forces were enabled");
+            return Err(loop_died("ended before forces were enabled"));
         }
-        if told.is_none_or(|t| t.elapsed() > Duration::from_secs(10)) && p.enable_buttons != 0 {
+        if shared.requested.load(Ordering::Acquire)
+            && !told_force_button
+            && start.elapsed() > Duration::from_secs(2)
+        {
+            tracing::warn!(
+                "forces were asked for and the device has not switched them on: press its \
+                 force button if it has one"
+            );
+            told_force_button = true;
+        }
+        if told.is_none_or(|t| t.elapsed() > Duration::from_secs(10))
+            && p.enable_buttons != 0
+            && !shared.requested.load(Ordering::Acquire)
+        {
             tracing::warn!(
                 "press button {} on the device to enable force (dhd.enable_buttons = {:#b}; \
                  force stays off until then)",
@@ -271,7 +319,7 @@ fn supervise<T>(
             return grace(e);
         }
         if looped.is_finished() {
-            bail!("the device loop ended on its own");
+            return Err(loop_died("ended on its own"));
         }
         let readings = shared.com_freq_readings.load(Ordering::Acquire);
         if readings != seen {
@@ -287,12 +335,16 @@ fn supervise<T>(
                 strikes = 0;
             }
             if strikes >= COM_FREQ_STRIKES {
+                // The loop latches it: zero force and forces off at its next tick, the
+                // fault's bit in the states from then on.
+                shared.trip.store(true, Ordering::Release);
                 return grace(
                     ar3n_daemon::NeedsOperator(format!(
                         "the SDK reports the device loop at {hz:.0} Hz against the configured \
-                         {want:.0} Hz (env.physics_hz) for {COM_FREQ_STRIKES} s, beyond \
-                         dhd.com_freq_tolerance {}: force was set to zero and disabled; check \
-                         the USB connection (a hub, a slow port) and the machine's load",
+                         {want:.0} Hz (env.physics_hz) in {COM_FREQ_STRIKES} readings in a row \
+                         (one every 1000 ticks), beyond dhd.com_freq_tolerance {}: force was \
+                         set to zero and disabled; check the USB connection (a hub, a slow \
+                         port) and the machine's load",
                         p.com_freq_tolerance
                     ))
                     .into(),

@@ -21,8 +21,8 @@ pub struct DhdParams {
     /// and y; the third is the depth axis.
     pub plane_axes: [Axis; 2],
     /// Task centimetres per device millimetre; 0: from the device type's workspace, so
-    /// that a built-in shape fills `workspace_fill` of it (never more motion than the
-    /// task's own: at most 0.1).
+    /// that a built-in shape fills `workspace_fill` of it (the hand never moves more than
+    /// the task does: at least 0.1, one to one).
     pub scale_cm_per_mm: f64,
     /// The share of the device's workspace a built-in shape may span (scale 0).
     pub workspace_fill: f64,
@@ -43,7 +43,8 @@ pub struct DhdParams {
     /// Force only while one of these buttons is held (bit i: `dhdGetButton(i)`); 0: off.
     pub dead_man_buttons: u32,
     /// The operator's enable condition: force is switched on (`dhdEnableForce`) only once
-    /// one of these buttons has been pressed after start; 0: as soon as the device is open.
+    /// one of these buttons is pressed after it was seen released (a button held or stuck
+    /// at start enables nothing); 0: as soon as the device is ready.
     pub enable_buttons: u32,
     /// How long to wait for the enable condition, s.
     pub enable_timeout_s: f64,

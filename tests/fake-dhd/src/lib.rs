@@ -47,6 +47,12 @@ struct Scenario {
     saturate_n: Option<f64>,
     /// `instance=NAME`: the system whose trials the patient traces.
     instance: Option<String>,
+    /// `not-ready@S`: the device reports no power for its first S s (of ticks).
+    not_ready_s: f64,
+    /// `stale-cause=N`: the force-off cause of an earlier session, reported from the start.
+    stale_cause: i32,
+    /// `few-buttons=N`: the device has N buttons; `dhdGetButton` refuses the others.
+    buttons_present: Option<u32>,
 }
 
 fn cause_of(name: &str) -> Option<i32> {
@@ -105,6 +111,9 @@ impl Scenario {
                 "drift" => s.drift_n = num(value),
                 "saturate" => s.saturate_n = Some(num(value)),
                 "instance" => s.instance = Some(value.to_owned()),
+                "not-ready" => s.not_ready_s = num(value),
+                "stale-cause" => s.stale_cause = num(value) as i32,
+                "few-buttons" => s.buttons_present = Some(num(value) as u32),
                 other => log(&format!("unknown AR3N_FAKE_DHD item `{other}`")),
             }
         }
@@ -156,6 +165,7 @@ impl World {
                 .and_then(|p| std::path::Path::new(&p).parent().map(|d| d.to_path_buf()))?;
             TrialFeed::open(&name, &dir, log)
         });
+        let cause = scenario.stale_cause;
         World {
             hand: Hand::new(&cfg),
             dt: cfg.env.physics_dt(),
@@ -169,7 +179,7 @@ impl World {
             max_force_set: false,
             frames: 0,
             enabled_frame: None,
-            cause: consts::DHD_FORCEOFF_NONE,
+            cause,
             failing: false,
             fault_frame: None,
             zero_reported: false,
@@ -427,7 +437,7 @@ pub unsafe extern "C" fn dhdGetStatus(status: *mut c_int, _id: c_char) -> c_int 
         // SAFETY: the SDK 3.7 contract: DHD_MAX_STATUS (16) ints.
         let out = unsafe { std::slice::from_raw_parts_mut(status, 16) };
         out.fill(0);
-        out[consts::DHD_STATUS_POWER] = 1;
+        out[consts::DHD_STATUS_POWER] = i32::from(w.frames as f64 * w.dt >= w.scenario.not_ready_s);
         out[consts::DHD_STATUS_CONNECTED] = 1;
         out[consts::DHD_STATUS_FORCE] = i32::from(w.force_enabled);
         out[consts::DHD_STATUS_FORCEOFFCAUSE] = w.cause;
@@ -445,6 +455,13 @@ pub extern "C" fn dhdGetButton(index: c_int, _id: c_char) -> c_int {
     with(|w| {
         if w.failing {
             return w.fail();
+        }
+        if w.scenario
+            .buttons_present
+            .is_some_and(|n| index as u32 >= n)
+        {
+            w.error = b"invalid index (fake)\0";
+            return -1;
         }
         ((w.buttons() >> index.clamp(0, 31)) & 1) as c_int
     })

@@ -223,18 +223,19 @@ impl Dhd {
         unsafe { (self.e.get_com_freq)(id) }
     }
 
-    /// Buttons 0..`count` as bits (bit i: button i held); `None` when a call failed.
+    /// Buttons 0..`count` as bits (bit i: button i held). A button the device does not
+    /// have (the SDK refuses its index) reads as not held: a device with fewer buttons is
+    /// not a lost device, and a missing button can only withhold force (dead-man) or never
+    /// enable it.
     #[inline]
-    pub fn buttons(&self, id: i8, count: u32) -> Option<u32> {
+    pub fn buttons(&self, id: i8, count: u32) -> u32 {
         let mut bits = 0;
         for i in 0..count.min(consts::MAX_BUTTONS) {
             // SAFETY: plain values.
-            match unsafe { (self.e.get_button)(i as c_int, id) } {
-                r if r < 0 => return None,
-                0 => {}
-                _ => bits |= 1 << i,
+            if unsafe { (self.e.get_button)(i as c_int, id) } > 0 {
+                bits |= 1 << i;
             }
         }
-        Some(bits)
+        bits
     }
 }
