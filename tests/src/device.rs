@@ -2,8 +2,8 @@
 //! played by the test, the device's states read until a condition holds, and
 //! `ar3n device check` run with the fake library's environment.
 
-use crate::{System, bin};
-use ar3n_msg::{CommandMode, DeviceCommand, DeviceState, monotonic_ns, services};
+use crate::{System, bin, wait_for};
+use ar3n_msg::{CommandMode, DeviceCommand, DeviceState, Phase, Trial, monotonic_ns, services};
 use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -108,4 +108,23 @@ pub fn check(device: &str, library_env: &str, env: &[(&str, &str)]) -> (bool, St
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
+}
+
+/// Waits (bounded, `secs`) until the system's device process has exited.
+pub fn wait_exit(sys: &mut System, secs: f64) {
+    wait_for(secs, "the driver to exit", || {
+        (!sys.alive("device")).then_some(())
+    });
+}
+
+/// A running trial `id` on the built-in `shape` (patient seed `id`), as the task sends it.
+pub fn running_trial(cfg: &ar3n_config::SystemConfig, id: u64, shape: &str) -> Trial {
+    let shape = ar3n_core::Shape::builtin(shape, &cfg.model()).unwrap();
+    let pts: Vec<[f64; 2]> = shape.path.points().iter().map(|p| [p.x, p.y]).collect();
+    let mut t = Trial::idle(id);
+    t.set_path(&shape.name, &pts, shape.path.length()).unwrap();
+    t.trial_id = id;
+    t.patient_seed = id;
+    t.phase = Phase::Running as u32;
+    t
 }

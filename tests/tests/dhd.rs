@@ -5,8 +5,8 @@
 //! enabled, the force after a fault, the device closed) is read from its log.
 
 use ar3n_msg::{DeviceState, DeviceStatus};
-use ar3n_system_tests::device::{Commands, norm, states_until};
-use ar3n_system_tests::{System, bin, wait_for};
+use ar3n_system_tests::device::{Commands, norm, states_until, wait_exit};
+use ar3n_system_tests::{System, bin};
 
 /// A system whose device is the fake SDK with `scenario` (see tests/fake-dhd).
 fn fake(tag: &str, scenario: &str) -> System {
@@ -99,9 +99,7 @@ fn fault_zeroes_the_force(scenario: &str, name: &str, bit: DeviceStatus) {
     let states = states_until(&sys, 30.0, "the fault in the state", |v| {
         v.iter().rev().take(20).any(|s| s.status().contains(bit))
     });
-    wait_for(10.0, "the driver to exit", || {
-        (!sys.alive("device")).then_some(())
-    });
+    wait_exit(&mut sys, 10.0);
     let pushed = states.iter().position(|s| norm(s.force) > 1.0);
     let faulted = states.iter().position(|s| s.status().contains(bit));
     let (Some(pushed), Some(faulted)) = (pushed, faulted) else {
@@ -234,9 +232,7 @@ fn a_button_held_at_start_enables_nothing() {
         "[dhd]\nenable_buttons = 1\nenable_timeout_s = 2\n",
     );
     sys.start("device", "ar3n-device-dhd", &["--config", &cfg]);
-    wait_for(20.0, "the driver to exit", || {
-        (!sys.alive("device")).then_some(())
-    });
+    wait_exit(&mut sys, 20.0);
     let daemon = sys.log("device");
     assert!(
         daemon.contains("forces were not enabled within 2 s"),
@@ -331,9 +327,7 @@ fn the_mapping_follows_the_device_type_and_refuses_a_device_it_cannot_map() {
     // A sigma.7: its workspace is not in the table, so the driver asks for the scale.
     let mut sys = fake("dhd-type-sigma", "type=sigma.7");
     sys.start("device", "ar3n-device-dhd", &[]);
-    wait_for(20.0, "the driver to exit", || {
-        (!sys.alive("device")).then_some(())
-    });
+    wait_exit(&mut sys, 20.0);
     let daemon = sys.log("device");
     assert!(daemon.contains("set dhd.scale_cm_per_mm"), "{daemon}");
     assert!(!fake_log(&sys).contains("force enabled"));
@@ -341,9 +335,7 @@ fn the_mapping_follows_the_device_type_and_refuses_a_device_it_cannot_map() {
     let mut sys = fake("dhd-wrong-type", "type=omega.3");
     let cfg = config(&mut sys, "[dhd]\ndevice_type = \"falcon\"\n");
     sys.start("device", "ar3n-device-dhd", &["--config", &cfg]);
-    wait_for(20.0, "the driver to exit", || {
-        (!sys.alive("device")).then_some(())
-    });
+    wait_exit(&mut sys, 20.0);
     let daemon = sys.log("device");
     assert!(
         daemon.contains("not the falcon dhd.device_type asks for"),
@@ -456,9 +448,7 @@ fn a_loop_rate_the_sdk_reports_off_the_configured_one_stops_the_driver() {
         "force before it"
     );
     assert!(!states[faulted].status().contains(DeviceStatus::ENABLED));
-    wait_for(30.0, "the driver to exit", || {
-        (!sys.alive("device")).then_some(())
-    });
+    wait_exit(&mut sys, 30.0);
     let daemon = sys.log("device");
     assert!(
         daemon.contains("the SDK reports the device loop at 500 Hz against the configured 1000 Hz"),

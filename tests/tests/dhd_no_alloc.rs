@@ -9,14 +9,12 @@
 //! simulated device's tests): one state per tick is all the loop may allocate.
 
 use ar3n_config::SystemConfig;
-use ar3n_core::Shape;
 use ar3n_device::{CommandLimits, DeviceLoop, FaultPlan};
 use ar3n_device_dhd::device::{DhdDevice, Shared};
 use ar3n_device_dhd::dhd::Dhd;
-use ar3n_msg::{
-    CommandMode, DeviceCommand, DeviceStatus, Instance, Phase, Trial, monotonic_ns, services,
-};
+use ar3n_msg::{CommandMode, DeviceCommand, DeviceStatus, Instance, monotonic_ns, services};
 use ar3n_rt::alloc::{Counter, CountingAllocator};
+use ar3n_system_tests::device::running_trial;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
@@ -27,17 +25,6 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 const SAMPLE_STATE_BYTES: usize = 48;
 /// Ticks before counting: the ports connect to the test's (a one-off allocation).
 const WARM_UP: u64 = 500;
-
-fn trial(cfg: &SystemConfig, id: u64, shape: &str) -> Trial {
-    let shape = Shape::builtin(shape, &cfg.model()).unwrap();
-    let pts: Vec<[f64; 2]> = shape.path.points().iter().map(|p| [p.x, p.y]).collect();
-    let mut t = Trial::idle(id);
-    t.set_path(&shape.name, &pts, shape.path.length()).unwrap();
-    t.trial_id = id;
-    t.patient_seed = id;
-    t.phase = Phase::Running as u32;
-    t
-}
 
 #[test]
 fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
@@ -69,8 +56,10 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
     let trial_pub = services::TRIAL.publisher(&node).unwrap();
     let cmd_pub = services::DEVICE_COMMAND.publisher(&node).unwrap();
     let state_sub = services::DEVICE_STATE.subscriber(&node).unwrap();
-    let second = trial(&cfg, 2, "lissajous");
-    trial_pub.send_copy(trial(&cfg, 1, "circle")).unwrap();
+    let second = running_trial(&cfg, 2, "lissajous");
+    trial_pub
+        .send_copy(running_trial(&cfg, 1, "circle"))
+        .unwrap();
     let mut counter: Option<Counter> = None;
     let (mut counted, mut clamped, mut trials) = (0u64, 0u64, Vec::new());
     let start = monotonic_ns();

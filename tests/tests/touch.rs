@@ -6,8 +6,8 @@
 //! from its log.
 
 use ar3n_msg::{DeviceState, DeviceStatus};
-use ar3n_system_tests::device::{Commands, norm, states_until};
-use ar3n_system_tests::{System, bin, wait_for};
+use ar3n_system_tests::device::{Commands, norm, states_until, wait_exit};
+use ar3n_system_tests::{System, bin};
 use std::process::Command;
 
 /// A system whose device is the fake Touch with `scenario` (see tests/fake-hd).
@@ -76,9 +76,7 @@ fn fault_zeroes_the_force(kind: &str, code: &str, bit: DeviceStatus) {
     let states = states_until(&sys, 30.0, "the fault in the state", |v| {
         v.iter().rev().take(20).any(|s| s.status().contains(bit))
     });
-    wait_for(10.0, "the driver to exit", || {
-        (!sys.alive("device")).then_some(())
-    });
+    wait_exit(&mut sys, 10.0);
     let pushed = states.iter().position(|s| norm(s.force) > 1.0);
     let faulted = states.iter().position(|s| s.status().contains(bit));
     let (Some(pushed), Some(faulted)) = (pushed, faulted) else {

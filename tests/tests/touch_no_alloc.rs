@@ -8,15 +8,13 @@
 //! simulated device's tests): one state per tick is all the callback may allocate.
 
 use ar3n_config::SystemConfig;
-use ar3n_core::Shape;
 use ar3n_device::{CommandLimits, DeviceLoop, FaultPlan};
 use ar3n_device_touch::device::{DeviceInfo, TouchDevice};
 use ar3n_device_touch::hd::Hd;
 use ar3n_device_touch::sched::{Frame, Opened, Scheduler};
-use ar3n_msg::{
-    CommandMode, DeviceCommand, DeviceStatus, Instance, Phase, Trial, monotonic_ns, services,
-};
+use ar3n_msg::{CommandMode, DeviceCommand, DeviceStatus, Instance, monotonic_ns, services};
 use ar3n_rt::alloc::{Allocations, Counter, CountingAllocator};
+use ar3n_system_tests::device::running_trial;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -76,17 +74,6 @@ impl Frame for Counted {
     }
 }
 
-fn trial(cfg: &SystemConfig, id: u64, shape: &str) -> Trial {
-    let shape = Shape::builtin(shape, &cfg.model()).unwrap();
-    let pts: Vec<[f64; 2]> = shape.path.points().iter().map(|p| [p.x, p.y]).collect();
-    let mut t = Trial::idle(id);
-    t.set_path(&shape.name, &pts, shape.path.length()).unwrap();
-    t.trial_id = id;
-    t.patient_seed = id;
-    t.phase = Phase::Running as u32;
-    t
-}
-
 #[test]
 fn the_callback_allocates_only_iceoryx2s_per_sample_state() {
     let lib = ar3n_system_tests::bin("libar3n_fake_hd.so");
@@ -128,8 +115,10 @@ fn the_callback_allocates_only_iceoryx2s_per_sample_state() {
     );
     let sched =
         Scheduler::start(hd.clone(), frame, 1000, info.calibration_style(), true, 0).unwrap();
-    trial_pub.send_copy(trial(&cfg, 1, "circle")).unwrap();
-    let second = trial(&cfg, 2, "lissajous");
+    trial_pub
+        .send_copy(running_trial(&cfg, 1, "circle"))
+        .unwrap();
+    let second = running_trial(&cfg, 2, "lissajous");
     let start = monotonic_ns();
     let mut i = 0u64;
     while monotonic_ns() - start < 4_000_000_000 {
