@@ -94,7 +94,8 @@ impl From<ar3n_store::StudyError> for ConsoleError {
             E::NoStudy { .. } | E::NoSubject { .. } | E::NoArm { .. } => {
                 ConsoleError::NotFound(e.to_string())
             }
-            E::Db(_) => ConsoleError::Internal(e.into()),
+            // A file a newer version wrote: the station's software must be updated.
+            E::Db(_) | E::UnknownArm { .. } => ConsoleError::Internal(e.into()),
             E::Exists(_) | E::SubjectExists { .. } | E::Blinded(_) | E::Unblinded(_) => {
                 ConsoleError::Refused(e.to_string())
             }
@@ -108,9 +109,7 @@ impl From<ar3n_study::SubjectSessionError> for ConsoleError {
         match e {
             E::Store(e) => e.into(),
             // The database, or a study whose own protocol, arm or session does not load.
-            E::Sql(_) | E::Protocol(_) | E::Arm { .. } | E::Session(_) => {
-                ConsoleError::Internal(e.into())
-            }
+            E::Sql(_) | E::Protocol(_) | E::Session(_) => ConsoleError::Internal(e.into()),
         }
     }
 }
@@ -256,7 +255,7 @@ impl Console {
                 .collect();
             all.push(json!({
                 "code": v.patient.code, "plan": v.patient.course.plan,
-                "assistance": v.patient.course.assistance, "weekdays": v.patient.course.weekdays,
+                "assistance": v.patient.course.assistance.label(), "weekdays": v.patient.course.weekdays,
                 "counts": counts,
             }));
         }

@@ -3,7 +3,7 @@
 //! study database for `ar3n analyze` to compare (simulated in memory; nothing else recorded).
 
 use super::{find_study, open_existing, unix_ms};
-use anyhow::{Context, bail};
+use anyhow::bail;
 use ar3n_study::offline::sensitivity::Grid;
 use ar3n_study::{Allocation, Protocol};
 use ar3n_types::Assistance;
@@ -53,8 +53,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let labels = store.arm_labels(study.key)?;
     let mut arms = Vec::new();
     for l in &labels {
-        let label = store.arm_assistance(&study, l)?;
-        let arm: Assistance = label.parse().with_context(|| format!("arm {l}"))?;
+        let arm: Assistance = match store.arm_assistance(&study, l)? {
+            ar3n_study::Arm::Assist(a) => a,
+            ar3n_study::Arm::Personalised => bail!(
+                "arm {l}: a personalised arm needs a break to personalise in, which the \
+                 sensitivity grid does not run; give the grid a study without one"
+            ),
+        };
         arms.push(arm);
     }
     let alloc = Allocation::new(study.allocation_seed, labels.len(), study.block_size)?;

@@ -112,7 +112,7 @@ pub fn analyze(
     study: &StudyRow,
     changes: &[(String, Vec<f64>)],
     subjects: &[crate::SubjectResult],
-    arms: &[(String, String)],
+    arms: &[(String, ar3n_session::Arm)],
     notes: &mut Vec<String>,
 ) -> Result<CohortResult, AnalyzeError> {
     let mut power = Vec::new();

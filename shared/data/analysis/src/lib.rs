@@ -207,9 +207,9 @@ fn mean_sd(x: &[f64]) -> (f64, f64) {
 }
 
 /// The arm as shown: its label, and its assistance once the study is unblinded.
-fn arm_shown(label: &str, arms: &[(String, String)]) -> String {
+fn arm_shown(label: &str, arms: &[(String, ar3n_session::Arm)]) -> String {
     match arms.iter().find(|(l, _)| l == label) {
-        Some((_, a)) => format!("{label} ({a})"),
+        Some((_, a)) => format!("{label} ({})", a.label()),
         None => label.to_owned(),
     }
 }
@@ -219,7 +219,7 @@ fn arm_shown(label: &str, arms: &[(String, String)]) -> String {
 fn subject_result(
     d: &load::SubjectData,
     opt: &Options,
-    arms: &[(String, String)],
+    arms: &[(String, ar3n_session::Arm)],
     blinded: bool,
     notes: &mut Vec<String>,
 ) -> Option<SubjectResult> {

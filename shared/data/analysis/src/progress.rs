@@ -203,10 +203,7 @@ pub fn of_patient(
     let course = &view.patient.course;
     let protocol = ar3n_study::Protocol::parse(&course.study.protocol_toml, &course.plan, cfg)
         .map_err(|e| ProgressError::Plan(e.to_string()))?;
-    let assistance: Assistance = course
-        .assistance
-        .parse()
-        .map_err(|e: ar3n_types::AssistanceError| ProgressError::Plan(e.to_string()))?;
+    let assistance: Assistance = course.assistance.assistance();
     let session = ar3n_session::Session::parse(
         &protocol.session_toml(assistance, 0),
         &course.plan,
@@ -293,7 +290,7 @@ pub fn of_patient(
     Ok(Progress {
         patient: view.patient.code.clone(),
         plan: course.plan.clone(),
-        assistance: course.assistance.clone(),
+        assistance: course.assistance.label(),
         start_date: course.start_date.clone(),
         weekdays: course.weekdays.clone(),
         weeks: course.weeks,

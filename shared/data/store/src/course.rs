@@ -5,6 +5,7 @@
 //! meaning (which dates, what is missed) is `ar3n-study`'s; this is its storage.
 
 use crate::{Store, StudyKey, SubjectKey, study::StudyRow};
+use ar3n_session::Arm;
 use rusqlite::{OptionalExtension, params};
 
 /// The one arm of a course's study.
@@ -18,7 +19,7 @@ pub struct NewPatient {
     pub patient_seed: u64,
     pub plan: String,
     pub protocol_toml: String,
-    pub assistance: String,
+    pub assistance: Arm,
     /// YYYY-MM-DD.
     pub start_date: String,
     /// Comma-separated weekday names, as the schedule writes them.
@@ -40,7 +41,8 @@ pub struct CourseRow {
     /// The course's own study (its sessions are its subjects).
     pub study: StudyRow,
     pub plan: String,
-    pub assistance: String,
+    /// The course study's one arm.
+    pub assistance: Arm,
     pub start_date: String,
     pub weekdays: String,
     pub weeks: u32,
@@ -136,11 +138,7 @@ impl Store {
             ],
         ).sql()?;
         let study = StudyKey(tx.last_insert_rowid());
-        tx.execute(
-            "INSERT INTO arms VALUES (?1, ?2, ?3)",
-            params![study.0, COURSE_ARM, p.assistance],
-        )
-        .sql()?;
+        crate::study::insert_arm(&tx, study, COURSE_ARM, &p.assistance).sql()?;
         tx.execute(
             "INSERT INTO patients (code, created_unix_ms, patient_seed) VALUES (?1, ?2, ?3)",
             params![p.code, p.created_unix_ms, p.patient_seed as i64],
@@ -148,12 +146,12 @@ impl Store {
         .sql()?;
         let patient = tx.last_insert_rowid();
         tx.execute(
-            "INSERT INTO courses VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+            "INSERT INTO courses (patient, study, plan, start_date, weekdays, weeks)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
             params![
                 patient,
                 study.0,
                 p.plan,
-                p.assistance,
                 p.start_date,
                 p.weekdays,
                 p.weeks as i64
@@ -167,7 +165,12 @@ impl Store {
                 p.created_unix_ms,
                 format!(
                     "course of {} created: plan {}, {} on {} for {} weeks from {}",
-                    p.code, p.plan, p.assistance, p.weekdays, p.weeks, p.start_date
+                    p.code,
+                    p.plan,
+                    p.assistance.label(),
+                    p.weekdays,
+                    p.weeks,
+                    p.start_date
                 )
             ],
         )
@@ -195,10 +198,12 @@ impl Store {
             .conn
             .query_row(
                 &format!(
-                    "SELECT p.id, p.code, p.created_unix_ms, p.patient_seed, c.plan, c.assistance,
-                            c.start_date, c.weekdays, c.weeks, {}
+                    "SELECT p.id, p.code, p.created_unix_ms, p.patient_seed, c.plan, a.kind,
+                            c.start_date, c.weekdays, c.weeks, a.kappa, {}
                      FROM patients p JOIN courses c ON c.patient = p.id
-                     JOIN studies s ON s.id = c.study WHERE p.code = ?1",
+                     JOIN studies s ON s.id = c.study
+                     JOIN arms a ON a.study = c.study AND a.label = '{COURSE_ARM}'
+                     WHERE p.code = ?1",
                     crate::study::STUDY_COLUMNS
                         .split(", ")
                         .map(|c| format!("s.{}", c.trim()))
@@ -207,7 +212,15 @@ impl Store {
                 ),
                 [code],
                 |r| {
-                    let study = crate::study::study_row_at(r, 9)?;
+                    let study = crate::study::study_row_at(r, 10)?;
+                    let kind: String = r.get(5)?;
+                    let assistance = Arm::from_columns(&kind, r.get(9)?).map_err(|e| {
+                        rusqlite::Error::FromSqlConversionFailure(
+                            5,
+                            rusqlite::types::Type::Text,
+                            Box::new(e),
+                        )
+                    })?;
                     Ok(PatientRow {
                         id: r.get(0)?,
                         code: r.get(1)?,
@@ -216,7 +229,7 @@ impl Store {
                         course: CourseRow {
                             study,
                             plan: r.get(4)?,
-                            assistance: r.get(5)?,
+                            assistance,
                             start_date: r.get(6)?,
                             weekdays: r.get(7)?,
                             weeks: r.get::<_, i64>(8)? as u32,

@@ -117,13 +117,20 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
         ("study_events", "SELECT study, unix_ms, event FROM study_events".into()),
         // Courses of therapy: nothing in them is concealed (a course's study is unblinded).
         ("patients", "SELECT id, code, created_unix_ms, patient_seed FROM patients".into()),
-        ("courses", "SELECT patient, study, plan, assistance, start_date, weekdays, weeks FROM courses".into()),
+        // The assistance is the course study's one arm (`arms.kind`, `arms.kappa`).
+        ("courses", format!(
+            "SELECT patient, study, plan, \
+             (SELECT kind FROM arms a WHERE a.study = courses.study AND a.label = '{arm}') AS assistance_kind, \
+             (SELECT kappa FROM arms a WHERE a.study = courses.study AND a.label = '{arm}') AS assistance_kappa, \
+             start_date, weekdays, weeks FROM courses",
+            arm = crate::COURSE_ARM
+        )),
         ("sessions", "SELECT cs.patient, p.code AS patient_code, cs.slot + 1 AS session, cs.scheduled_date, \
                       cs.held_date, cs.subject, cs.started_unix_ms \
                       FROM course_sessions cs JOIN patients p ON p.id = cs.patient".into()),
     ];
     if !blinded {
-        q.push(("arms", "SELECT study, label, assistance FROM arms".into()));
+        q.push(("arms", "SELECT study, label, kind, kappa FROM arms".into()));
         // A swap in the break, or a personalisation at all, tells a subject's arm.
         q.push((
             "policy_swaps",

@@ -3,7 +3,7 @@
 //! build knows (it would be written by a later version's rules).
 
 use crate::GapReason;
-use ar3n_session::{Interruption, InterruptionColumns};
+use ar3n_session::{Arm, Interruption, InterruptionColumns};
 use rusqlite::{Transaction, params};
 
 /// One version's step: SQL, or Rust where the rows must be read and rewritten.
@@ -249,7 +249,49 @@ pub const MIGRATIONS: &[Migration] = &[
     ),
     // 7: a gap's reason as its kind (issue 34), the sentences of versions 1–6 read back.
     Migration::Rust(typed_gap_reasons),
+    // 8: an arm's assistance as its kind and gain (issue 34), the labels of versions 1–7
+    // read back; a course's assistance is its study's one arm (no second copy).
+    Migration::Rust(typed_arms),
 ];
+
+/// Version 8: each arm's label (`er`, `const:0.25`, `personalised`, …) read back as its
+/// kind and κ. Every version wrote those labels from a parsed arm, so a label that does not
+/// parse was changed by hand: the migration stops, naming it, and the file is left as it was.
+fn typed_arms(tx: &Transaction) -> rusqlite::Result<()> {
+    tx.execute_batch(
+        "
+        ALTER TABLE arms ADD COLUMN kind TEXT NOT NULL DEFAULT '';
+        -- A constant gain's κ; NULL for the other kinds.
+        ALTER TABLE arms ADD COLUMN kappa REAL;
+        ",
+    )?;
+    let rows: Vec<(i64, String, String)> = tx
+        .prepare("SELECT study, label, assistance FROM arms")?
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
+        .collect::<Result<_, _>>()?;
+    let mut update =
+        tx.prepare("UPDATE arms SET kind = ?3, kappa = ?4 WHERE study = ?1 AND label = ?2")?;
+    for (study, label, text) in rows {
+        let arm: Arm = text.parse().map_err(|e| {
+            rusqlite::Error::SqliteFailure(
+                rusqlite::ffi::Error::new(rusqlite::ffi::SQLITE_CONSTRAINT),
+                Some(format!(
+                    "arm `{label}` of study {study} stores `{text}`, which no version wrote \
+                     ({e}); correct it with sqlite3 (`UPDATE arms SET assistance = …`) and open \
+                     the file again"
+                )),
+            )
+        })?;
+        let c = arm.columns();
+        update.execute(params![study, label, c.kind, c.kappa])?;
+    }
+    tx.execute_batch(
+        "
+        ALTER TABLE arms DROP COLUMN assistance;
+        ALTER TABLE courses DROP COLUMN assistance;
+        ",
+    )
+}
 
 /// Version 7: each gap's sentence read back as its kind (the one place that still reads
 /// those words); words no version wrote are kept beside the kind `unknown`.

@@ -4,6 +4,7 @@
 //! runner, to assist) and, once the study is unblinded, by [`Store::arms`].
 
 use crate::{Store, StudyKey, SubjectKey};
+use ar3n_session::{Arm, UnknownArm};
 use rusqlite::{OptionalExtension, params};
 
 /// A study to create: its protocol, its arms (label → assistance, concealed) and the seed
@@ -15,7 +16,8 @@ pub struct NewStudy {
     pub protocol_toml: String,
     pub allocation_seed: u64,
     pub block_size: u32,
-    pub arms: Vec<(String, String)>,
+    /// Label → what the arm assists with.
+    pub arms: Vec<(String, Arm)>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -73,6 +75,13 @@ pub enum StudyError {
     Unblinded(String),
     #[error("study `{study}` has no arm `{label}`")]
     NoArm { study: String, label: String },
+    #[error("study `{study}`, arm `{label}`: {source}")]
+    UnknownArm {
+        study: String,
+        label: String,
+        #[source]
+        source: UnknownArm,
+    },
     #[error("the study database: {0}")]
     Db(crate::StoreError),
 }
@@ -114,6 +123,33 @@ pub(crate) fn study_row_at(r: &rusqlite::Row, at: usize) -> rusqlite::Result<Stu
     })
 }
 
+/// An arm's row, in its columns.
+pub(crate) fn insert_arm(
+    tx: &rusqlite::Transaction,
+    study: StudyKey,
+    label: &str,
+    arm: &Arm,
+) -> rusqlite::Result<usize> {
+    let c = arm.columns();
+    tx.execute(
+        "INSERT INTO arms (study, label, kind, kappa) VALUES (?1, ?2, ?3, ?4)",
+        params![study.0, label, c.kind, c.kappa],
+    )
+}
+
+fn arm_of(
+    study: &StudyRow,
+    label: &str,
+    kind: &str,
+    kappa: Option<f64>,
+) -> Result<Arm, StudyError> {
+    Arm::from_columns(kind, kappa).map_err(|source| StudyError::UnknownArm {
+        study: study.name.clone(),
+        label: label.to_owned(),
+        source,
+    })
+}
+
 pub(crate) const STUDY_COLUMNS: &str = "id, name, created_unix_ms, protocol_toml, allocation_seed, \
                              block_size, unblinded_unix_ms, unblinded_by";
 
@@ -143,12 +179,8 @@ impl Store {
             ],
         ).sql()?;
         let key = StudyKey(tx.last_insert_rowid());
-        for (label, assistance) in &s.arms {
-            tx.execute(
-                "INSERT INTO arms VALUES (?1, ?2, ?3)",
-                params![key.0, label, assistance],
-            )
-            .sql()?;
+        for (label, arm) in &s.arms {
+            insert_arm(&tx, key, label, arm).sql()?;
         }
         tx.execute(
             "INSERT INTO study_events VALUES (?1, ?2, ?3)",
@@ -211,34 +243,43 @@ impl Store {
 
     /// The assistance behind an arm label: for the runner alone, which assists with it and
     /// never shows it.
-    pub fn arm_assistance(&self, study: &StudyRow, label: &str) -> Result<String, StudyError> {
-        self.conn
+    pub fn arm_assistance(&self, study: &StudyRow, label: &str) -> Result<Arm, StudyError> {
+        let (kind, kappa): (String, Option<f64>) = self
+            .conn
             .query_row(
-                "SELECT assistance FROM arms WHERE study = ?1 AND label = ?2",
+                "SELECT kind, kappa FROM arms WHERE study = ?1 AND label = ?2",
                 params![study.key.0, label],
-                |r| r.get(0),
+                |r| Ok((r.get(0)?, r.get(1)?)),
             )
             .optional()
             .sql()?
             .ok_or_else(|| StudyError::NoArm {
                 study: study.name.clone(),
                 label: label.to_owned(),
-            })
+            })?;
+        arm_of(study, label, &kind, kappa)
     }
 
     /// Label → assistance, once the study is unblinded.
-    pub fn arms(&self, study: &StudyRow) -> Result<Vec<(String, String)>, StudyError> {
+    pub fn arms(&self, study: &StudyRow) -> Result<Vec<(String, Arm)>, StudyError> {
         if study.unblinded.is_none() {
             return Err(StudyError::Blinded(study.name.clone()));
         }
         let mut q = self
             .conn
-            .prepare("SELECT label, assistance FROM arms WHERE study = ?1 ORDER BY label")
+            .prepare("SELECT label, kind, kappa FROM arms WHERE study = ?1 ORDER BY label")
             .sql()?;
-        q.query_map([study.key.0], |r| Ok((r.get(0)?, r.get(1)?)))
+        let rows: Vec<(String, String, Option<f64>)> = q
+            .query_map([study.key.0], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
             .sql()?
             .collect::<Result<_, _>>()
-            .sql()
+            .sql()?;
+        rows.into_iter()
+            .map(|(label, kind, kappa)| {
+                let arm = arm_of(study, &label, &kind, kappa)?;
+                Ok((label, arm))
+            })
+            .collect()
     }
 
     /// Reveals the arms, recording when and by whom; an error if already done.
@@ -247,7 +288,7 @@ impl Store {
         study: &StudyRow,
         by: &str,
         unix_ms: i64,
-    ) -> Result<Vec<(String, String)>, StudyError> {
+    ) -> Result<Vec<(String, Arm)>, StudyError> {
         if study.unblinded.is_some() {
             return Err(StudyError::Unblinded(study.name.clone()));
         }

@@ -326,7 +326,10 @@ fn a_sensitivity_grid_round_trips() {
             protocol_toml: String::new(),
             allocation_seed: 1,
             block_size: 2,
-            arms: vec![("A".into(), "er".into()), ("B".into(), "none".into())],
+            arms: vec![
+                ("A".into(), "er".parse().unwrap()),
+                ("B".into(), "none".parse().unwrap()),
+            ],
         })
         .unwrap();
     s.put_sensitivity(st, (2.0, 0.5), "B", &[1.5, -2.0], 1)
@@ -365,7 +368,10 @@ fn blinded_study(db: &Path) -> Store {
         protocol_toml: "# T0–T3\n".into(),
         allocation_seed: 3,
         block_size: 2,
-        arms: vec![("A".into(), "policy".into()), ("B".into(), "er".into())],
+        arms: vec![
+            ("A".into(), "policy".parse().unwrap()),
+            ("B".into(), "er".parse().unwrap()),
+        ],
     })
     .unwrap();
     let study = s.study("blind").unwrap();
@@ -510,6 +516,84 @@ fn a_version_6_database_migrates_its_gap_reasons_to_their_kinds() {
     for r in GapReason::ALL {
         assert_eq!(GapReason::from_code(r.code()), Some(r));
     }
+}
+
+/// `fixtures/v7-arms.sqlite`: written at schema version 7 by 525e2e7's `ar3n study init
+/// --arms none,er,const:0.25,policy,emken,personalised --seed 7` (two subjects enrolled)
+/// and `ar3n patient add` with `const:0.4` and `emken`: one arm of every kind, in studies
+/// and in courses.
+#[test]
+fn a_version_7_database_migrates_its_arms_to_their_kinds() {
+    use ar3n_session::Arm;
+    use ar3n_types::Assistance as A;
+    let d = Dir::new("v7");
+    std::fs::write(d.db(), include_bytes!("../fixtures/v7-arms.sqlite")).unwrap();
+    let mut s = Store::open(&d.db()).unwrap();
+    assert_eq!(s.version(), VERSION);
+    let study = s.study("all-arms").unwrap();
+    let subjects = s.subjects(&study).unwrap();
+    // The runner's view, still blinded.
+    assert_eq!(
+        s.arm_assistance(&study, &subjects[0].arm).unwrap(),
+        Arm::Assist(A::Constant(0.25))
+    );
+    assert_eq!(
+        s.arm_assistance(&study, &subjects[1].arm).unwrap(),
+        Arm::Personalised
+    );
+    assert!(matches!(s.arms(&study), Err(StudyError::Blinded(_))));
+    let arms = s.unblind(&study, "the test", 1).unwrap();
+    assert_eq!(
+        arms,
+        [
+            ("A".into(), Arm::Personalised),
+            ("B".into(), Arm::Assist(A::Policy)),
+            ("C".into(), Arm::Assist(A::ErrorReduction)),
+            ("D".into(), Arm::Assist(A::Emken)),
+            ("E".into(), Arm::Assist(A::Constant(0.25))),
+            ("F".into(), Arm::Assist(A::None)),
+        ]
+    );
+    let courses: Vec<Arm> = s
+        .patients()
+        .unwrap()
+        .into_iter()
+        .map(|p| p.course.assistance)
+        .collect();
+    assert_eq!(
+        courses,
+        [Arm::Assist(A::Constant(0.4)), Arm::Assist(A::Emken)]
+    );
+}
+
+/// An arm label no version wrote (the file changed by hand) stops the migration with the
+/// label and what to do, and leaves the file at its version.
+#[test]
+fn an_arm_no_version_wrote_stops_the_migration_and_leaves_the_file() {
+    let d = Dir::new("v7-hand");
+    std::fs::write(d.db(), include_bytes!("../fixtures/v7-arms.sqlite")).unwrap();
+    let raw = rusqlite::Connection::open(d.db()).unwrap();
+    raw.execute("UPDATE arms SET assistance = 'pid' WHERE label = 'B'", [])
+        .unwrap();
+    drop(raw);
+    let Err(e) = Store::open(&d.db()) else {
+        panic!("the migration went through")
+    };
+    let e = format!(
+        "{e}: {}",
+        std::error::Error::source(&e)
+            .map(|s| s.to_string())
+            .unwrap_or_default()
+    );
+    assert!(
+        e.contains("arm `B`") && e.contains("`pid`") && e.contains("sqlite3"),
+        "{e}"
+    );
+    let raw = rusqlite::Connection::open(d.db()).unwrap();
+    let v: i64 = raw
+        .pragma_query_value(None, "user_version", |r| r.get(0))
+        .unwrap();
+    assert_eq!(v, 7);
 }
 
 /// `fixtures/v3-study.sqlite`: a blinded study written at schema version 3 by the code of

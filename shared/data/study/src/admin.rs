@@ -89,19 +89,22 @@ pub fn protocol_text(p: &str) -> Result<(String, String), AdminError> {
 }
 
 /// `--arms`: comma-separated assistances, each spelt as its label, none twice.
-pub fn parse_arms(list: &str) -> Result<Vec<String>, AdminError> {
-    let arms: Vec<String> = list.split(',').map(|s| s.trim().to_owned()).collect();
-    for arm in &arms {
-        let parsed: crate::Arm = arm.parse().map_err(|_| AdminError::NotAnArm(arm.clone()))?;
-        if parsed.label() != *arm {
+pub fn parse_arms(list: &str) -> Result<Vec<crate::Arm>, AdminError> {
+    let mut arms: Vec<crate::Arm> = Vec::new();
+    for given in list.split(',').map(str::trim) {
+        let parsed: crate::Arm = given
+            .parse()
+            .map_err(|_| AdminError::NotAnArm(given.to_owned()))?;
+        if parsed.label() != given {
             return Err(AdminError::ArmSpelling {
-                given: arm.clone(),
+                given: given.to_owned(),
                 label: parsed.label(),
             });
         }
-    }
-    if arms.iter().enumerate().any(|(i, x)| arms[..i].contains(x)) {
-        return Err(AdminError::ArmTwice(list.to_owned()));
+        if arms.contains(&parsed) {
+            return Err(AdminError::ArmTwice(list.to_owned()));
+        }
+        arms.push(parsed);
     }
     Ok(arms)
 }
@@ -245,7 +248,13 @@ mod tests {
 
     #[test]
     fn arms_are_spelt_as_their_labels_and_given_once() {
-        assert_eq!(parse_arms("er, policy").unwrap(), ["er", "policy"]);
+        assert_eq!(
+            parse_arms("er, policy").unwrap(),
+            [
+                crate::Arm::Assist(Assistance::ErrorReduction),
+                crate::Arm::Assist(Assistance::Policy)
+            ]
+        );
         assert!(matches!(parse_arms("er,bogus"), Err(AdminError::NotAnArm(a)) if a == "bogus"));
         assert!(matches!(parse_arms("er,er"), Err(AdminError::ArmTwice(_))));
     }

@@ -49,7 +49,7 @@ impl Allocation {
     }
 
     /// Label → assistance: the assistances given, in an order drawn from the seed.
-    pub fn label_arms(&self, assistances: &[String]) -> Vec<(String, String)> {
+    pub fn label_arms<A: Clone>(&self, assistances: &[A]) -> Vec<(String, A)> {
         let mut order: Vec<usize> = (0..assistances.len()).collect();
         order.shuffle(&mut Pcg64Mcg::seed_from_u64(derive_seed(
             self.seed,

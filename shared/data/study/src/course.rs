@@ -273,7 +273,7 @@ pub fn add_patient(
         patient_seed: seed,
         plan: r.plan.to_owned(),
         protocol_toml: text,
-        assistance: arm.label(),
+        assistance: arm,
         start_date: schedule.start.to_string(),
         weekdays: schedule.weekdays_text(),
         weeks: schedule.weeks,

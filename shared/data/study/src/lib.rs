@@ -5,7 +5,6 @@
 
 pub mod admin;
 mod allocation;
-pub mod arm;
 mod code;
 pub mod course;
 #[cfg(feature = "offline")]
@@ -17,7 +16,7 @@ mod protocol;
 mod subject;
 
 pub use allocation::{Allocation, AllocationError, arm_labels};
-pub use arm::Arm;
+pub use ar3n_session::Arm;
 pub use code::{BadSubjectCode, NotVirtual, VirtualSubject, check_subject_code};
 pub use protocol::{
     PAPER, PAPER_SHORT, PhaseAssistance, Protocol, ProtocolError, ProtocolPhase, builtin,

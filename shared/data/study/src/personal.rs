@@ -584,7 +584,7 @@ mod tests {
             .subjects(study)
             .unwrap()
             .into_iter()
-            .find(|s| store.arm_assistance(study, &s.arm).unwrap() == arm)
+            .find(|s| store.arm_assistance(study, &s.arm).unwrap().label() == arm)
             .unwrap()
     }
 

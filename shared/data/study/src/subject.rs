@@ -35,12 +35,6 @@ pub enum SubjectSessionError {
     Sql(#[from] ar3n_store::StoreError),
     #[error(transparent)]
     Protocol(#[from] crate::ProtocolError),
-    #[error("study `{study}`: arm `{arm}` does not name an assistance ({problem})")]
-    Arm {
-        study: String,
-        arm: String,
-        problem: String,
-    },
     #[error(transparent)]
     Session(#[from] ar3n_session::SessionError),
 }
@@ -56,15 +50,7 @@ impl SubjectSession {
     ) -> Result<SubjectSession, SubjectSessionError> {
         let subject = store.subject(&study, code)?;
         let protocol = Protocol::parse(&study.protocol_toml, &study.name, cfg)?;
-        let label = store.arm_assistance(&study, &subject.arm)?;
-        let arm: crate::Arm =
-            label
-                .parse()
-                .map_err(|e: ar3n_types::AssistanceError| SubjectSessionError::Arm {
-                    study: study.name.clone(),
-                    arm: subject.arm.clone(),
-                    problem: e.to_string(),
-                })?;
+        let arm = store.arm_assistance(&study, &subject.arm)?;
         let session_text = protocol.session_toml(arm.assistance(), subject.patient_seed);
         let origin = format!("study `{}` subject {}", study.name, subject.code);
         let session = Session::parse(&session_text, &origin, None, cfg)?;
@@ -78,9 +64,9 @@ impl SubjectSession {
             .any(|p| p.assistance == PhaseAssistance::Fixed(Assistance::Policy));
         let mut study_personalised = false;
         for label in store.arm_labels(study.key)? {
-            let a = store.arm_assistance(&study, &label)?.parse::<crate::Arm>();
-            uses_policy |= a.as_ref().is_ok_and(|a| a.uses_policy());
-            study_personalised |= a.is_ok_and(|a| a == crate::Arm::Personalised);
+            let a = store.arm_assistance(&study, &label)?;
+            uses_policy |= a.uses_policy();
+            study_personalised |= a == crate::Arm::Personalised;
         }
         Ok(SubjectSession {
             study,

@@ -2,9 +2,11 @@
 //! one assistance mode, expanded into runs (one tracing of one shape each); and the
 //! summaries file, one line per run, that the task writes and the tools read.
 
+mod arm;
 pub mod interruption;
 mod kappa;
 pub mod summary;
+pub use arm::{Arm, ArmColumns, PERSONALISED, UnknownArm};
 pub use interruption::{
     BLINDED_REASON, Interruption, InterruptionColumns, OperatorAction, UnknownKind,
 };

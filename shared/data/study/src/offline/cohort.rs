@@ -338,7 +338,10 @@ mod tests {
                 protocol_toml: crate::PAPER_SHORT.into(),
                 allocation_seed: 5,
                 block_size: 2,
-                arms: vec![("A".into(), "er".into()), ("B".into(), "none".into())],
+                arms: vec![
+                    ("A".into(), "er".parse().unwrap()),
+                    ("B".into(), "none".parse().unwrap()),
+                ],
             })
             .unwrap();
         let row = store.study("c").unwrap();
@@ -421,8 +424,8 @@ mod tests {
                 allocation_seed: 5,
                 block_size: 2,
                 arms: vec![
-                    ("A".into(), "personalised".into()),
-                    ("B".into(), "er".into()),
+                    ("A".into(), "personalised".parse().unwrap()),
+                    ("B".into(), "er".parse().unwrap()),
                 ],
             })
             .unwrap();
