@@ -65,5 +65,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         session: a.session,
         instance: a.instance,
         burner: std::env::current_exe()?,
-    })
+    })?;
+    Ok(())
 }

@@ -2,11 +2,11 @@
 //! and the CPU load; injecting one and following it to its safe state and recovery.
 
 use super::Soak;
+use super::error::{SoakError, io};
 use super::invariants::{FaultViolation, Hit};
 use super::monitor::Watch;
 use super::report::FaultRecord;
 pub use super::types::{BAD_FILES, FaultKind};
-use anyhow::Context;
 use ar3n_msg::{Assistance, Daemon, Phase, ServoFlags, monotonic_ns};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -14,17 +14,20 @@ use std::time::{Duration, Instant};
 /// How long a fault may take to reach its safe state and recover.
 const FAULT_TIMEOUT: Duration = Duration::from_secs(30);
 
-fn drop_bad_policies(dir: &Path, good: &[u8]) -> anyhow::Result<()> {
+fn drop_bad_policies(dir: &Path, good: &[u8]) -> Result<(), SoakError> {
     use std::os::unix::fs::PermissionsExt;
     let garbage: Vec<u8> = (0..4096u32)
         .map(|i| (i.wrapping_mul(2654435761) >> 13) as u8)
         .collect();
-    std::fs::write(dir.join(BAD_FILES[0]), garbage)?;
-    std::fs::write(dir.join(BAD_FILES[1]), &good[..good.len() / 2])?;
+    let bad = |i: usize| dir.join(BAD_FILES[i]);
+    let what = "cannot write the bad policy";
+    std::fs::write(bad(0), garbage).map_err(io(what, &bad(0)))?;
+    std::fs::write(bad(1), &good[..good.len() / 2]).map_err(io(what, &bad(1)))?;
     // A valid policy others could have replaced: refused for its mode alone.
-    let w = dir.join(BAD_FILES[2]);
-    std::fs::write(&w, good)?;
-    std::fs::set_permissions(&w, std::fs::Permissions::from_mode(0o666))?;
+    let w = bad(2);
+    std::fs::write(&w, good).map_err(io(what, &w))?;
+    std::fs::set_permissions(&w, std::fs::Permissions::from_mode(0o666))
+        .map_err(io("cannot make world-writable", &w))?;
     Ok(())
 }
 
@@ -35,7 +38,7 @@ pub fn remove_bad_policies(dir: &Path) {
 }
 
 /// Keeps every core busy for `d` in a child process of its own (SCHED_OTHER).
-fn cpu_load(burner: &Path, d: Duration) -> anyhow::Result<std::process::Child> {
+fn cpu_load(burner: &Path, d: Duration) -> Result<std::process::Child, SoakError> {
     let n = std::thread::available_parallelism().map_or(2, |n| n.get());
     std::process::Command::new(burner)
         .args([
@@ -47,7 +50,7 @@ fn cpu_load(burner: &Path, d: Duration) -> anyhow::Result<std::process::Child> {
         ])
         .stdin(std::process::Stdio::null())
         .spawn()
-        .context("cannot start the CPU load")
+        .map_err(|e| SoakError::Spawn("CPU load", e))
 }
 
 /// `ar3n burn`: spin on `threads` threads for `seconds` (the soak's CPU load).
@@ -128,7 +131,7 @@ impl Soak {
         index: usize,
         kind: FaultKind,
         now: Instant,
-    ) -> anyhow::Result<()> {
+    ) -> Result<(), SoakError> {
         let pid = kind.daemon().and_then(|d| self.sup.pid(d));
         let (trial, policy_trial) = self.watch(kind);
         let note = self.strike(kind, pid, now)?;
@@ -202,7 +205,7 @@ impl Soak {
         kind: FaultKind,
         pid: Option<u32>,
         now: Instant,
-    ) -> anyhow::Result<String> {
+    ) -> Result<String, SoakError> {
         Ok(match kind {
             FaultKind::KillServo
             | FaultKind::KillDevice

@@ -146,7 +146,7 @@ pub enum PolicyViolation {
 pub enum OtherViolation {
     StoppedOnRequest,
     NextSession(ar3n_system::StartError),
-    MonitorFailed(anyhow::Error),
+    MonitorFailed(crate::MonitorError),
     MonitorPanicked,
     MonitorNeverRan,
     UncleanStop { daemon: Daemon, status: ExitStatus },
@@ -275,7 +275,15 @@ impl fmt::Display for OtherViolation {
         match self {
             OtherViolation::StoppedOnRequest => f.write_str("stopped on request before the end"),
             OtherViolation::NextSession(e) => write!(f, "cannot start the next session: {e}"),
-            OtherViolation::MonitorFailed(e) => write!(f, "the monitor failed: {e:#}"),
+            OtherViolation::MonitorFailed(e) => {
+                write!(f, "the monitor failed: {e}")?;
+                let mut cause = std::error::Error::source(e);
+                while let Some(c) = cause {
+                    write!(f, ": {c}")?;
+                    cause = c.source();
+                }
+                Ok(())
+            }
             OtherViolation::MonitorPanicked => f.write_str("the monitor panicked"),
             OtherViolation::MonitorNeverRan => f.write_str("the monitor never ran"),
             OtherViolation::UncleanStop { daemon, status } => write!(

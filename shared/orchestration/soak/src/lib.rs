@@ -9,6 +9,7 @@
 //! resources are sampled from /proc. The report ([`report`]) goes to `--out`; the exit
 //! status is non-zero when any invariant broke.
 
+mod error;
 mod faults;
 mod invariants;
 mod monitor;
@@ -17,13 +18,14 @@ pub mod schedule;
 mod steps;
 mod types;
 
+pub use error::{MonitorError, SoakError};
 pub use faults::burn;
 pub use types::FaultKind;
 
-use anyhow::{Context, bail};
 use ar3n_msg::{Daemon, Instance};
 use ar3n_system::Supervisor;
 use ar3n_system::{ANY_PORT, Prepared, prepare, start_system, stop_on_signals};
+use error::io;
 use faults::{ActiveFault, remove_bad_policies};
 use invariants::{
     Hit, OtherViolation, RecordedSession, RecordingTotals, Series, SummaryViolation, Violation,
@@ -97,7 +99,7 @@ assistance = "const:0.5"
 const SAMPLE_EVERY: Duration = Duration::from_secs(5);
 
 /// Runs the soak to its end and writes its report; an error when an invariant broke.
-pub fn run(args: SoakParams) -> anyhow::Result<()> {
+pub fn run(args: SoakParams) -> Result<(), SoakError> {
     let mut soak = Soak::start(args)?;
     soak.run_until_end()?;
     let leftover = soak.shut_down();
@@ -106,11 +108,10 @@ pub fn run(args: SoakParams) -> anyhow::Result<()> {
     drop(soak.prepared);
     soak.instance.remove_resources();
     if !report.ok {
-        bail!(
-            "the soak broke {} invariant(s); see {}",
-            report.invariants.iter().filter(|i| !i.ok).count(),
-            txt.display()
-        );
+        return Err(SoakError::Broke {
+            count: report.invariants.iter().filter(|i| !i.ok).count(),
+            summary: txt,
+        });
     }
     Ok(())
 }
@@ -126,15 +127,14 @@ struct PolicyFiles {
 }
 
 impl PolicyFiles {
-    fn write(instance: &Instance, policy: &Path) -> anyhow::Result<PolicyFiles> {
-        let good = std::fs::read(policy)
-            .with_context(|| format!("cannot read the policy {}", policy.display()))?;
+    fn write(instance: &Instance, policy: &Path) -> Result<PolicyFiles, SoakError> {
+        let good = std::fs::read(policy).map_err(io("cannot read the policy", policy))?;
         let dir = instance.run_dir().join("policies");
-        std::fs::create_dir_all(&dir)?;
+        std::fs::create_dir_all(&dir).map_err(io("cannot create the policy directory", &dir))?;
         remove_bad_policies(&dir);
         let (a, b) = (dir.join("soak-a.onnx"), dir.join("soak-b.onnx"));
-        ar3n_policy::write_file(&a, &good)?;
-        ar3n_policy::write_file(&b, &good)?;
+        ar3n_policy::write_file(&a, &good).map_err(io("cannot write the policy", &a))?;
+        ar3n_policy::write_file(&b, &good).map_err(io("cannot write the policy", &b))?;
         Ok(PolicyFiles { dir, a, b, good })
     }
 }
@@ -157,7 +157,7 @@ struct Soak {
     stop: Arc<AtomicBool>,
     mon: Arc<Mutex<Mon>>,
     mon_stop: Arc<AtomicBool>,
-    mon_thread: Option<JoinHandle<anyhow::Result<()>>>,
+    mon_thread: Option<JoinHandle<Result<(), MonitorError>>>,
     t0: Instant,
     // What the report gets.
     windows: Vec<WindowRow>,
@@ -182,15 +182,14 @@ struct Soak {
 impl Soak {
     /// Checks the arguments, writes the policies and the session, starts the system and
     /// the monitor.
-    fn start(args: SoakParams) -> anyhow::Result<Soak> {
+    fn start(args: SoakParams) -> Result<Soak, SoakError> {
         let kinds = FaultKind::parse_list(args.faults.as_deref())?;
         if args.window < Duration::from_secs(1) {
-            bail!("--window must be at least 1 s");
+            return Err(SoakError::Window);
         }
         let policy = args.system.policy_or_shipped()?;
-        std::fs::create_dir_all(args.out.join("sessions")).with_context(|| {
-            format!("cannot create the report directory {}", args.out.display())
-        })?;
+        std::fs::create_dir_all(args.out.join("sessions"))
+            .map_err(io("cannot create the report directory", &args.out))?;
         let machine = ar3n_rt::machine::Machine::describe();
         let instance = Instance::new(&args.instance)?;
         instance.create_dirs()?;
@@ -199,7 +198,7 @@ impl Soak {
             Some(s) => s.clone(),
             None => {
                 let f = instance.run_dir().join("soak-session.toml");
-                std::fs::write(&f, SOAK_SESSION)?;
+                std::fs::write(&f, SOAK_SESSION).map_err(io("cannot write the session", &f))?;
                 f
             }
         };
@@ -215,7 +214,7 @@ impl Soak {
         // Headless: the console on a free port (it is in the soak, and printed).
         plan.web_listen = plan.web_listen.or(Some(ANY_PORT));
         let prepared = prepare(&plan)?;
-        let stop = stop_on_signals()?;
+        let stop = stop_on_signals().map_err(SoakError::Signals)?;
         tracing::info!(
             "soak on instance `{}` for {:?}: faults {}, policy swap every {:?}; {}",
             instance.name(),
@@ -235,7 +234,8 @@ impl Soak {
             let (i, m, s) = (instance.clone(), mon.clone(), mon_stop.clone());
             std::thread::Builder::new()
                 .name("soak-monitor".into())
-                .spawn(move || monitor::monitor(i, m, s))?
+                .spawn(move || monitor::monitor(i, m, s))
+                .map_err(|e| SoakError::Spawn("monitor thread", e))?
         };
         let now = Instant::now();
         let schedule = Schedule::new(
@@ -298,7 +298,7 @@ impl Soak {
     }
 
     /// Until the schedule is over, a signal, or supervision giving up.
-    fn run_until_end(&mut self) -> anyhow::Result<()> {
+    fn run_until_end(&mut self) -> Result<(), SoakError> {
         loop {
             let now = Instant::now();
             if self.stop.load(Ordering::Relaxed) {
@@ -441,13 +441,13 @@ fn restarts(sup: &Supervisor) -> BTreeMap<String, u32> {
 }
 
 /// Writes `soak.json` and `summary.txt` and prints the summary; the summary's path.
-fn write_report(out: &Path, report: &Report) -> anyhow::Result<PathBuf> {
+fn write_report(out: &Path, report: &Report) -> Result<PathBuf, SoakError> {
     let json = out.join("soak.json");
     std::fs::write(&json, serde_json::to_string_pretty(report)?)
-        .with_context(|| format!("cannot write {}", json.display()))?;
+        .map_err(io("cannot write", &json))?;
     let text = report::summary_text(report);
     let txt = out.join("summary.txt");
-    std::fs::write(&txt, &text).with_context(|| format!("cannot write {}", txt.display()))?;
+    std::fs::write(&txt, &text).map_err(io("cannot write", &txt))?;
     println!("{text}");
     println!("report: {} and {}", json.display(), txt.display());
     Ok(txt)

@@ -341,7 +341,7 @@ pub fn monitor(
     instance: Instance,
     mon: Arc<Mutex<Mon>>,
     stop: Arc<AtomicBool>,
-) -> anyhow::Result<()> {
+) -> Result<(), crate::MonitorError> {
     let node = ar3n_msg::node(&instance, "soak-monitor")?;
     let states = services::DEVICE_STATE.subscriber(&node)?;
     let tel = services::TELEMETRY.subscriber(&node)?;

@@ -1,6 +1,7 @@
 //! The soak loop's steps besides the faults: supervision and the sessions it completes,
 //! policy swaps, resource samples and the windows' rows.
 
+use super::error::{SoakError, io};
 use super::invariants::{
     CheckedSession, FaultViolation, OtherViolation, PolicyViolation, RecordedSession, Series,
     Violation, check_session, unmarked,
@@ -9,7 +10,6 @@ use super::monitor::WindowAcc;
 use super::report::{self, SessionRecord, SwapRecord, WindowRow, resources};
 use super::schedule::SwapTo;
 use super::{Soak, restarts};
-use anyhow::Context;
 use ar3n_msg::Daemon;
 use ar3n_system::Poll;
 use ar3n_system::measure::Quantiles;
@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 impl Soak {
     /// One supervision step; a completed session is checked, kept, and the next started.
     /// False when the soak cannot go on.
-    pub(super) fn supervise(&mut self) -> anyhow::Result<bool> {
+    pub(super) fn supervise(&mut self) -> Result<bool, SoakError> {
         match self.sup.poll() {
             Poll::Ok => Ok(true),
             Poll::SessionComplete => {
@@ -80,7 +80,7 @@ impl Soak {
         }
     }
 
-    pub(super) fn session_complete(&mut self) -> anyhow::Result<()> {
+    pub(super) fn session_complete(&mut self) -> Result<(), SoakError> {
         let runs = self.prepared.session.runs.len();
         let rec = self
             .check_summaries(Some(runs))
@@ -101,8 +101,8 @@ impl Soak {
         let (summaries, file) = (&self.prepared.summaries, self.session_file());
         std::fs::rename(summaries, &file)
             .or_else(|_| std::fs::copy(summaries, &file).map(|_| ()))
-            .with_context(|| format!("cannot keep {}", file.display()))?;
-        std::fs::write(summaries, "")?;
+            .map_err(io("cannot keep the session's summaries as", &file))?;
+        std::fs::write(summaries, "").map_err(io("cannot empty", summaries))?;
         self.session_no += 1;
         Ok(())
     }

@@ -2,7 +2,6 @@
 //! A leaf: it imports no other module of the soak, so none of them import one another in
 //! a circle through it.
 
-use anyhow::Context;
 use ar3n_config::SystemConfig;
 use ar3n_msg::Daemon;
 use serde::Serialize;
@@ -57,20 +56,18 @@ impl FaultKind {
         }
     }
 
-    pub fn parse(s: &str) -> anyhow::Result<FaultKind> {
+    pub fn parse(s: &str) -> Result<FaultKind, crate::SoakError> {
         FaultKind::ALL
             .into_iter()
             .find(|k| k.name() == s.trim())
-            .with_context(|| {
-                format!(
-                    "unknown fault `{s}`; the faults are {}",
-                    FaultKind::ALL.map(|k| k.name()).join(", ")
-                )
+            .ok_or_else(|| crate::SoakError::UnknownFault {
+                given: s.to_owned(),
+                known: FaultKind::ALL.map(|k| k.name()).join(", "),
             })
     }
 
     /// `--faults`: a comma-separated list, `none` or empty for none; absent for all.
-    pub fn parse_list(list: Option<&str>) -> anyhow::Result<Vec<FaultKind>> {
+    pub fn parse_list(list: Option<&str>) -> Result<Vec<FaultKind>, crate::SoakError> {
         match list {
             Some(l) if l.trim().is_empty() || l.trim() == "none" => Ok(Vec::new()),
             Some(l) => l.split(',').map(FaultKind::parse).collect(),

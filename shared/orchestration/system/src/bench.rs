@@ -4,7 +4,6 @@
 
 use crate::measure::Quantiles;
 use crate::{SystemOptions, prepare, read_stats, start_system};
-use anyhow::bail;
 use ar3n_msg::{Daemon, Instance, LoopStatus, monotonic_ns, services};
 use hdrhistogram::Histogram;
 use serde::Serialize;
@@ -13,6 +12,39 @@ use std::path::Path;
 use std::process::Child;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
+
+/// The bench's system run failed: what it was doing and why.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Instance(#[from] ar3n_msg::InstanceError),
+    #[error(transparent)]
+    Prepare(#[from] crate::PrepareError),
+    #[error(transparent)]
+    NotStarted(#[from] crate::NotStarted),
+    #[error(transparent)]
+    Node(#[from] ar3n_msg::NodeError),
+    #[error(transparent)]
+    Port(#[from] ar3n_msg::PortError),
+    #[error("{what} {}", path.display())]
+    Io {
+        what: &'static str,
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write the seeded example policy the swaps alternate with")]
+    Example(#[source] ar3n_policy::writer::WriteError),
+    #[error("the system failed during the bench: {0}")]
+    Failed(String),
+    #[error("the daemons' statistics are missing from {}: did they stop cleanly?", .0.display())]
+    NoStats(std::path::PathBuf),
+}
+
+fn io(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> BenchError {
+    let path = path.to_owned();
+    move |source| BenchError::Io { what, path, source }
+}
 
 const BENCH_SESSION: &str = r#"
 seed = 5
@@ -135,7 +167,7 @@ fn start_cyclictest(
     cfg: &ar3n_config::SystemConfig,
     d: Duration,
     out: &Path,
-) -> anyhow::Result<std::io::Result<Child>> {
+) -> Result<std::io::Result<Child>, BenchError> {
     let priority = cfg.servo.rt.fifo_priority;
     let interval_us = 1_000_000 / cfg.env.physics_hz.max(1);
     let secs = d.as_secs().max(1);
@@ -150,7 +182,7 @@ fn start_cyclictest(
             "--histogram=20000",
             "--quiet",
         ])
-        .stdout(std::fs::File::create(out)?)
+        .stdout(std::fs::File::create(out).map_err(io("cannot create cyclictest's output", out))?)
         .stderr(std::process::Stdio::null())
         .spawn())
 }
@@ -172,7 +204,7 @@ fn swaps(
     dir: &Path,
     files: &[(u64, Vec<u8>)],
     n: usize,
-) -> anyhow::Result<(Vec<f64>, Vec<String>)> {
+) -> Result<(Vec<f64>, Vec<String>), BenchError> {
     let node = ar3n_msg::node(instance, "bench-swap")?;
     let gains = services::GAIN.subscriber(&node)?;
     let mut times = Vec::new();
@@ -182,7 +214,8 @@ fn swaps(
         let file = dir.join(format!("bench-swap-{k}.onnx"));
         while gains.receive().ok().flatten().is_some() {}
         let t0 = monotonic_ns();
-        ar3n_policy::write_file(&file, bytes)?;
+        ar3n_policy::write_file(&file, bytes)
+            .map_err(io("cannot write the swapped policy", &file))?;
         let deadline = Instant::now() + Duration::from_secs(3);
         let mut got = None;
         while Instant::now() < deadline && got.is_none() {
@@ -203,11 +236,12 @@ fn swaps(
 }
 
 /// The two policies the swaps alternate between: the one under test and a seeded example.
-fn swap_files(policy: &Path) -> anyhow::Result<Vec<(u64, Vec<u8>)>> {
-    let good = std::fs::read(policy)?;
+fn swap_files(policy: &Path) -> Result<Vec<(u64, Vec<u8>)>, BenchError> {
+    let good = std::fs::read(policy).map_err(io("cannot read the policy", policy))?;
     let example =
         ar3n_policy::writer::seeded_mlp(&[25, 32, 32, 32, 1], 7, ar3n_policy::writer::Head::Kappa)
-            .to_onnx()?;
+            .to_onnx()
+            .map_err(BenchError::Example)?;
     Ok(vec![
         (ar3n_policy::policy_id(&good), good),
         (ar3n_policy::policy_id(&example), example),
@@ -222,17 +256,14 @@ struct LoopStats {
 }
 
 impl LoopStats {
-    fn read(run_dir: &Path) -> anyhow::Result<LoopStats> {
+    fn read(run_dir: &Path) -> Result<LoopStats, BenchError> {
         let (dev, servo, pol) = (
             read_stats(run_dir, Daemon::Device),
             read_stats(run_dir, Daemon::Servo),
             read_stats(run_dir, Daemon::Policy),
         );
         let (Some(device), Some(servo), Some(policy)) = (dev, servo, pol) else {
-            bail!(
-                "the daemons' statistics are missing from {}: did they stop cleanly?",
-                run_dir.display()
-            );
+            return Err(BenchError::NoStats(run_dir.to_owned()));
         };
         Ok(LoopStats {
             device,
@@ -288,11 +319,12 @@ pub struct RtBench {
 
 /// Runs the system with `policy` for `bench.duration`, cyclictest beside it; its session,
 /// cyclictest's output and the run's files go to `out`.
-pub fn rt_run(bench: &RtBench, policy: &Path, out: &Path) -> anyhow::Result<RtResult> {
+pub fn rt_run(bench: &RtBench, policy: &Path, out: &Path) -> Result<RtResult, BenchError> {
     let instance = Instance::new(&bench.instance)?;
     instance.create_dirs()?;
     let session = out.join("bench-session.toml");
-    std::fs::write(&session, BENCH_SESSION)?;
+    std::fs::write(&session, BENCH_SESSION)
+        .map_err(io("cannot write the bench's session", &session))?;
     let mut plan = bench
         .options
         .plan(&bench.instance, Some(&session), Some(policy));
@@ -312,7 +344,7 @@ pub fn rt_run(bench: &RtBench, policy: &Path, out: &Path) -> anyhow::Result<RtRe
     while started.elapsed() < bench.duration {
         if let crate::Poll::Failed(f) = sup.poll() {
             sup.stop_all();
-            bail!("the system failed during the bench: {f}");
+            return Err(BenchError::Failed(f.to_string()));
         }
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -31,6 +31,15 @@ pub struct Watcher {
     last_state: Option<DeviceState>,
 }
 
+/// The topics could not be opened to watch.
+#[derive(Debug, thiserror::Error)]
+pub enum WatchError {
+    #[error(transparent)]
+    Node(#[from] ar3n_msg::NodeError),
+    #[error(transparent)]
+    Port(#[from] ar3n_msg::PortError),
+}
+
 fn alive(pid: u32) -> bool {
     // SAFETY: signal 0 only checks that the process exists.
     pid > 0 && unsafe { libc::kill(pid as i32, 0) } == 0
@@ -39,7 +48,7 @@ fn alive(pid: u32) -> bool {
 impl Watcher {
     /// Subscribes to `instance`'s topics. History arrives on the publishers' next send
     /// (within about a second for the status topics).
-    pub fn new(instance: &Instance) -> anyhow::Result<Watcher> {
+    pub fn new(instance: &Instance) -> Result<Watcher, WatchError> {
         let node = ar3n_msg::node(instance, &format!("status-{}", std::process::id()))?;
         let mut status = Vec::new();
         for d in Daemon::ALL {

@@ -11,7 +11,7 @@
 mod control;
 mod status;
 
-pub use control::request_activation;
+pub use control::{ActivationError, request_activation};
 pub use status::{StatusError, StatusReporter};
 
 /// Opening a realtime loop's ports, status thread and log thread failed.
@@ -27,7 +27,6 @@ pub enum StartError {
     Log(&'static str, #[source] std::io::Error),
 }
 
-use anyhow::Context;
 use ar3n_config::{RtParams, SystemConfig};
 use ar3n_msg::Instance;
 use ar3n_rt::{Heartbeat, RtGranted, RtRequest, Signals};
@@ -56,20 +55,53 @@ pub const EXIT_NEEDS_OPERATOR: u8 = 3;
 pub struct NeedsOperator(pub String);
 
 /// A daemon's `main`: logs to stderr, parses `A`, runs, and reports an error as one log
-/// line with its causes and a failure exit code (systemd and `ar3n up` restart on it).
-pub fn main<A: clap::Parser>(run: impl FnOnce(A) -> anyhow::Result<()>) -> ExitCode {
+/// line with its causes and a failure exit code (systemd and `ar3n up` restart on it), or
+/// [`EXIT_NEEDS_OPERATOR`] when a [`NeedsOperator`] is among the causes. Any error that
+/// shows itself as a standard error fits: a daemon's `anyhow::Error`, a boxed error.
+pub fn main<A, E>(run: impl FnOnce(A) -> Result<(), E>) -> ExitCode
+where
+    A: clap::Parser,
+    E: AsRef<dyn std::error::Error + Send + Sync + 'static>,
+{
     init_logging();
     match run(A::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("{e:#}");
-            if e.is::<NeedsOperator>() {
-                ExitCode::from(EXIT_NEEDS_OPERATOR)
-            } else {
-                ExitCode::FAILURE
-            }
+            let (line, code) = report(e.as_ref());
+            tracing::error!("{line}");
+            code
         }
     }
+}
+
+/// The error with its causes on one line, and the exit code it calls for.
+fn report(e: &(dyn std::error::Error + 'static)) -> (String, ExitCode) {
+    let mut line = e.to_string();
+    let mut needs_operator = e.is::<NeedsOperator>();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        line.push_str(": ");
+        line.push_str(&c.to_string());
+        needs_operator |= c.is::<NeedsOperator>();
+        cause = c.source();
+    }
+    let code = if needs_operator {
+        ExitCode::from(EXIT_NEEDS_OPERATOR)
+    } else {
+        ExitCode::FAILURE
+    };
+    (line, code)
+}
+
+/// A daemon could not start: its configuration, its instance or its signal handlers.
+#[derive(Debug, thiserror::Error)]
+pub enum StartupError {
+    #[error(transparent)]
+    Config(#[from] ar3n_core::config::ConfigError),
+    #[error(transparent)]
+    Instance(#[from] ar3n_msg::InstanceError),
+    #[error("cannot install signal handlers")]
+    Signals(#[source] std::io::Error),
 }
 
 /// Logs to stderr through `tracing`, filtered by `RUST_LOG` (default `info`).
@@ -100,11 +132,11 @@ pub struct Started {
 impl Started {
     /// Loads the configuration, opens the instance (creating its run directory), installs
     /// the signal handlers and starts the watchdog if the supervisor asked for one.
-    pub fn new(args: &CommonArgs) -> anyhow::Result<Started> {
+    pub fn new(args: &CommonArgs) -> Result<Started, StartupError> {
         let cfg = SystemConfig::load_or_default(args.config.as_deref())?;
         let instance = Instance::new(&args.instance)?;
         instance.create_dirs()?;
-        let signals = Signals::install().context("cannot install signal handlers")?;
+        let signals = Signals::install().map_err(StartupError::Signals)?;
         let heartbeat = Heartbeat::default();
         let watchdog = ar3n_rt::spawn_watchdog(heartbeat.clone(), signals.clone());
         Ok(Started {
@@ -144,5 +176,32 @@ pub fn be_nice(what: &str) {
             "cannot lower the {what}'s priority: {}",
             std::io::Error::last_os_error()
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The daemons' `run` return `anyhow::Error`; what `main` reports of one.
+    fn reported(e: anyhow::Error) -> (String, ExitCode) {
+        report(AsRef::<dyn std::error::Error + Send + Sync>::as_ref(&e))
+    }
+
+    #[test]
+    fn an_operator_fault_under_context_still_ends_with_its_own_exit_code() {
+        let e = anyhow::Error::new(NeedsOperator("the arm's motor is too hot".into()))
+            .context("the device loop stopped");
+        let (line, code) = reported(e);
+        assert_eq!(
+            line,
+            "the device loop stopped: the arm's motor is too hot; not restarted automatically: \
+             clear the cause, then start it again"
+        );
+        assert_eq!(code, ExitCode::from(EXIT_NEEDS_OPERATOR));
+        let plain = std::io::Error::other("the bus is gone");
+        let (line, code) = reported(anyhow::Error::new(plain).context("reading the device"));
+        assert_eq!(line, "reading the device: the bus is gone");
+        assert_eq!(code, ExitCode::FAILURE);
     }
 }

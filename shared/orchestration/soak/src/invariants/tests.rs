@@ -176,9 +176,15 @@ fn policy_and_the_rest() -> Vec<Example> {
             "cannot start the next session: no daemon task is supervised".into(),
         ),
         (
-            OtherViolation::MonitorFailed(anyhow::anyhow!("no node")).into(),
+            OtherViolation::MonitorFailed(crate::MonitorError::Node(ar3n_msg::NodeError::Name {
+                node: "soak monitor".into(),
+                source: ar3n_msg::iceoryx2::prelude::SemanticStringError::InvalidContent,
+            }))
+            .into(),
             Invariant::NothingElse,
-            "the monitor failed: no node".into(),
+            "the monitor failed: `soak monitor` is not a valid iceoryx2 node name: \
+             SemanticStringError::InvalidContent"
+                .into(),
         ),
         (
             OtherViolation::MonitorPanicked.into(),
