@@ -6,7 +6,7 @@ use crate::{Swap, candidate, load, remember};
 use anyhow::Context;
 use ar3n_msg::services::ControlServer;
 use ar3n_msg::{Instance, PolicyResponse, Text, monotonic_ns, services};
-use ar3n_policy::{Limits, Policy};
+use ar3n_policy::{Limits, Policy, PolicyError};
 use ar3n_rt::Signals;
 use notify::{EventKind, RecursiveMode, Watcher};
 use std::path::{Path, PathBuf};
@@ -75,8 +75,9 @@ impl Loader {
         Ok(())
     }
 
-    /// Loads and validates `path`, and hands it over; the refusal in words otherwise.
-    fn attempt(&self, path: &Path, current: &mut Option<PathBuf>) -> Result<u64, String> {
+    /// Loads and validates `path`, and hands it over; why it was refused otherwise (logged
+    /// and published as [`refusal`] words).
+    fn attempt(&self, path: &Path, current: &mut Option<PathBuf>) -> Result<u64, PolicyError> {
         let started = Instant::now();
         match load(path, &self.limits) {
             Ok(p) => {
@@ -96,10 +97,10 @@ impl Loader {
                 Ok(id)
             }
             Err(e) => {
-                let msg = format!("refused: {e}; the running policy stays");
+                let msg = refusal(&e);
                 tracing::error!("{msg}");
-                let _ = self.tx.send(Swap::Refused(msg.clone()));
-                Err(msg)
+                let _ = self.tx.send(Swap::Refused(msg));
+                Err(e)
             }
         }
     }
@@ -153,7 +154,7 @@ impl Loader {
             let path = PathBuf::from(req.payload().path.as_str());
             let (ok, id, message) = match self.attempt(&path, &mut st.current) {
                 Ok(id) => (1, id, format!("activated {} ({id:016x})", path.display())),
-                Err(m) => (0, 0, m),
+                Err(e) => (0, 0, refusal(&e)),
             };
             let _ = req.send_copy(PolicyResponse {
                 seq: req.payload().seq,
@@ -165,4 +166,9 @@ impl Loader {
             });
         }
     }
+}
+
+/// A refusal as the log, the policy state and the requester see it.
+fn refusal(e: &PolicyError) -> String {
+    format!("refused: {e}; the running policy stays")
 }

@@ -66,7 +66,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         anyhow::bail!("--sample-every is for offline runs (a live recording keeps every tick)");
     }
     if let Some(n) = a.cohort {
-        let policy = a.system.policy_or_shipped().map_err(|e| e.to_string());
+        let policy = a.system.policy_or_shipped().map_err(|e| e.into());
         let settings = ar3n_personal::Settings::load(a.personalisation.as_deref())?;
         let cfg = sys_cfg.model();
         let config_toml = sys_cfg.to_toml();

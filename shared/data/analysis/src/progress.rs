@@ -12,7 +12,7 @@
 //! begun and not finished counts with the trials it has, and is marked.
 
 use ar3n_measures::{MeasureParams, Measures, measure_trial};
-use ar3n_stats::{Trend, linear_trend};
+use ar3n_stats::{StatsError, Trend, linear_trend};
 use ar3n_store::{Store, StoreError};
 use ar3n_study::course::{CourseAdminError, CourseView, SlotStatus};
 use ar3n_types::Assistance;
@@ -108,11 +108,25 @@ pub struct SessionPoint {
     pub values: Vec<Option<f64>>,
 }
 
+/// A result as `{"Ok": …}`, or `{"Err": "its words"}` (as it was serialised before the error
+/// was typed).
+fn ok_or_words<T: Serialize, S: serde::Serializer>(
+    r: &Result<T, StatsError>,
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    match r {
+        Ok(t) => s.serialize_newtype_variant("Result", 0, "Ok", t),
+        Err(e) => s.serialize_newtype_variant("Result", 1, "Err", &e.to_string()),
+    }
+}
+
 /// A measure's trend over the sessions, per week.
 #[derive(Debug, Clone, Serialize)]
 pub struct MeasureTrend {
     pub measure: Measure,
-    pub trend: Result<WeeklyTrend, String>,
+    /// Or why there is none (too few sessions, no spread), shown as its words.
+    #[serde(serialize_with = "ok_or_words")]
+    pub trend: Result<WeeklyTrend, StatsError>,
 }
 
 /// A trend with its slope per week (the fit is over days).
@@ -165,7 +179,8 @@ pub struct Progress {
     pub trends: Vec<MeasureTrend>,
     /// The assistance received (force impulse per assisted trial) over the unassisted error,
     /// session by session: a positive slope is assistance that follows the need.
-    pub assistance_vs_error: Result<Trend, String>,
+    #[serde(serialize_with = "ok_or_words")]
+    pub assistance_vs_error: Result<Trend, StatsError>,
     /// The plan has no unassisted trials: the patient's own measures are over every trial.
     pub own_from_all_trials: bool,
     /// The plan has no assisted trials (nothing to fade).
@@ -273,9 +288,7 @@ pub fn of_patient(
             let (x, y) = series(k);
             MeasureTrend {
                 measure: *m,
-                trend: linear_trend(&x, &y)
-                    .map(WeeklyTrend::of)
-                    .map_err(|e| e.to_string()),
+                trend: linear_trend(&x, &y).map(WeeklyTrend::of),
             }
         })
         .collect();
@@ -304,7 +317,7 @@ pub fn of_patient(
             .map(|s| (s.index + 1, s.date.to_string()))
             .collect(),
         trends,
-        assistance_vs_error: linear_trend(&err, &imp).map_err(|e| e.to_string()),
+        assistance_vs_error: linear_trend(&err, &imp),
         own_from_all_trials: !any_unassisted,
         no_assisted_trials: !any_assisted,
     })

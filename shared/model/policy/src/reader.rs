@@ -86,8 +86,8 @@ pub fn read_mlp(bytes: &[u8]) -> Result<Mlp, ReadError> {
                 layers.push(Dense {
                     inputs: w.dims[1] as usize,
                     outputs: w.dims[0] as usize,
-                    weight: floats(w).map_err(bad)?,
-                    bias: floats(b).map_err(bad)?,
+                    weight: floats(w).map_err(|e| bad(e.to_string()))?,
+                    bias: floats(b).map_err(|e| bad(e.to_string()))?,
                 });
             }
             ("Relu", None) if after_gemm => {}
@@ -146,10 +146,23 @@ pub fn read_mlp(bytes: &[u8]) -> Result<Mlp, ReadError> {
     Ok(mlp)
 }
 
+/// An initializer whose values cannot be read as the layer's.
+#[derive(Debug, PartialEq, thiserror::Error)]
+enum TensorError {
+    #[error("initializer `{0}` is not f32")]
+    NotF32(String),
+    #[error("initializer `{name}` has {values} values for dims {dims:?}")]
+    Count {
+        name: String,
+        values: usize,
+        dims: Vec<i64>,
+    },
+}
+
 /// A float tensor's values, from `float_data` or little-endian `raw_data`.
-fn floats(t: &pb::TensorProto) -> Result<Vec<f32>, String> {
+fn floats(t: &pb::TensorProto) -> Result<Vec<f32>, TensorError> {
     if t.data_type != pb::tensor_proto::DataType::Float as i32 {
-        return Err(format!("initializer `{}` is not f32", t.name));
+        return Err(TensorError::NotF32(t.name.clone()));
     }
     let n: i64 = t.dims.iter().product();
     let v: Vec<f32> = if !t.float_data.is_empty() {
@@ -161,12 +174,11 @@ fn floats(t: &pb::TensorProto) -> Result<Vec<f32>, String> {
             .collect()
     };
     if v.len() as i64 != n {
-        return Err(format!(
-            "initializer `{}` has {} values for dims {:?}",
-            t.name,
-            v.len(),
-            t.dims
-        ));
+        return Err(TensorError::Count {
+            name: t.name.clone(),
+            values: v.len(),
+            dims: t.dims.clone(),
+        });
     }
     Ok(v)
 }

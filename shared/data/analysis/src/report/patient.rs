@@ -204,7 +204,7 @@ pub fn patient_page(
                     "<tr><td>{} {}</td><td colspan=5>{}</td><td>{better}</td><td></td></tr>",
                     esc(m.name),
                     unit(m.unit),
-                    esc(e)
+                    esc(&e.to_string())
                 );
             }
         }

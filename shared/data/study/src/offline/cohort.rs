@@ -21,7 +21,7 @@ pub struct CohortPlan<'a> {
     /// The model (the subjects' own patients are drawn from it).
     pub cfg: &'a ar3n_core::Config,
     /// The policy file, or why there is none (an error only if an arm needs it).
-    pub policy: Result<std::path::PathBuf, String>,
+    pub policy: Result<std::path::PathBuf, Box<dyn std::error::Error + Send + Sync>>,
     /// The wall clock, Unix milliseconds: when each subject was enrolled and each run began.
     pub clock: fn() -> i64,
     /// How a `personalised` arm's policy is made in the break.
@@ -97,7 +97,7 @@ pub fn policy_for(
 ) -> Result<Option<std::path::PathBuf>, OfflineError> {
     match (plans.iter().any(|s| s.uses_policy), &p.policy) {
         (true, Ok(f)) => Ok(Some(f.clone())),
-        (true, Err(e)) => Err(OfflineError::PolicyMissing(e.clone())),
+        (true, Err(e)) => Err(OfflineError::PolicyMissing(e.to_string())),
         (false, _) => Ok(None),
     }
 }

@@ -25,6 +25,49 @@ use std::collections::{HashMap, HashSet, VecDeque};
 use std::rc::Rc;
 use tract_onnx::pb;
 
+/// Why a graph is refused before tract sees it.
+#[derive(Debug, thiserror::Error)]
+pub(super) enum FoldError {
+    #[error(
+        "{node} writes `{output}`, which is already a graph input, an initializer or another \
+         node's output"
+    )]
+    Rewrites { node: String, output: String },
+    #[error("{node} computes only from constants, which tract would evaluate while loading; {why}")]
+    Folded { node: String, why: FoldRefusal },
+}
+
+/// Why a node evaluated from constants is refused.
+#[derive(Debug, thiserror::Error)]
+pub(super) enum FoldRefusal {
+    #[error(
+        "the size of what `{0}` computes is not worked out beforehand, so it is refused (an \
+         export with constant folding, torch.onnx.export's default, leaves its result in the \
+         file instead)"
+    )]
+    NotModelled(String),
+    #[error(
+        "its output's size cannot be worked out beforehand (an input's shape or values are not \
+         known), so it is refused"
+    )]
+    UnknownSize,
+    #[error(
+        "it makes a tensor of shape {shape:?} ({size} values),{} more than the limit of \
+         {MAX_FOLDED_VALUES} values",
+        if *.before == 0 { String::new() } else { format!(" with the {before} values folded before it,") }
+    )]
+    Values {
+        shape: Vec<u64>,
+        size: u64,
+        before: u64,
+    },
+    #[error(
+        "its {0} multiply-adds, with those of the nodes before it, exceed the limit of \
+         {MAX_FOLDED_FMAS}"
+    )]
+    Fmas(u64),
+}
+
 /// How tract treats a node while loading.
 #[derive(Debug, PartialEq)]
 enum Evaluation {
@@ -53,7 +96,7 @@ fn evaluation(n: &pb::NodeProto, ins: &[Option<&Fact>]) -> Evaluation {
 /// The nodes in an order where each comes after the producers of its inputs (Kahn's
 /// algorithm, file order among the ready ones); a node on a cycle comes when nothing else
 /// is ready, its unproduced inputs unknown. Linear in the graph's size.
-fn order(graph: &pb::GraphProto) -> Result<Vec<usize>, String> {
+fn order(graph: &pb::GraphProto) -> Result<Vec<usize>, FoldError> {
     let mut producer: HashMap<&str, usize> = HashMap::new();
     let given: HashSet<&str> = graph
         .initializer
@@ -64,11 +107,10 @@ fn order(graph: &pb::GraphProto) -> Result<Vec<usize>, String> {
     for (i, n) in graph.node.iter().enumerate() {
         for o in n.output.iter().filter(|o| !o.is_empty()) {
             if given.contains(o.as_str()) || producer.insert(o, i).is_some() {
-                return Err(format!(
-                    "{} writes `{o}`, which is already a graph input, an initializer or \
-                     another node's output",
-                    shown(i, n)
-                ));
+                return Err(FoldError::Rewrites {
+                    node: shown(i, n),
+                    output: o.clone(),
+                });
             }
         }
     }
@@ -166,21 +208,16 @@ struct Budget {
 
 impl Budget {
     /// Charges a folded node's outputs (and multiply-adds), or says why it is refused.
-    fn charge(&mut self, i: usize, node: &Node, outs: &[Fact]) -> Result<(), String> {
+    fn charge(&mut self, i: usize, node: &Node, outs: &[Fact]) -> Result<(), FoldError> {
         let n = node.n;
-        let refuse = |why: String| {
-            Err(format!(
-                "{} computes only from constants, which tract would evaluate while loading; {why}",
-                shown(i, n)
-            ))
+        let refuse = |why: FoldRefusal| {
+            Err(FoldError::Folded {
+                node: shown(i, n),
+                why,
+            })
         };
         if !shapes::known_op(&n.op_type) {
-            return refuse(format!(
-                "the size of what `{}` computes is not worked out beforehand, so it is \
-                 refused (an export with constant folding, torch.onnx.export's default, \
-                 leaves its result in the file instead)",
-                n.op_type
-            ));
+            return refuse(FoldRefusal::NotModelled(n.op_type.clone()));
         }
         if n.op_type == "Shape" && outs.iter().all(|o| o.shape.is_none()) {
             // The rank of a tensor tract holds anyway; only a fold of it needs its value.
@@ -188,25 +225,17 @@ impl Budget {
         }
         for o in outs {
             let Some(shape) = o.shape.as_deref() else {
-                return refuse(
-                    "its output's size cannot be worked out beforehand (an input's shape or \
-                     values are not known), so it is refused"
-                        .into(),
-                );
+                return refuse(FoldRefusal::UnknownSize);
             };
             let size = volume(shape).unwrap_or(u64::MAX);
             let before = self.values;
             self.values = self.values.saturating_add(size);
             if self.values > MAX_FOLDED_VALUES {
-                let with = if before == 0 {
-                    String::new()
-                } else {
-                    format!(" with the {before} values folded before it,")
-                };
-                return refuse(format!(
-                    "it makes a tensor of shape {shape:?} ({size} values),{with} more than the \
-                     limit of {MAX_FOLDED_VALUES} values"
-                ));
+                return refuse(FoldRefusal::Values {
+                    shape: shape.to_vec(),
+                    size,
+                    before,
+                });
             }
         }
         let fmas = match n.op_type.as_str() {
@@ -229,10 +258,7 @@ impl Budget {
         };
         self.fmas = self.fmas.saturating_add(fmas);
         if self.fmas > MAX_FOLDED_FMAS {
-            return refuse(format!(
-                "its {fmas} multiply-adds, with those of the nodes before it, exceed the \
-                 limit of {MAX_FOLDED_FMAS}"
-            ));
+            return refuse(FoldRefusal::Fmas(fmas));
         }
         Ok(())
     }
@@ -240,7 +266,7 @@ impl Budget {
 
 /// Refuses a graph that would make tract evaluate, while loading, more than the bounds
 /// allow, or something whose size is not known beforehand; `Err` names the node.
-pub(super) fn check(graph: &pb::GraphProto) -> Result<(), String> {
+pub(super) fn check(graph: &pb::GraphProto) -> Result<(), FoldError> {
     let mut facts = given_facts(graph);
     let unknown = Fact::default();
     let mut budget = Budget::default();

@@ -103,7 +103,7 @@ fn shapes_computed_from_the_input_shape_are_followed() {
     g.node.push(node("ConstantOfShape", &["b1"], &["c"]));
     check(&g).unwrap();
     g.node.push(node("ConstantOfShape", &["target"], &["bad"]));
-    let e = check(&g).unwrap_err();
+    let e = check(&g).unwrap_err().to_string();
     assert!(
         e.contains("`ConstantOfShape`") && e.contains("cannot be worked out"),
         "{e}"
@@ -113,7 +113,7 @@ fn shapes_computed_from_the_input_shape_are_followed() {
 fn refused(nodes: Vec<pb::NodeProto>, inits: Vec<pb::TensorProto>) -> String {
     let mut all = nodes;
     all.extend(mean_to_kappa("errors"));
-    check(&graph(all, inits)).unwrap_err()
+    check(&graph(all, inits)).unwrap_err().to_string()
 }
 
 #[test]
@@ -265,10 +265,14 @@ fn a_tensor_written_twice_is_refused() {
         node("Relu", &["errors"], &["x"]),
         node("Neg", &["errors"], &["x"]),
     ];
-    let e = check(&graph([nodes, mean_to_kappa("x")].concat(), vec![])).unwrap_err();
+    let e = check(&graph([nodes, mean_to_kappa("x")].concat(), vec![]))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("node 1 (`Neg`) writes `x`"), "{e}");
     let nodes = vec![node("Relu", &["errors"], &["errors"])];
-    let e = check(&graph([nodes, mean_to_kappa("errors")].concat(), vec![])).unwrap_err();
+    let e = check(&graph([nodes, mean_to_kappa("errors")].concat(), vec![]))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("writes `errors`"), "{e}");
 }
 

@@ -145,12 +145,24 @@ pub(crate) fn check_constants(graph: &pb::GraphProto, file: &str) -> Result<(), 
             )));
         }
     }
-    folding::check(graph).map_err(unsupported)
+    folding::check(graph).map_err(|e| unsupported(e.to_string()))
+}
+
+/// Why the optimised model's cost cannot be bounded: a node whose size or count is not fixed.
+#[derive(Debug, thiserror::Error)]
+enum CostError {
+    #[error("the shape {shape} of node `{node}` is not fixed")]
+    Shape { node: String, shape: String },
+    #[error("the cost {cost} of node `{node}` is not fixed")]
+    Count { node: String, cost: String },
+    /// Tract could not say (its error, with its causes).
+    #[error("node `{node}`: {error}")]
+    Tract { node: String, error: String },
 }
 
 /// Bytes of the optimised model's intermediate tensors, all of them at once (constants are
 /// excluded: the file holds them); `Err` names a node whose shape is not fixed.
-fn activation_bytes(model: &TypedModel) -> Result<usize, String> {
+fn activation_bytes(model: &TypedModel) -> Result<usize, CostError> {
     let mut total = 0usize;
     for node in model.nodes() {
         for o in &node.outputs {
@@ -158,10 +170,10 @@ fn activation_bytes(model: &TypedModel) -> Result<usize, String> {
                 continue;
             }
             let Some(shape) = o.fact.shape.as_concrete() else {
-                return Err(format!(
-                    "the shape {:?} of node `{}` is not fixed",
-                    o.fact.shape, node.name
-                ));
+                return Err(CostError::Shape {
+                    node: node.name.clone(),
+                    shape: format!("{:?}", o.fact.shape),
+                });
             };
             let bytes = shape
                 .iter()
@@ -174,20 +186,23 @@ fn activation_bytes(model: &TypedModel) -> Result<usize, String> {
 
 /// Multiply-adds and divisions of one inference of the optimised model, as tract counts
 /// them; `Err` names a node whose count is not fixed.
-fn inference_fmas(model: &TypedModel) -> Result<f64, String> {
+fn inference_fmas(model: &TypedModel) -> Result<f64, CostError> {
     let mut total = 0.0;
     for node in model.nodes() {
-        let inputs = model
-            .node_input_facts(node.id)
-            .map_err(|e| format!("{e:#}"))?;
-        let costs = node.op.cost(&inputs).map_err(|e| format!("{e:#}"))?;
+        let tract = |e: tract_onnx::prelude::TractError| CostError::Tract {
+            node: node.name.clone(),
+            error: format!("{e:#}"),
+        };
+        let inputs = model.node_input_facts(node.id).map_err(tract)?;
+        let costs = node.op.cost(&inputs).map_err(tract)?;
         for (cost, n) in costs {
             if !cost.is_compute() {
                 continue;
             }
-            let n = n
-                .to_i64()
-                .map_err(|_| format!("the cost {n} of node `{}` is not fixed", node.name))?;
+            let n = n.to_i64().map_err(|_| CostError::Count {
+                node: node.name.clone(),
+                cost: n.to_string(),
+            })?;
             total += n as f64;
         }
     }
@@ -205,7 +220,7 @@ pub(crate) fn check_optimised(
         file: file.to_owned(),
         reason,
     };
-    let bytes = activation_bytes(model).map_err(unsupported)?;
+    let bytes = activation_bytes(model).map_err(|e| unsupported(e.to_string()))?;
     if bytes > MAX_ACTIVATION_BYTES {
         return Err(unsupported(format!(
             "one inference would hold {bytes} bytes of intermediate tensors, more \
@@ -216,7 +231,7 @@ pub(crate) fn check_optimised(
         * limits
             .max_inference_us
             .max(Limits::default().max_inference_us);
-    let n = inference_fmas(model).map_err(unsupported)?;
+    let n = inference_fmas(model).map_err(|e| unsupported(e.to_string()))?;
     if n > max_fmas {
         return Err(unsupported(format!(
             "one inference needs {n:.3e} multiply-adds, more than any CPU does \
