@@ -61,7 +61,7 @@ pub fn cohort(
         (before, after),
     )?;
     let n_arms = given.len() as u32;
-    let policy = policy_file.ok_or_else(|| NO_POLICY.to_owned());
+    let policy = policy_file.ok_or_else(|| NO_POLICY.into());
     let settings = ar3n_personal::Settings::default();
     let config_toml = cfg.to_toml();
     let plan = CohortPlan {
@@ -89,7 +89,7 @@ pub fn cohort(
         after: after.to_owned(),
         ..Default::default()
     };
-    let out = py.detach(|| run(&db, &request, &plan, &opt, &given));
+    let out = py.detach(|| run(&db, &request, &plan, &opt, &given).map_err(|e| e.to_string()));
     out.map_err(PyRuntimeError::new_err)
 }
 
@@ -101,7 +101,7 @@ const NO_POLICY: &str = "an arm runs the policy and no policy_file was given \
 struct Prepared {
     cfg: ar3n_core::Config,
     /// The arms' assistances, in the order given.
-    given: Vec<String>,
+    given: Vec<ar3n_study::Arm>,
 }
 
 /// The model, the arms, the protocol (its phases `before` and `after` among them) and the
@@ -133,10 +133,9 @@ fn prepare(
             )));
         }
     }
-    let needs_policy = given.iter().any(|a| {
-        a.parse::<ar3n_study::Arm>()
-            .is_ok_and(|a| a.uses_policy() || a == ar3n_study::Arm::Personalised)
-    });
+    let needs_policy = given
+        .iter()
+        .any(|a| a.uses_policy() || *a == ar3n_study::Arm::Personalised);
     match policy_file {
         Some(f) if !f.is_file() => {
             return Err(bad(format!(
@@ -172,7 +171,8 @@ pub fn check_cohort(
         policy_file.as_deref(),
         (before, after),
     )?;
-    serde_json::to_string(&p.given).map_err(bad)
+    let labels: Vec<String> = p.given.iter().map(|a| a.label()).collect();
+    serde_json::to_string(&labels).map_err(bad)
 }
 
 fn run(
@@ -180,33 +180,31 @@ fn run(
     request: &NewStudyRequest,
     plan: &CohortPlan,
     opt: &ar3n_analysis::Options,
-    given: &[String],
-) -> Result<String, String> {
-    let created = admin::create_study(db, request).map_err(|e| e.to_string())?;
-    let mut store = admin::open_existing(db).map_err(|e| e.to_string())?;
-    let study = admin::find_study(&store, Some(STUDY)).map_err(|e| e.to_string())?;
-    let sessions = offline::sessions(&mut store, &study, plan).map_err(|e| e.to_string())?;
-    let policy = offline::policy_for(&sessions, plan).map_err(|e| e.to_string())?;
+    given: &[ar3n_study::Arm],
+) -> Result<String, Box<dyn std::error::Error + Send + Sync>> {
+    let created = admin::create_study(db, request)?;
+    let mut store = admin::open_existing(db)?;
+    let study = admin::find_study(&store, Some(STUDY))?;
+    let sessions = offline::sessions(&mut store, &study, plan)?;
+    let policy = offline::policy_for(&sessions, plan)?;
     let t0 = std::time::Instant::now();
-    offline::simulate_all(&mut store, plan, &sessions, policy.as_deref(), |_, _| {})
-        .map_err(|e| e.to_string())?;
+    offline::simulate_all(&mut store, plan, &sessions, policy.as_deref(), |_, _| {})?;
     let wall_s = t0.elapsed().as_secs_f64();
     // A simulation has nothing to conceal: the analysis names the arms.
-    let arms = store
-        .unblind(&study, "ar3n_gym.cohort", ar3n_rt::unix_ms())
-        .map_err(|e| e.to_string())?;
-    let study = admin::find_study(&store, Some(STUDY)).map_err(|e| e.to_string())?;
-    let hash = ar3n_analysis::db_hash(&store).map_err(|e| e.to_string())?;
-    let (analysis, _) = ar3n_analysis::analyze(&store, &study, &created.protocol.name, hash, opt)
-        .map_err(|e| e.to_string())?;
-    let arms: serde_json::Map<String, serde_json::Value> =
-        arms.into_iter().map(|(l, a)| (l, a.into())).collect();
-    serde_json::to_string(&serde_json::json!({
+    let arms = store.unblind(&study, "ar3n_gym.cohort", ar3n_rt::unix_ms())?;
+    let study = admin::find_study(&store, Some(STUDY))?;
+    let hash = ar3n_analysis::db_hash(&store)?;
+    let (analysis, _) = ar3n_analysis::analyze(&store, &study, &created.protocol.name, hash, opt)?;
+    let arms: serde_json::Map<String, serde_json::Value> = arms
+        .into_iter()
+        .map(|(l, a)| (l, a.label().into()))
+        .collect();
+    let given: Vec<String> = given.iter().map(|a| a.label()).collect();
+    Ok(serde_json::to_string(&serde_json::json!({
         "arms": arms,
         "given_arms": given,
         "analysis": analysis,
         "sessions": sessions.len(),
         "wall_s": wall_s,
-    }))
-    .map_err(|e| e.to_string())
+    }))?)
 }

@@ -128,3 +128,59 @@ pub fn running_trial(cfg: &ar3n_config::SystemConfig, id: u64, shape: &str) -> T
     t.phase = Phase::Running as u32;
     t
 }
+
+/// Plays the task and the servo for a driver's allocation test: a running trial on the
+/// circle, then one on the lissajous at step 2500; a command most milliseconds, every
+/// tenth far over the force limit, none in steps 1500–1529 (so that commands expire).
+pub struct FakeServo {
+    trial: ar3n_msg::Pub<Trial>,
+    commands: ar3n_msg::Pub<DeviceCommand>,
+    states: ar3n_msg::Sub<DeviceState>,
+    second: Trial,
+    _node: ar3n_msg::iceoryx2::prelude::Node<ar3n_msg::Svc>,
+}
+
+impl FakeServo {
+    pub fn start(inst: &ar3n_msg::Instance, cfg: &ar3n_config::SystemConfig) -> FakeServo {
+        let node = ar3n_msg::node(inst, "fake-servo").unwrap();
+        let trial = services::TRIAL.publisher(&node).unwrap();
+        let commands = services::DEVICE_COMMAND.publisher(&node).unwrap();
+        let states = services::DEVICE_STATE.subscriber(&node).unwrap();
+        trial.send_copy(running_trial(cfg, 1, "circle")).unwrap();
+        FakeServo {
+            trial,
+            commands,
+            states,
+            second: running_trial(cfg, 2, "lissajous"),
+            _node: node,
+        }
+    }
+
+    /// Step `i`'s messages.
+    pub fn send(&self, i: u64) {
+        if !(1500..1530).contains(&i) {
+            let force = if i.is_multiple_of(10) {
+                [9.0, 0.0]
+            } else {
+                [0.5, -0.2]
+            };
+            let _ = self.commands.send_copy(DeviceCommand {
+                seq: i,
+                t_ns: monotonic_ns(),
+                state_seq: i,
+                force,
+                expiry_ns: 5_000_000,
+                mode: CommandMode::Force as u32,
+                _reserved: 0,
+            });
+        }
+        if i == 2500 {
+            self.trial.send_copy(self.second).unwrap();
+        }
+    }
+
+    /// Reads the states published (the device's publisher never waits on a full queue).
+    pub fn drain(&self) {
+        while let Ok(Some(_)) = self.states.receive() {}
+    }
+}

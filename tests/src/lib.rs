@@ -5,6 +5,7 @@
 pub mod browser;
 pub mod device;
 mod drained;
+pub mod fake_driver;
 
 pub use drained::Drained;
 

@@ -12,9 +12,9 @@ use ar3n_config::SystemConfig;
 use ar3n_device::{CommandLimits, DeviceLoop, FaultPlan};
 use ar3n_device_dhd::device::{DhdDevice, Shared};
 use ar3n_device_dhd::dhd::Dhd;
-use ar3n_msg::{CommandMode, DeviceCommand, DeviceStatus, Instance, monotonic_ns, services};
+use ar3n_msg::{DeviceStatus, Instance, monotonic_ns};
 use ar3n_rt::alloc::{Counter, CountingAllocator};
-use ar3n_system_tests::device::running_trial;
+use ar3n_system_tests::device::FakeServo;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
@@ -52,14 +52,7 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
         FaultPlan::default(),
     )
     .unwrap();
-    let node = ar3n_msg::node(&inst, "fake-servo").unwrap();
-    let trial_pub = services::TRIAL.publisher(&node).unwrap();
-    let cmd_pub = services::DEVICE_COMMAND.publisher(&node).unwrap();
-    let state_sub = services::DEVICE_STATE.subscriber(&node).unwrap();
-    let second = running_trial(&cfg, 2, "lissajous");
-    trial_pub
-        .send_copy(running_trial(&cfg, 1, "circle"))
-        .unwrap();
+    let servo = FakeServo::start(&inst, &cfg);
     let mut counter: Option<Counter> = None;
     let (mut counted, mut clamped, mut trials) = (0u64, 0u64, Vec::new());
     let start = monotonic_ns();
@@ -67,26 +60,7 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
     // 4 s: the SDK's rate is read at ticks 1000, 2000, … inside the count.
     while monotonic_ns() - start < 4_000_000_000 {
         i += 1;
-        // A command most milliseconds, sometimes far over the limit; none for a while.
-        if !(1500..1530).contains(&i) {
-            let force = if i.is_multiple_of(10) {
-                [9.0, 0.0]
-            } else {
-                [0.5, -0.2]
-            };
-            let _ = cmd_pub.send_copy(DeviceCommand {
-                seq: i,
-                t_ns: monotonic_ns(),
-                state_seq: i,
-                force,
-                expiry_ns: 5_000_000,
-                mode: CommandMode::Force as u32,
-                _reserved: 0,
-            });
-        }
-        if i == 2500 {
-            trial_pub.send_copy(second).unwrap();
-        }
+        servo.send(i);
         let now = monotonic_ns();
         let s = if i < WARM_UP {
             device.tick(now, now - start)
@@ -102,7 +76,7 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
         if trials.last() != Some(&s.trial_id) {
             trials.push(s.trial_id);
         }
-        while let Ok(Some(_)) = state_sub.receive() {}
+        servo.drain();
         std::thread::sleep(Duration::from_micros(900));
     }
     let a = counter.expect("counted").finish();
@@ -125,6 +99,6 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
     );
     drop(device);
     dhd.close(id);
-    drop((trial_pub, cmd_pub, state_sub, node));
+    drop(servo);
     inst.remove_resources();
 }

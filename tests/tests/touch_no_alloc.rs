@@ -12,9 +12,9 @@ use ar3n_device::{CommandLimits, DeviceLoop, FaultPlan};
 use ar3n_device_touch::device::{DeviceInfo, TouchDevice};
 use ar3n_device_touch::hd::Hd;
 use ar3n_device_touch::sched::{Frame, Opened, Scheduler};
-use ar3n_msg::{CommandMode, DeviceCommand, DeviceStatus, Instance, monotonic_ns, services};
+use ar3n_msg::{DeviceStatus, Instance, monotonic_ns};
 use ar3n_rt::alloc::{Allocations, Counter, CountingAllocator};
-use ar3n_system_tests::device::running_trial;
+use ar3n_system_tests::device::FakeServo;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -92,10 +92,8 @@ fn the_callback_allocates_only_iceoryx2s_per_sample_state() {
         FaultPlan::default(),
     )
     .unwrap();
-    let node = ar3n_msg::node(&inst, "fake-servo").unwrap();
-    let trial_pub = services::TRIAL.publisher(&node).unwrap();
-    let cmd_pub = services::DEVICE_COMMAND.publisher(&node).unwrap();
-    let state_sub = services::DEVICE_STATE.subscriber(&node).unwrap();
+    // Before the scheduler: the ports connect in the frames before the count.
+    let servo = FakeServo::start(&inst, &cfg);
     let frame = Counted {
         device,
         frames: 0,
@@ -115,35 +113,12 @@ fn the_callback_allocates_only_iceoryx2s_per_sample_state() {
     );
     let sched =
         Scheduler::start(hd.clone(), frame, 1000, info.calibration_style(), true, 0).unwrap();
-    trial_pub
-        .send_copy(running_trial(&cfg, 1, "circle"))
-        .unwrap();
-    let second = running_trial(&cfg, 2, "lissajous");
     let start = monotonic_ns();
     let mut i = 0u64;
     while monotonic_ns() - start < 4_000_000_000 {
         i += 1;
-        // A command most milliseconds, sometimes far over the limit; none for a while.
-        if !(1500..1530).contains(&i) {
-            let force = if i.is_multiple_of(10) {
-                [9.0, 0.0]
-            } else {
-                [0.5, -0.2]
-            };
-            let _ = cmd_pub.send_copy(DeviceCommand {
-                seq: i,
-                t_ns: monotonic_ns(),
-                state_seq: i,
-                force,
-                expiry_ns: 5_000_000,
-                mode: CommandMode::Force as u32,
-                _reserved: 0,
-            });
-        }
-        if i == 2500 {
-            trial_pub.send_copy(second).unwrap();
-        }
-        while let Ok(Some(_)) = state_sub.receive() {}
+        servo.send(i);
+        servo.drain();
         std::thread::sleep(Duration::from_micros(900));
     }
     finish.store(true, Ordering::Relaxed);
@@ -164,6 +139,6 @@ fn the_callback_allocates_only_iceoryx2s_per_sample_state() {
     assert_eq!(a.of(SAMPLE_STATE_BYTES), ticks, "one state sample per tick");
     drop(frame);
     drop(dev);
-    drop((trial_pub, cmd_pub, state_sub, node));
+    drop(servo);
     inst.remove_resources();
 }

@@ -7,7 +7,7 @@ use crate::dhd::{Dhd, consts};
 use ar3n_config::SystemConfig;
 use ar3n_device::plane::{DriverState, DriverTick, ForceLimit, PlaneForce};
 use ar3n_device::{Device, Reading};
-use ar3n_msg::{DeviceStatus, Trial};
+use ar3n_msg::DeviceStatus;
 use std::convert::Infallible;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
@@ -258,10 +258,6 @@ impl Device for DhdDevice {
 
     fn max_force_n(&self) -> f64 {
         self.path.limit.peak_n()
-    }
-
-    fn start_trial(&mut self, _: &Trial) -> Result<(), Infallible> {
-        Ok(())
     }
 
     fn write(&mut self, force: Option<[f64; 2]>) {

@@ -6,7 +6,7 @@ use crate::hd::{HDErrorInfo, HDerror, HHD, Hd, consts};
 use ar3n_config::SystemConfig;
 use ar3n_device::plane::{DriverState, DriverTick, ForceLimit, PlaneForce};
 use ar3n_device::{Device, Reading};
-use ar3n_msg::{DeviceStatus, Trial};
+use ar3n_msg::DeviceStatus;
 use std::convert::Infallible;
 use std::sync::Arc;
 
@@ -172,10 +172,6 @@ impl Device for TouchDevice {
 
     fn max_force_n(&self) -> f64 {
         self.path.limit.peak_n()
-    }
-
-    fn start_trial(&mut self, _: &Trial) -> Result<(), Infallible> {
-        Ok(())
     }
 
     fn write(&mut self, force: Option<[f64; 2]>) {

@@ -44,6 +44,23 @@ pub enum ConfigError {
     },
 }
 
+impl ConfigError {
+    /// `key` of the file `origin` holds `value`, which cannot run, for `reason`.
+    pub fn invalid(
+        origin: &str,
+        key: impl Into<std::borrow::Cow<'static, str>>,
+        value: impl ToString,
+        reason: impl Into<String>,
+    ) -> ConfigError {
+        ConfigError::Invalid {
+            origin: origin.to_owned(),
+            key: key.into(),
+            value: value.to_string(),
+            reason: reason.into(),
+        }
+    }
+}
+
 /// Parses a TOML document into a configuration type; `origin` names it in errors.
 pub fn parse_toml<T: serde::de::DeserializeOwned>(
     text: &str,

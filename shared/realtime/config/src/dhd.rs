@@ -176,12 +176,7 @@ impl DhdParams {
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
         self.plane.validate(origin)?;
         let bad = |key: &'static str, value: String, reason: &str| {
-            Err(ConfigError::Invalid {
-                origin: origin.to_owned(),
-                key: key.into(),
-                value,
-                reason: reason.to_owned(),
-            })
+            Err(ConfigError::invalid(origin, key, value, reason))
         };
         if !self.device_type.is_empty() && !DHD_TYPES.iter().any(|t| t.name == self.device_type) {
             let mut names: Vec<&str> = DHD_TYPES.iter().map(|t| t.name).collect();

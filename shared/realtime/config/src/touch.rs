@@ -31,13 +31,14 @@ pub struct TouchParams {
 
 impl Default for TouchParams {
     fn default() -> Self {
+        // Motion one to one; the motors' thermal time constant is seconds, not ms.
         TouchParams {
-            library: String::new(),
-            device_name: String::new(),
             scale_cm_per_mm: 0.1,
-            dead_man_buttons: 0,
             sustained_force_window_s: 2.0,
             calibration_timeout_s: 60.0,
+            library: String::new(),
+            device_name: String::new(),
+            dead_man_buttons: 0,
             plane: PlaneParams::default(),
         }
     }
@@ -47,12 +48,7 @@ impl TouchParams {
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
         self.plane.validate(origin)?;
         let bad = |key: &'static str, value: String, reason: &str| {
-            Err(ConfigError::Invalid {
-                origin: origin.to_owned(),
-                key: key.into(),
-                value,
-                reason: reason.to_owned(),
-            })
+            Err(ConfigError::invalid(origin, key, value, reason))
         };
         let pos = |x: f64| x.is_finite() && x > 0.0;
         for (key, v) in [

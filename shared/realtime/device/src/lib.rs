@@ -66,8 +66,12 @@ pub trait Device {
     }
 
     /// A running trial starts (a simulated patient begins tracing its path; hardware has
-    /// nothing to do). The trial's path arrives here in place, so this must not allocate.
-    fn start_trial(&mut self, trial: &Trial) -> Result<(), Self::TrialError>;
+    /// nothing to do, the default). The trial's path arrives here in place, so this must not
+    /// allocate.
+    fn start_trial(&mut self, trial: &Trial) -> Result<(), Self::TrialError> {
+        let _ = trial;
+        Ok(())
+    }
 
     /// The trial ended, or another is about to start.
     fn end_trial(&mut self) {}
