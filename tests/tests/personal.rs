@@ -117,7 +117,7 @@ fn a_live_session_swaps_to_the_personalised_policy_in_the_break_and_records_it()
     let code: String = c
         .query_row(
             "SELECT s.code FROM subjects s JOIN arms a ON a.label = s.arm AND a.study = s.study
-             WHERE a.assistance = 'personalised'",
+             WHERE a.kind = 'personalised'",
             [],
             |r| r.get(0),
         )
