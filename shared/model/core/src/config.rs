@@ -180,6 +180,8 @@ impl Config {
         v.non_negative("patient.learning.slow_rate", l.slow_rate);
         v.positive("patient.learning.trial_s", l.trial_s);
         v.positive("patient.learning.error_ref_cm", l.error_ref_cm);
+        v.range("patient.learning.linear_cap", l.linear_cap, 1.0, 100.0);
+        v.positive("patient.learning.relevance_cm", l.relevance_cm);
         v.range("patient.learning.skill_max", l.skill_max, 0.0, 1.0);
         v.range("patient.learning.spread", l.spread, 0.0, 2.0);
         let s = &p.slacking;

@@ -45,6 +45,28 @@ pub enum ErrorSignal {
     Own,
 }
 
+/// How the learning signal grows with the error felt ε (in units of `error_ref_cm`, x):
+/// the models of the family disagree on what large errors teach, which is what decides how
+/// much an assistance that removes error costs the patient's learning.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ErrorResponse {
+    /// s = min(x, 1): errors teach up to `error_ref_cm`, larger ones no more (the model
+    /// every earlier cohort used).
+    #[default]
+    Saturating,
+    /// s = min(x, `linear_cap`): every millimetre teaches, up to a few times the scale (an
+    /// error-proportional learner, e.g. the greedy learner of Emken et al. 2007 without a
+    /// saturation): assistance costs the most here.
+    Linear,
+    /// The challenge point: s = min(x, 1) · R(ε), where R, the relevance of the error (Wei
+    /// & Körding 2009, J Neurophysiol 101:655), falls from 1 to ½ at `relevance_cm` and
+    /// towards 0 beyond: errors far beyond what the patient can correct teach less, so the
+    /// less skilled (larger errors) learn more with moderate guidance and the skilled most
+    /// without (Guadagnoli & Lee 2004; Marchal-Crespo et al. 2010; Milot et al. 2010).
+    ChallengePoint,
+}
+
 /// How the patient's effort changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -73,8 +95,14 @@ pub struct LearningParams {
     /// Seconds of tracing that count as one reaching trial (our assumption: a reach lasts
     /// about a second).
     pub trial_s: f64,
-    /// The error that is a unit learning signal, cm; larger errors teach no more.
+    /// The error that is a unit learning signal, cm (what larger errors teach: `response`).
     pub error_ref_cm: f64,
+    /// The learning signal's response to the error.
+    pub response: ErrorResponse,
+    /// `linear`: the most a large error teaches, in units of `error_ref_cm`.
+    pub linear_cap: f64,
+    /// `challenge-point`: the error at which half of it is taken as the patient's own, cm.
+    pub relevance_cm: f64,
     /// The most of the impairment a patient can learn to cancel.
     pub skill_max: f64,
     /// Between-subject spread: log-sd of a factor that multiplies the rates of each
@@ -95,6 +123,9 @@ impl Default for LearningParams {
             slow_rate: 0.004,
             trial_s: 1.0,
             error_ref_cm: 0.5,
+            response: ErrorResponse::Saturating,
+            linear_cap: 4.0,
+            relevance_cm: 1.5,
             skill_max: 1.0,
             spread: 0.0,
         }
@@ -149,6 +180,31 @@ impl Default for LearnerState {
             effort: 1.0,
         }
     }
+}
+
+impl LearningParams {
+    /// The learning signal of an error felt of `error_cm` (before slacking's gate).
+    #[inline]
+    pub fn signal(&self, error_cm: f64) -> f64 {
+        let x = error_cm / self.error_ref_cm;
+        match self.response {
+            ErrorResponse::Saturating => x.min(1.0),
+            ErrorResponse::Linear => x.min(self.linear_cap),
+            ErrorResponse::ChallengePoint => x.min(1.0) * relevance(error_cm, self.relevance_cm),
+        }
+    }
+}
+
+/// Wei & Körding 2009's relevance of an error ε: the posterior that it is the mover's own
+/// (a Gaussian of width σ against a broad alternative), which falls as a logistic in ε².
+/// We take σ = r/2 and scale so that R(0) = 1: R(r) ≈ 0.57, R(1.5 r) ≈ 0.09. The paper fits
+/// its own reaching data; r and σ here are our assumptions, not its numbers (docs/model.md
+/// says how r = 1.5 cm was chosen).
+#[inline]
+fn relevance(error_cm: f64, r: f64) -> f64 {
+    let z = 2.0 * ((error_cm / r).powi(2) - 1.0);
+    let at_zero = 1.0 / (1.0 + (-2.0f64).exp());
+    (1.0 / (1.0 + z.exp())) / at_zero
 }
 
 /// One rate per trial turned into one per tick (module docs).
@@ -251,7 +307,7 @@ impl Learner {
             ErrorSignal::Experienced => error_cm,
             ErrorSignal::Own => error_cm + robot_cm,
         };
-        let mut signal = (felt / self.learning.error_ref_cm).min(1.0);
+        let mut signal = self.learning.signal(felt);
         if self.slacking.model != SlackingModel::None && self.slacking.gates_learning {
             signal *= st.effort;
         }
@@ -329,6 +385,64 @@ mod tests {
         let (f, sl) = (m.state().fast, m.state().slow);
         assert!((f - 0.03 * s / 0.08).abs() < 1e-6, "fast {f}");
         assert!((sl - 0.004 * s / 0.004).abs() < 1e-3, "slow {sl}");
+    }
+
+    /// Reference values of each response (by hand: L(z) = 1/(1 + eᶻ), L(−2) = 0.880797).
+    #[test]
+    fn each_response_gives_its_signal() {
+        let with = |response| LearningParams {
+            response,
+            ..LearningParams::default()
+        };
+        let sat = with(ErrorResponse::Saturating);
+        assert_eq!((sat.signal(0.25), sat.signal(2.0)), (0.5, 1.0));
+        let lin = with(ErrorResponse::Linear);
+        assert_eq!((lin.signal(1.0), lin.signal(5.0)), (2.0, 4.0));
+        let cp = with(ErrorResponse::ChallengePoint);
+        // Below r it is nearly the saturating signal; at r, L(0)/L(−2) = 0.567667; at 1.5 r,
+        // L(2.5)/L(−2) = 0.075858/0.880797 = 0.086124.
+        assert!(
+            (cp.signal(0.25) - 0.5 * 1.0 / (1.0 + (2.0f64 * (1.0 / 36.0 - 1.0)).exp()) / 0.880797)
+                .abs()
+                < 1e-6
+        );
+        assert!(
+            (cp.signal(1.5) - 0.567667).abs() < 1e-6,
+            "{}",
+            cp.signal(1.5)
+        );
+        assert!(
+            (cp.signal(2.25) - 0.086124).abs() < 1e-6,
+            "{}",
+            cp.signal(2.25)
+        );
+        assert!(cp.signal(6.0) < 1e-6);
+    }
+
+    #[test]
+    fn a_response_setting_out_of_range_is_refused_with_its_key() {
+        for (text, key) in [
+            (
+                "[patient.learning]\nlinear_cap = 0.5\n",
+                "patient.learning.linear_cap",
+            ),
+            (
+                "[patient.learning]\nrelevance_cm = -1\n",
+                "patient.learning.relevance_cm",
+            ),
+            ("[patient.learning]\nresponse = \"sigmoid\"\n", "sigmoid"),
+        ] {
+            let e = crate::Config::from_toml_str(text, "t")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
+        let c = crate::Config::from_toml_str(
+            "[patient.learning]\nresponse = \"challenge-point\"\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.patient.learning.response, ErrorResponse::ChallengePoint);
     }
 
     #[test]

@@ -32,7 +32,7 @@ pub use assist::{AssistCommand, AssistLaw, AssistParams, EmkenParams};
 pub use config::{Config, ConfigError};
 pub use env::{Env, EnvParams, StepOutcome, TracePoint};
 pub use geometry::{Path, PathError, Projection, Tracker, TrackingParams};
-pub use learning::{Learner, LearnerState, LearningParams, SlackingParams};
+pub use learning::{ErrorResponse, Learner, LearnerState, LearningParams, SlackingParams};
 pub use metrics::EpisodeMetrics;
 pub use patient::{PatientParams, Plant, VirtualPatient};
 pub use reward::{ErrorTerm, KappaRate, RewardParams, RewardTerms};
