@@ -96,6 +96,60 @@ fn an_emken_session_adapts_its_gain_from_one_trial_to_the_next() {
     );
 }
 
+/// The literature's baselines with their parameters in their names, through the real
+/// daemons: each trial recorded under its own name, a fading schedule's κ halving from one
+/// of its whole trials to the next (the task's fold, the servo's law).
+#[test]
+fn named_bands_a_tunnel_and_a_fading_schedule_run_live_as_named() {
+    let sys = System::new("baselines");
+    let out = sys
+        .up(
+            "seed = 6\n\
+             [[trial]]\nshapes = \"wave\"\nassistance = \"er:0.7\"\n\
+             [[trial]]\nshapes = \"wave\"\nassistance = \"tunnel:0.5\"\n\
+             [[trial]]\nshapes = \"wave\"\nrepetitions = 3\nassistance = \"fade:0.5:0.5\"\n",
+            &[],
+        )
+        .output()
+        .expect("ar3n up starts");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "ar3n up failed:\n{stderr}");
+    let lines = sys.summaries();
+    let names: Vec<&str> = lines
+        .iter()
+        .map(|l| l["assistance"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "er:0.7",
+            "tunnel:0.5",
+            "fade:0.5:0.5",
+            "fade:0.5:0.5",
+            "fade:0.5:0.5"
+        ]
+    );
+    let mut kappa = 0.5;
+    let mut checked = 0;
+    for line in &lines[2..] {
+        if line["unsafe_ticks"] == 0 {
+            let applied = line["metrics"]["mean_kappa"].as_f64().unwrap();
+            assert!(
+                (applied - kappa).abs() < 1e-9,
+                "{line}: κ {applied}, the schedule's {kappa}"
+            );
+            checked += 1;
+        }
+        if line["interrupted"] == false {
+            kappa *= 0.5;
+        }
+    }
+    assert!(
+        checked >= 2,
+        "only {checked} trials ran without a stall: {lines:?}"
+    );
+}
+
 #[test]
 fn a_bad_session_is_refused_before_anything_starts() {
     let sys = System::new("badsession");

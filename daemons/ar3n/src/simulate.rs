@@ -8,9 +8,9 @@ use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// A controller to run: `none`, `er`, `const:K` (0 ≤ K ≤ 1), `emken` (Emken et al.'s
-    /// rule, κ carried from one episode to the next), `schedule:GAIN:OFFSET` or
-    /// `policy:FILE`. Repeat to compare.
+    /// A controller to run: `none`, `er`, `er:Z` (a dead band of Z cm), `const:K`
+    /// (0 ≤ K ≤ 1), `emken` (Emken et al.'s rule, κ carried from one episode to the next),
+    /// `tunnel:W`, `fade:K0:R`, `schedule:GAIN:OFFSET` or `policy:FILE`. Repeat to compare.
     #[arg(long = "controller", default_values = ["none", "er"])]
     controllers: Vec<String>,
     /// `train`, `test`, a built-in shape name, or a CSV file of `x,y` per line (cm);

@@ -92,6 +92,15 @@ fn the_servo_and_the_core_give_the_same_force_for_every_law() {
         (Assistance::ErrorReduction, 0.0),
         (Assistance::Constant(0.5), 0.5),
         (Assistance::Emken, 0.42),
+        (Assistance::ErrorReductionZone(0.7), 0.0),
+        (Assistance::Tunnel(0.5), 0.0),
+        (
+            Assistance::Fade {
+                start: 0.5,
+                ratio: 0.8,
+            },
+            0.32,
+        ),
     ] {
         let mut s = servo();
         let mut t = trial(a);

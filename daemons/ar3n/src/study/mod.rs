@@ -59,8 +59,8 @@ pub struct InitArgs {
     /// `paper-short`, or a protocol file (TOML).
     #[arg(long, default_value = "paper")]
     protocol: String,
-    /// The arms' assistances, comma-separated (`er`, `policy`, `const:K`, `none`, `emken`,
-    /// `personalised`).
+    /// The arms' assistances, comma-separated (`er`, `er:Z`, `policy`, `const:K`, `none`,
+    /// `emken`, `tunnel:W`, `fade:K0:R`, `personalised`).
     #[arg(long, default_value = "er,policy")]
     arms: String,
     /// Seed of the allocation and of the virtual patients; default: drawn from the operating

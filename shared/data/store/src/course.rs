@@ -199,7 +199,7 @@ impl Store {
             .query_row(
                 &format!(
                     "SELECT p.id, p.code, p.created_unix_ms, p.patient_seed, c.plan, a.kind,
-                            c.start_date, c.weekdays, c.weeks, a.kappa, {}
+                            c.start_date, c.weekdays, c.weeks, a.param_1, a.param_2, {}
                      FROM patients p JOIN courses c ON c.patient = p.id
                      JOIN studies s ON s.id = c.study
                      JOIN arms a ON a.study = c.study AND a.label = '{COURSE_ARM}'
@@ -212,15 +212,16 @@ impl Store {
                 ),
                 [code],
                 |r| {
-                    let study = crate::study::study_row_at(r, 10)?;
+                    let study = crate::study::study_row_at(r, 11)?;
                     let kind: String = r.get(5)?;
-                    let assistance = Arm::from_columns(&kind, r.get(9)?).map_err(|e| {
-                        rusqlite::Error::FromSqlConversionFailure(
-                            5,
-                            rusqlite::types::Type::Text,
-                            Box::new(e),
-                        )
-                    })?;
+                    let assistance =
+                        Arm::from_columns(&kind, [r.get(9)?, r.get(10)?]).map_err(|e| {
+                            rusqlite::Error::FromSqlConversionFailure(
+                                5,
+                                rusqlite::types::Type::Text,
+                                Box::new(e),
+                            )
+                        })?;
                     Ok(PatientRow {
                         id: r.get(0)?,
                         code: r.get(1)?,

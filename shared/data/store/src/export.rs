@@ -121,7 +121,8 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
         ("courses", format!(
             "SELECT patient, study, plan, \
              (SELECT kind FROM arms a WHERE a.study = courses.study AND a.label = '{arm}') AS assistance_kind, \
-             (SELECT kappa FROM arms a WHERE a.study = courses.study AND a.label = '{arm}') AS assistance_kappa, \
+             (SELECT param_1 FROM arms a WHERE a.study = courses.study AND a.label = '{arm}') AS assistance_param_1, \
+             (SELECT param_2 FROM arms a WHERE a.study = courses.study AND a.label = '{arm}') AS assistance_param_2, \
              start_date, weekdays, weeks FROM courses",
             arm = crate::COURSE_ARM
         )),
@@ -130,7 +131,10 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
                       FROM course_sessions cs JOIN patients p ON p.id = cs.patient".into()),
     ];
     if !blinded {
-        q.push(("arms", "SELECT study, label, kind, kappa FROM arms".into()));
+        q.push((
+            "arms",
+            "SELECT study, label, kind, param_1, param_2 FROM arms".into(),
+        ));
         // A swap in the break, or a personalisation at all, tells a subject's arm.
         q.push((
             "policy_swaps",

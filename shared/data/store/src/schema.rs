@@ -249,28 +249,31 @@ pub const MIGRATIONS: &[Migration] = &[
     ),
     // 7: a gap's reason as its kind (issue 34), the sentences of versions 1–6 read back.
     Migration::Rust(typed_gap_reasons),
-    // 8: an arm's assistance as its kind and gain (issue 34), the labels of versions 1–7
-    // read back; a course's assistance is its study's one arm (no second copy).
+    // 8: an arm's assistance as its kind and parameters (issue 34), the labels of versions
+    // 1–7 read back; a course's assistance is its study's one arm (no second copy).
     Migration::Rust(typed_arms),
 ];
 
 /// Version 8: each arm's label (`er`, `const:0.25`, `personalised`, …) read back as its
-/// kind and κ. Every version wrote those labels from a parsed arm, so a label that does not
+/// kind and parameters. Every version wrote those labels from a parsed arm, so a label that does not
 /// parse was changed by hand: the migration stops, naming it, and the file is left as it was.
 fn typed_arms(tx: &Transaction) -> rusqlite::Result<()> {
     tx.execute_batch(
         "
         ALTER TABLE arms ADD COLUMN kind TEXT NOT NULL DEFAULT '';
-        -- A constant gain's κ; NULL for the other kinds.
-        ALTER TABLE arms ADD COLUMN kappa REAL;
+        -- The mode's parameters (ar3n_session::ArmColumns): a constant's κ, a dead band's
+        -- or a tunnel's width in cm, a fading schedule's start and ratio; NULL where none.
+        ALTER TABLE arms ADD COLUMN param_1 REAL;
+        ALTER TABLE arms ADD COLUMN param_2 REAL;
         ",
     )?;
     let rows: Vec<(i64, String, String)> = tx
         .prepare("SELECT study, label, assistance FROM arms")?
         .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
         .collect::<Result<_, _>>()?;
-    let mut update =
-        tx.prepare("UPDATE arms SET kind = ?3, kappa = ?4 WHERE study = ?1 AND label = ?2")?;
+    let mut update = tx.prepare(
+        "UPDATE arms SET kind = ?3, param_1 = ?4, param_2 = ?5 WHERE study = ?1 AND label = ?2",
+    )?;
     for (study, label, text) in rows {
         let arm: Arm = text.parse().map_err(|e| {
             rusqlite::Error::SqliteFailure(
@@ -283,7 +286,7 @@ fn typed_arms(tx: &Transaction) -> rusqlite::Result<()> {
             )
         })?;
         let c = arm.columns();
-        update.execute(params![study, label, c.kind, c.kappa])?;
+        update.execute(params![study, label, c.kind, c.params[0], c.params[1]])?;
     }
     tx.execute_batch(
         "

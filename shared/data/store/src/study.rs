@@ -132,8 +132,8 @@ pub(crate) fn insert_arm(
 ) -> rusqlite::Result<usize> {
     let c = arm.columns();
     tx.execute(
-        "INSERT INTO arms (study, label, kind, kappa) VALUES (?1, ?2, ?3, ?4)",
-        params![study.0, label, c.kind, c.kappa],
+        "INSERT INTO arms (study, label, kind, param_1, param_2) VALUES (?1, ?2, ?3, ?4, ?5)",
+        params![study.0, label, c.kind, c.params[0], c.params[1]],
     )
 }
 
@@ -141,9 +141,9 @@ fn arm_of(
     study: &StudyRow,
     label: &str,
     kind: &str,
-    kappa: Option<f64>,
+    params: [Option<f64>; 2],
 ) -> Result<Arm, StudyError> {
-    Arm::from_columns(kind, kappa).map_err(|source| StudyError::UnknownArm {
+    Arm::from_columns(kind, params).map_err(|source| StudyError::UnknownArm {
         study: study.name.clone(),
         label: label.to_owned(),
         source,
@@ -244,12 +244,12 @@ impl Store {
     /// The assistance behind an arm label: for the runner alone, which assists with it and
     /// never shows it.
     pub fn arm_assistance(&self, study: &StudyRow, label: &str) -> Result<Arm, StudyError> {
-        let (kind, kappa): (String, Option<f64>) = self
+        let (kind, p1, p2): (String, Option<f64>, Option<f64>) = self
             .conn
             .query_row(
-                "SELECT kind, kappa FROM arms WHERE study = ?1 AND label = ?2",
+                "SELECT kind, param_1, param_2 FROM arms WHERE study = ?1 AND label = ?2",
                 params![study.key.0, label],
-                |r| Ok((r.get(0)?, r.get(1)?)),
+                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
             )
             .optional()
             .sql()?
@@ -257,7 +257,7 @@ impl Store {
                 study: study.name.clone(),
                 label: label.to_owned(),
             })?;
-        arm_of(study, label, &kind, kappa)
+        arm_of(study, label, &kind, [p1, p2])
     }
 
     /// Label → assistance, once the study is unblinded.
@@ -267,16 +267,21 @@ impl Store {
         }
         let mut q = self
             .conn
-            .prepare("SELECT label, kind, kappa FROM arms WHERE study = ?1 ORDER BY label")
+            .prepare(
+                "SELECT label, kind, param_1, param_2 FROM arms WHERE study = ?1 ORDER BY label",
+            )
             .sql()?;
-        let rows: Vec<(String, String, Option<f64>)> = q
-            .query_map([study.key.0], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+        type Row = (String, String, Option<f64>, Option<f64>);
+        let rows: Vec<Row> = q
+            .query_map([study.key.0], |r| {
+                Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
+            })
             .sql()?
             .collect::<Result<_, _>>()
             .sql()?;
         rows.into_iter()
-            .map(|(label, kind, kappa)| {
-                let arm = arm_of(study, &label, &kind, kappa)?;
+            .map(|(label, kind, p1, p2)| {
+                let arm = arm_of(study, &label, &kind, [p1, p2])?;
                 Ok((label, arm))
             })
             .collect()

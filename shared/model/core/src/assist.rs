@@ -143,6 +143,9 @@ pub enum AssistLaw {
     Proportional { rho_n_per_cm: f64 },
     /// Rule-based error reduction: u = g (x_d − x) when e > zone, else 0.
     ErrorReduction { zone_cm: f64, gain_n_per_cm: f64 },
+    /// A virtual tunnel: u = g (e − w)/e · (x_d − x) when e > w, else 0 (a spring from the
+    /// tunnel's wall: no force step at the wall).
+    Tunnel { width_cm: f64, gain_n_per_cm: f64 },
 }
 
 /// The output of one evaluation of an assistance law.
@@ -186,9 +189,18 @@ impl AssistLaw {
         match a {
             crate::Assistance::None => AssistLaw::None,
             crate::Assistance::ErrorReduction => AssistLaw::error_reduction(p),
+            crate::Assistance::ErrorReductionZone(zone_cm) => AssistLaw::ErrorReduction {
+                zone_cm,
+                gain_n_per_cm: p.er_gain_n_per_cm,
+            },
+            crate::Assistance::Tunnel(width_cm) => AssistLaw::Tunnel {
+                width_cm,
+                gain_n_per_cm: p.er_gain_n_per_cm,
+            },
             crate::Assistance::Constant(_)
             | crate::Assistance::Policy
-            | crate::Assistance::Emken => AssistLaw::proportional(p),
+            | crate::Assistance::Emken
+            | crate::Assistance::Fade { .. } => AssistLaw::proportional(p),
         }
     }
 
@@ -201,6 +213,10 @@ impl AssistLaw {
                 zone_cm,
                 gain_n_per_cm,
             } => (2, [zone_cm, gain_n_per_cm]),
+            AssistLaw::Tunnel {
+                width_cm,
+                gain_n_per_cm,
+            } => (3, [width_cm, gain_n_per_cm]),
         }
     }
 
@@ -220,6 +236,10 @@ impl AssistLaw {
                 zone_cm: params[0],
                 gain_n_per_cm: params[1],
             }),
+            3 => Some(AssistLaw::Tunnel {
+                width_cm: params[0],
+                gain_n_per_cm: params[1],
+            }),
             _ => None,
         }
     }
@@ -235,6 +255,10 @@ impl AssistLaw {
                 zone_cm,
                 gain_n_per_cm,
             } => format!("zone {zone_cm} cm, gain {gain_n_per_cm} N/cm"),
+            AssistLaw::Tunnel {
+                width_cm,
+                gain_n_per_cm,
+            } => format!("tunnel {width_cm} cm, wall {gain_n_per_cm} N/cm"),
         }
     }
 
@@ -249,6 +273,16 @@ impl AssistLaw {
             } => {
                 if error_cm > zone_cm {
                     gain_n_per_cm
+                } else {
+                    0.0
+                }
+            }
+            AssistLaw::Tunnel {
+                width_cm,
+                gain_n_per_cm,
+            } => {
+                if error_cm > width_cm {
+                    gain_n_per_cm * (1.0 - width_cm / error_cm)
                 } else {
                     0.0
                 }
@@ -355,6 +389,37 @@ pub fn saturate(f: Vec2, limit: f64) -> (Vec2, bool) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A tunnel's force grows from zero at its wall; ER's steps to its full gain there.
+    #[test]
+    fn a_tunnel_is_continuous_at_its_wall_where_er_steps() {
+        let p = AssistParams::default();
+        let tunnel = AssistLaw::for_assistance(crate::Assistance::Tunnel(0.5), &p);
+        let er = AssistLaw::for_assistance(crate::Assistance::ErrorReductionZone(0.5), &p);
+        assert_eq!(tunnel.gain(0.0, 0.5), 0.0);
+        // Just beyond the wall: g (e − w)/e · e = 3 N/cm × 0.001 cm of force.
+        assert!((tunnel.gain(0.0, 0.501) * 0.501 - 0.003).abs() < 1e-12);
+        assert_eq!(er.gain(0.0, 0.501), 3.0);
+        // Far out, the tunnel's spring approaches ER's gain.
+        assert!((tunnel.gain(0.0, 5.0) - 2.7).abs() < 1e-12);
+        assert_eq!(
+            AssistLaw::from_wire(tunnel.to_wire().0, tunnel.to_wire().1),
+            Some(tunnel)
+        );
+        assert!(tunnel.describe().contains("tunnel 0.5 cm"));
+        // `er` keeps the configured band, `er:Z` its own.
+        assert_eq!(
+            AssistLaw::for_assistance(crate::Assistance::ErrorReduction, &p),
+            AssistLaw::error_reduction(&p)
+        );
+        assert_eq!(
+            er,
+            AssistLaw::ErrorReduction {
+                zone_cm: 0.5,
+                gain_n_per_cm: 3.0
+            }
+        );
+    }
     use proptest::prelude::*;
 
     fn proj_at(error: f64) -> (Vec2, Projection) {

@@ -31,58 +31,71 @@ impl std::fmt::Display for Arm {
     }
 }
 
-/// An arm's columns: its kind's code and, for a constant gain, κ.
+/// An arm's columns: its kind's code (the mode's word) and its parameters: a constant's κ,
+/// a band's or a tunnel's width (none for `er` at the configured band), a schedule's start
+/// and ratio.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmColumns {
     pub kind: &'static str,
-    pub kappa: Option<f64>,
+    pub params: [Option<f64>; 2],
 }
 
 /// Columns that name no arm this build knows: a file a newer version wrote, or changed by
 /// hand.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error(
-    "an arm of kind `{kind}` (κ {kappa:?}) is not one this version knows (none, er, const with \
-     0 ≤ κ ≤ 1, policy, emken, personalised); a newer version of ar3n-rt wrote it"
+    "an arm of kind `{kind}` (parameters {params:?}) is not one this version knows ({}); a \
+     newer version of ar3n-rt wrote it, or the file was changed by hand",
+    Arm::KINDS.join(", ")
 )]
 pub struct UnknownArm {
     pub kind: String,
-    pub kappa: Option<f64>,
+    pub params: [Option<f64>; 2],
 }
 
 impl Arm {
-    /// Every kind, a constant gain's with κ 0 (for tests and help texts).
-    pub const KINDS: [&'static str; 6] = ["none", "er", "const", "policy", "emken", "personalised"];
+    /// Every kind.
+    pub const KINDS: [&'static str; 8] = [
+        "none",
+        "er",
+        "const",
+        "policy",
+        "emken",
+        "tunnel",
+        "fade",
+        "personalised",
+    ];
 
     /// The column codes.
     pub fn columns(&self) -> ArmColumns {
-        let (kind, kappa) = match self {
-            Arm::Assist(Assistance::None) => ("none", None),
-            Arm::Assist(Assistance::ErrorReduction) => ("er", None),
-            Arm::Assist(Assistance::Constant(k)) => ("const", Some(*k)),
-            Arm::Assist(Assistance::Policy) => ("policy", None),
-            Arm::Assist(Assistance::Emken) => ("emken", None),
-            Arm::Personalised => ("personalised", None),
+        let (kind, params) = match *self {
+            Arm::Assist(Assistance::None) => ("none", [None, None]),
+            Arm::Assist(Assistance::ErrorReduction) => ("er", [None, None]),
+            Arm::Assist(Assistance::ErrorReductionZone(z)) => ("er", [Some(z), None]),
+            Arm::Assist(Assistance::Constant(k)) => ("const", [Some(k), None]),
+            Arm::Assist(Assistance::Policy) => ("policy", [None, None]),
+            Arm::Assist(Assistance::Emken) => ("emken", [None, None]),
+            Arm::Assist(Assistance::Tunnel(w)) => ("tunnel", [Some(w), None]),
+            Arm::Assist(Assistance::Fade { start, ratio }) => ("fade", [Some(start), Some(ratio)]),
+            Arm::Personalised => ("personalised", [None, None]),
         };
-        ArmColumns { kind, kappa }
+        ArmColumns { kind, params }
     }
 
-    /// The arm of its columns.
-    pub fn from_columns(kind: &str, kappa: Option<f64>) -> Result<Arm, UnknownArm> {
+    /// The arm of its columns (their values checked as the mode's words are).
+    pub fn from_columns(kind: &str, params: [Option<f64>; 2]) -> Result<Arm, UnknownArm> {
         let unknown = || UnknownArm {
             kind: kind.to_owned(),
-            kappa,
+            params,
         };
-        let arm = match (kind, kappa) {
-            ("none", None) => Arm::Assist(Assistance::None),
-            ("er", None) => Arm::Assist(Assistance::ErrorReduction),
-            ("const", Some(k)) if (0.0..=1.0).contains(&k) => Arm::Assist(Assistance::Constant(k)),
-            ("policy", None) => Arm::Assist(Assistance::Policy),
-            ("emken", None) => Arm::Assist(Assistance::Emken),
-            ("personalised", None) => Arm::Personalised,
+        let words = match (kind, params) {
+            ("personalised", [None, None]) => return Ok(Arm::Personalised),
+            ("none" | "er" | "policy" | "emken", [None, None]) => kind.to_owned(),
+            ("er" | "const" | "tunnel", [Some(p), None]) => format!("{kind}:{p}"),
+            ("fade", [Some(p), Some(q)]) => format!("fade:{p}:{q}"),
             _ => return Err(unknown()),
         };
-        Ok(arm)
+        words.parse().map(Arm::Assist).map_err(|_| unknown())
     }
 
     /// As the study stores it and `--arms` spells it.
@@ -128,6 +141,9 @@ mod tests {
         let arms = [
             "none",
             "er",
+            "er:0.7",
+            "tunnel:0.5",
+            "fade:0.5:0.8",
             "const:0.25",
             "const:1",
             "policy",
@@ -139,21 +155,24 @@ mod tests {
             let a: Arm = text.parse().unwrap();
             let c = a.columns();
             kinds.insert(c.kind);
-            assert_eq!(Arm::from_columns(c.kind, c.kappa), Ok(a), "{text}");
+            assert_eq!(Arm::from_columns(c.kind, c.params), Ok(a), "{text}");
             assert_eq!(a.label(), text);
         }
         assert_eq!(kinds, Arm::KINDS.into_iter().collect());
         assert_eq!(
-            Arm::from_columns("const", Some(0.25)).unwrap().label(),
+            Arm::from_columns("const", [Some(0.25), None])
+                .unwrap()
+                .label(),
             "const:0.25"
         );
-        for (kind, kappa) in [
-            ("const", None),
-            ("const", Some(1.5)),
-            ("er", Some(0.2)),
-            ("pid", None),
+        for (kind, params) in [
+            ("const", [None, None]),
+            ("const", [Some(1.5), None]),
+            ("er", [Some(-0.2), None]),
+            ("fade", [Some(0.5), None]),
+            ("pid", [None, None]),
         ] {
-            let e = Arm::from_columns(kind, kappa).unwrap_err();
+            let e = Arm::from_columns(kind, params).unwrap_err();
             assert!(e.to_string().contains(kind), "{e}");
         }
     }

@@ -9,7 +9,8 @@ use ar3n_types::Assistance;
 /// κ the trial of assistance `a` runs at, given the session's trials `earlier` (in order):
 /// a constant's own, Emken's rule folded over the earlier trials of that mode that ended
 /// without an interruption (a stopped or degraded trial is not a movement the patient made
-/// under the rule), 0 for the modes whose κ the trial does not set (none, ER, the policy).
+/// under the rule), a fading schedule's K0·Rⁿ after n such trials of the same schedule, 0
+/// for the modes whose κ the trial does not set (none, ER, a tunnel, the policy).
 pub fn trial_kappa(a: Assistance, assist: &AssistParams, earlier: &[TrialSummary]) -> f64 {
     match a {
         Assistance::Constant(k) => k,
@@ -19,7 +20,18 @@ pub fn trial_kappa(a: Assistance, assist: &AssistParams, earlier: &[TrialSummary
                 .filter(|s| !s.interrupted && s.assistance.parse() == Ok(Assistance::Emken))
                 .map(|s| s.metrics.mean_error_cm),
         ),
-        Assistance::None | Assistance::ErrorReduction | Assistance::Policy => 0.0,
+        Assistance::Fade { start, ratio } => {
+            let n = earlier
+                .iter()
+                .filter(|s| !s.interrupted && s.assistance.parse() == Ok(a))
+                .count();
+            start * ratio.powi(n.min(i32::MAX as usize) as i32)
+        }
+        Assistance::None
+        | Assistance::ErrorReduction
+        | Assistance::ErrorReductionZone(_)
+        | Assistance::Tunnel(_)
+        | Assistance::Policy => 0.0,
     }
 }
 
@@ -29,6 +41,35 @@ mod tests {
     use crate::Session;
     use ar3n_core::Config;
     use ar3n_core::metrics::MetricsAccumulator;
+
+    #[test]
+    fn a_fading_schedule_multiplies_by_its_ratio_after_each_of_its_trials() {
+        let cfg = Config::default();
+        let session = Session::parse(
+            "[[trial]]\nshapes = \"circle\"\nrepetitions = 4\nassistance = \"fade:0.5:0.8\"\n",
+            "t",
+            None,
+            &cfg,
+        )
+        .unwrap();
+        let fade = session.runs[0].assistance;
+        let summary = |i: usize, interrupted: bool, assistance: &str| {
+            let m = MetricsAccumulator::default().finish("circle", 0, 0.001, 31.4, true);
+            let mut s = TrialSummary::new(&session, &session.runs[i], i as u64 + 1, None, m);
+            s.interrupted = interrupted;
+            s.assistance = assistance.into();
+            s
+        };
+        assert_eq!(trial_kappa(fade, &cfg.assist, &[]), 0.5);
+        let earlier = [
+            summary(0, false, "fade:0.5:0.8"),
+            summary(1, true, "fade:0.5:0.8"),
+            summary(2, false, "fade:0.5:0.9"),
+            summary(3, false, "fade:0.5:0.8"),
+        ];
+        // Two of its own whole trials: 0.5 · 0.8².
+        assert!((trial_kappa(fade, &cfg.assist, &earlier) - 0.32).abs() < 1e-12);
+    }
 
     #[test]
     fn emken_folds_only_its_own_uninterrupted_trials() {

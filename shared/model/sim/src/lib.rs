@@ -30,16 +30,21 @@ pub trait Controller {
     fn end_episode(&mut self, _metrics: &EpisodeMetrics) {}
 }
 
-/// A rule that needs no policy and no memory: no assistance, error reduction, or a
-/// constant κ.
+/// A rule that needs no policy and no memory: no assistance, error reduction (with any
+/// band), a tunnel, or a constant κ.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rule(Assistance);
 
 impl Rule {
     /// `None` for [`Assistance::Policy`], which needs a policy file, and for
-    /// [`Assistance::Emken`], whose κ depends on the episodes before ([`Emken`]).
+    /// [`Assistance::Emken`] and [`Assistance::Fade`], whose κ depends on the episodes
+    /// before ([`Emken`], [`Fading`]).
     pub fn new(a: Assistance) -> Option<Rule> {
-        (!matches!(a, Assistance::Policy | Assistance::Emken)).then_some(Rule(a))
+        (!matches!(
+            a,
+            Assistance::Policy | Assistance::Emken | Assistance::Fade { .. }
+        ))
+        .then_some(Rule(a))
     }
 
     pub fn assistance(&self) -> Assistance {
@@ -96,6 +101,33 @@ impl Controller for Emken {
     }
 }
 
+/// A fading schedule (`fade:K0:R`): κ = K0 · Rⁿ on the n-th episode of the plan, as a live
+/// session's n-th trial of the schedule (`ar3n_session::trial_kappa`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fading {
+    ratio: f64,
+    kappa: f64,
+}
+
+impl Fading {
+    /// At `kappa` (K0 on the first episode; a session's later trials start later).
+    pub fn at(ratio: f64, kappa: f64) -> Fading {
+        Fading { ratio, kappa }
+    }
+}
+
+impl Controller for Fading {
+    fn law(&self, assist: &AssistParams) -> AssistLaw {
+        AssistLaw::proportional(assist)
+    }
+    fn gain(&mut self, _: &[f64]) -> f64 {
+        self.kappa
+    }
+    fn end_episode(&mut self, _: &EpisodeMetrics) {
+        self.kappa *= self.ratio;
+    }
+}
+
 /// The simple assist-as-needed rule a learned policy should beat:
 /// κ = clamp(gain · (e − offset), 0, 1) on the newest error e (cm), under the proportional law.
 /// `gain` 3 and `offset` 0.2 scored best of a grid on the test shapes (docs/model.md).
@@ -137,6 +169,8 @@ pub enum ControllerSpec {
     Rule(Rule),
     /// `emken`: [`Emken`] with the configuration's `[assist.emken]`.
     Emken,
+    /// `fade:K0:R`: [`Fading`].
+    Fade { start: f64, ratio: f64 },
     /// `schedule:GAIN:OFFSET`.
     Schedule(Schedule),
     /// `policy:FILE`; built by the caller (this crate does not link an inference runtime).
@@ -146,11 +180,14 @@ pub enum ControllerSpec {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SpecError {
     #[error(
-        "unknown controller `{0}`: use `none`, `er`, `const:K` with 0 ≤ K ≤ 1, `emken`, `schedule:GAIN:OFFSET` or `policy:FILE`"
+        "unknown controller `{0}`: use `none`, `er`, `er:Z`, `const:K` with 0 ≤ K ≤ 1, `emken`, `tunnel:W`, `fade:K0:R`, `schedule:GAIN:OFFSET` or `policy:FILE`"
     )]
     UnknownController(String),
     #[error("controller `{spec}`: the gain must be a number between 0 and 1, got `{value}`")]
     BadGain { spec: String, value: String },
+    /// A mode's own parameters out of range (the mode's words).
+    #[error("controller {0}")]
+    Mode(AssistanceError),
     #[error(
         "controller `{0}`: a schedule is `schedule:GAIN:OFFSET` with a finite GAIN ≥ 0 and OFFSET in cm, e.g. `schedule:3:0.2`"
     )]
@@ -176,14 +213,16 @@ impl FromStr for ControllerSpec {
             return Ok(ControllerSpec::Schedule(Schedule { gain, offset }));
         }
         match s.parse::<Assistance>() {
-            Ok(Assistance::Emken) => Ok(ControllerSpec::Emken),
-            Ok(a) => Rule::new(a)
-                .map(ControllerSpec::Rule)
-                .ok_or_else(|| SpecError::UnknownController(s.to_owned())),
+            Ok(a) => {
+                ControllerSpec::rule(a).ok_or_else(|| SpecError::UnknownController(s.to_owned()))
+            }
             Err(AssistanceError::BadGain { spec, value }) => {
                 Err(SpecError::BadGain { spec, value })
             }
             Err(AssistanceError::Unknown(_)) => Err(SpecError::UnknownController(s.to_owned())),
+            Err(e @ (AssistanceError::BadBand { .. } | AssistanceError::BadFade { .. })) => {
+                Err(SpecError::Mode(e))
+            }
         }
     }
 }
@@ -193,6 +232,7 @@ impl ControllerSpec {
     pub fn rule(a: Assistance) -> Option<ControllerSpec> {
         match a {
             Assistance::Emken => Some(ControllerSpec::Emken),
+            Assistance::Fade { start, ratio } => Some(ControllerSpec::Fade { start, ratio }),
             _ => Rule::new(a).map(ControllerSpec::Rule),
         }
     }
@@ -203,6 +243,7 @@ impl ControllerSpec {
         match self {
             ControllerSpec::Rule(r) => Some(Box::new(*r)),
             ControllerSpec::Emken => Some(Box::new(Emken::new(assist.emken))),
+            ControllerSpec::Fade { start, ratio } => Some(Box::new(Fading::at(*ratio, *start))),
             ControllerSpec::Schedule(s) => Some(Box::new(*s)),
             ControllerSpec::Policy(_) => None,
         }

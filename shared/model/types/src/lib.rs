@@ -23,14 +23,19 @@ pub const MAX_PATH_SAMPLES: usize = 4096;
 /// How a trial, or an episode of the simulator, is assisted.
 ///
 /// The error-reduction zone and gain, and the proportional law's ρ, are parameters of the
-/// model (`[assist]` in the configuration), not of the mode.
+/// model (`[assist]` in the configuration); a mode may carry its own (`er:0.7`,
+/// `tunnel:0.5`, `fade:0.5:0.8`), so that one study compares settings on the same
+/// patients, each an arm of its own.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Assistance {
     /// No assistance.
     None,
-    /// The rule-based error-reduction controller the paper compares against.
+    /// The rule-based error-reduction controller the paper compares against, with the
+    /// configured dead band (`assist.er_zone_cm`).
     ErrorReduction,
+    /// Error reduction with its own dead band, cm (`er:Z`).
+    ErrorReductionZone(f64),
     /// The proportional law with a constant κ in [0, 1].
     Constant(f64),
     /// The proportional law with the policy's κ.
@@ -39,11 +44,22 @@ pub enum Assistance {
     /// Reinkensmeyer 2007, J NeuroEng Rehabil 4:8): κ ← f·κ + g·ē, bounded, where ē is the
     /// last trial's mean error. The trial message carries the κ the task chose.
     Emken,
+    /// A virtual tunnel of half-width W cm (`tunnel:W`): no force within W of the path,
+    /// beyond it a spring of ER's gain from the tunnel's wall (continuous at the wall, where
+    /// ER's force steps).
+    Tunnel(f64),
+    /// A fading schedule (`fade:K0:R`): the proportional law at κ = K0·Rⁿ on the n-th
+    /// earlier uninterrupted trial of the same schedule in the session (from n = 0).
+    Fade { start: f64, ratio: f64 },
 }
 
+/// The widest dead band or tunnel a mode may name, cm: beyond it nothing on a 10 cm shape
+/// is ever assisted (a typo, `er:70`).
+pub const MAX_BAND_CM: f64 = 10.0;
+
 impl Assistance {
-    /// The name sessions, the command line and the summaries use: `none`, `er`,
-    /// `const:K`, `policy`, `emken`.
+    /// The name sessions, the command line and the summaries use: `none`, `er`, `er:Z`,
+    /// `const:K`, `policy`, `emken`, `tunnel:W`, `fade:K0:R`.
     pub fn label(&self) -> String {
         self.to_string()
     }
@@ -64,20 +80,48 @@ impl Assistance {
             Assistance::Constant(_) => 2,
             Assistance::Policy => 3,
             Assistance::Emken => 4,
+            Assistance::ErrorReductionZone(_) => 5,
+            Assistance::Tunnel(_) => 6,
+            Assistance::Fade { .. } => 7,
         }
     }
 
-    /// The mode from a trial message's code and κ; `None` for a code no sender writes or,
-    /// for a mode whose κ the message carries (a constant, Emken's), a κ outside [0, 1].
-    pub fn from_wire(code: u32, kappa: f64) -> Option<Assistance> {
+    /// The mode's own parameters as the trial message carries them (0 where it has none).
+    pub fn wire_params(&self) -> [f64; 2] {
+        match *self {
+            Assistance::ErrorReductionZone(z) => [z, 0.0],
+            Assistance::Tunnel(w) => [w, 0.0],
+            Assistance::Fade { start, ratio } => [start, ratio],
+            _ => [0.0; 2],
+        }
+    }
+
+    /// The mode from a trial message's code, κ and parameters; `None` for a code no sender
+    /// writes, a κ outside [0, 1] for a mode whose κ the message carries (a constant,
+    /// Emken's, a schedule's), or parameters outside the mode's range.
+    pub fn from_wire(code: u32, kappa: f64, params: [f64; 2]) -> Option<Assistance> {
+        let unit = |x: f64| (0.0..=1.0).contains(&x);
+        let band = |x: f64| (0.0..=MAX_BAND_CM).contains(&x);
+        let [p, q] = params;
         match code {
             0 => Some(Assistance::None),
             1 => Some(Assistance::ErrorReduction),
-            2 if (0.0..=1.0).contains(&kappa) => Some(Assistance::Constant(kappa)),
+            2 if unit(kappa) => Some(Assistance::Constant(kappa)),
             3 => Some(Assistance::Policy),
-            4 if (0.0..=1.0).contains(&kappa) => Some(Assistance::Emken),
+            4 if unit(kappa) => Some(Assistance::Emken),
+            5 if band(p) => Some(Assistance::ErrorReductionZone(p)),
+            6 if band(p) => Some(Assistance::Tunnel(p)),
+            7 if unit(kappa) && unit(p) && unit(q) => Some(Assistance::Fade { start: p, ratio: q }),
             _ => None,
         }
+    }
+
+    /// Error reduction, with the configured band or its own.
+    pub fn is_error_reduction(&self) -> bool {
+        matches!(
+            self,
+            Assistance::ErrorReduction | Assistance::ErrorReductionZone(_)
+        )
     }
 }
 
@@ -86,9 +130,12 @@ impl fmt::Display for Assistance {
         match self {
             Assistance::None => f.write_str("none"),
             Assistance::ErrorReduction => f.write_str("er"),
+            Assistance::ErrorReductionZone(z) => write!(f, "er:{z}"),
             Assistance::Constant(k) => write!(f, "const:{k}"),
             Assistance::Policy => f.write_str("policy"),
             Assistance::Emken => f.write_str("emken"),
+            Assistance::Tunnel(w) => write!(f, "tunnel:{w}"),
+            Assistance::Fade { start, ratio } => write!(f, "fade:{start}:{ratio}"),
         }
     }
 }
@@ -97,31 +144,65 @@ impl fmt::Display for Assistance {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum AssistanceError {
     #[error(
-        "unknown assistance `{0}`: use `none`, `er`, `const:K` with 0 ≤ K ≤ 1, `policy` or `emken`"
+        "unknown assistance `{0}`: use `none`, `er`, `er:Z` (a dead band of Z cm), `const:K` with \
+         0 ≤ K ≤ 1, `policy`, `emken`, `tunnel:W` (a tunnel of W cm) or `fade:K0:R` (κ from K0, \
+         times R each trial)"
     )]
     Unknown(String),
     #[error("assistance `{spec}`: the gain must be a number between 0 and 1, got `{value}`")]
     BadGain { spec: String, value: String },
+    #[error(
+        "assistance `{spec}`: the band must be a number of cm between 0 and {MAX_BAND_CM}, got `{value}`"
+    )]
+    BadBand { spec: String, value: String },
+    #[error(
+        "assistance `{spec}`: a fading schedule is `fade:K0:R`, its start κ K0 and its ratio per \
+         trial R each between 0 and 1"
+    )]
+    BadFade { spec: String },
 }
 
 impl FromStr for Assistance {
     type Err = AssistanceError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let number = |v: &str, lo: f64, hi: f64| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && (lo..=hi).contains(x))
+        };
+        let band = |v: &str, make: fn(f64) -> Assistance| {
+            number(v, 0.0, MAX_BAND_CM)
+                .map(make)
+                .ok_or_else(|| AssistanceError::BadBand {
+                    spec: s.to_owned(),
+                    value: v.to_owned(),
+                })
+        };
         match s {
-            "none" => Ok(Assistance::None),
-            "er" => Ok(Assistance::ErrorReduction),
-            "policy" => Ok(Assistance::Policy),
-            "emken" => Ok(Assistance::Emken),
-            _ => match s.strip_prefix("const:") {
-                Some(v) => match v.parse::<f64>() {
-                    Ok(k) if (0.0..=1.0).contains(&k) => Ok(Assistance::Constant(k)),
-                    _ => Err(AssistanceError::BadGain {
-                        spec: s.to_owned(),
-                        value: v.to_owned(),
-                    }),
-                },
-                None => Err(AssistanceError::Unknown(s.to_owned())),
-            },
+            "none" => return Ok(Assistance::None),
+            "er" => return Ok(Assistance::ErrorReduction),
+            "policy" => return Ok(Assistance::Policy),
+            "emken" => return Ok(Assistance::Emken),
+            _ => {}
+        }
+        let Some((mode, rest)) = s.split_once(':') else {
+            return Err(AssistanceError::Unknown(s.to_owned()));
+        };
+        match mode {
+            "const" => number(rest, 0.0, 1.0)
+                .map(Assistance::Constant)
+                .ok_or_else(|| AssistanceError::BadGain {
+                    spec: s.to_owned(),
+                    value: rest.to_owned(),
+                }),
+            "er" => band(rest, Assistance::ErrorReductionZone),
+            "tunnel" => band(rest, Assistance::Tunnel),
+            "fade" => rest
+                .split_once(':')
+                .and_then(|(k, r)| Some((number(k, 0.0, 1.0)?, number(r, 0.0, 1.0)?)))
+                .map(|(start, ratio)| Assistance::Fade { start, ratio })
+                .ok_or_else(|| AssistanceError::BadFade { spec: s.to_owned() }),
+            _ => Err(AssistanceError::Unknown(s.to_owned())),
         }
     }
 }
@@ -140,11 +221,37 @@ mod tests {
             "const:1",
             "policy",
             "emken",
+            "er:0.7",
+            "er:0",
+            "tunnel:0.5",
+            "fade:0.5:0.8",
+            "fade:1:0",
         ] {
             let a: Assistance = s.parse().unwrap();
             assert_eq!(a.to_string(), s);
-            assert_eq!(Assistance::from_wire(a.wire_code(), a.kappa()), Some(a));
+            assert_eq!(
+                Assistance::from_wire(a.wire_code(), a.kappa(), a.wire_params()),
+                Some(a)
+            );
         }
+        for bad in [
+            "er:-1",
+            "er:70",
+            "tunnel:",
+            "fade:0.5",
+            "fade:1.5:0.5",
+            "fade:0.5:2",
+        ] {
+            let e = bad.parse::<Assistance>().unwrap_err().to_string();
+            assert!(e.contains(bad), "{bad}: {e}");
+        }
+        assert!(
+            "pid:3"
+                .parse::<Assistance>()
+                .unwrap_err()
+                .to_string()
+                .contains("tunnel:W")
+        );
         assert_eq!(
             "const:1.5".parse::<Assistance>(),
             Err(AssistanceError::BadGain {
@@ -160,10 +267,13 @@ mod tests {
             "pid".parse::<Assistance>(),
             Err(AssistanceError::Unknown("pid".into()))
         );
-        assert_eq!(Assistance::from_wire(2, f64::NAN), None);
-        assert_eq!(Assistance::from_wire(4, 1.5), None);
-        assert_eq!(Assistance::from_wire(4, 0.4), Some(Assistance::Emken));
-        assert_eq!(Assistance::from_wire(9, 0.0), None);
+        let none = [0.0; 2];
+        assert_eq!(Assistance::from_wire(2, f64::NAN, none), None);
+        assert_eq!(Assistance::from_wire(4, 1.5, none), None);
+        assert_eq!(Assistance::from_wire(4, 0.4, none), Some(Assistance::Emken));
+        assert_eq!(Assistance::from_wire(5, 0.0, [f64::NAN, 0.0]), None);
+        assert_eq!(Assistance::from_wire(7, 0.4, [0.5, 1.5]), None);
+        assert_eq!(Assistance::from_wire(9, 0.0, none), None);
     }
 }
 

@@ -122,6 +122,9 @@ pub struct Trial {
     /// on its own topic.
     pub kappa: f64,
     pub law_params: [f64; 2],
+    /// The mode's own parameters (`Assistance::wire_params`: `er:Z`'s band, a schedule's
+    /// start and ratio), so that every reader names the mode as the session did.
+    pub mode_params: [f64; 2],
     /// Arc length of the path, cm (the resampled points alone lose the exact length).
     pub length_cm: f64,
     /// Time limit of the trial, s.
@@ -149,6 +152,7 @@ impl Trial {
             law: 0,
             kappa: 0.0,
             law_params: [0.0; 2],
+            mode_params: [0.0; 2],
             length_cm: 0.0,
             time_limit_s: 0.0,
             n_samples: 0,
@@ -192,12 +196,13 @@ impl Trial {
 
     /// The assistance mode, `None` for a code or constant κ no task sends.
     pub fn assistance(&self) -> Option<Assistance> {
-        Assistance::from_wire(self.mode, self.kappa)
+        Assistance::from_wire(self.mode, self.kappa, self.mode_params)
     }
 
     pub fn set_assistance(&mut self, a: Assistance) {
         self.mode = a.wire_code();
         self.kappa = a.kappa();
+        self.mode_params = a.wire_params();
     }
 
     pub fn name(&self) -> &str {

@@ -127,7 +127,7 @@ pub fn subject_from(
     let adapts = session
         .runs
         .iter()
-        .any(|r| r.assistance == Assistance::Emken);
+        .any(|r| matches!(r.assistance, Assistance::Emken | Assistance::Fade { .. }));
     // The session's trials so far: what such a mode's κ is folded from, as the task does.
     let mut earlier: Vec<TrialSummary> = Vec::new();
     for (i, r) in session.runs.iter().enumerate() {
@@ -137,10 +137,15 @@ pub fn subject_from(
         if i >= first {
             before(i, controllers)?;
         }
-        // Emken's rule at the κ the live task would put in the trial message.
+        // Emken's rule and a fading schedule at the κ the live task would put in the trial
+        // message.
         let built: Option<Box<dyn Controller>> = match r.assistance {
             Assistance::Emken => Some(Box::new(ar3n_sim::Emken::at(
                 cfg.assist.emken,
+                ar3n_session::trial_kappa(r.assistance, &cfg.assist, &earlier),
+            ))),
+            Assistance::Fade { ratio, .. } => Some(Box::new(ar3n_sim::Fading::at(
+                ratio,
                 ar3n_session::trial_kappa(r.assistance, &cfg.assist, &earlier),
             ))),
             a => ControllerSpec::rule(a).and_then(|s| s.build(&cfg.assist)),
