@@ -25,11 +25,17 @@ pub struct Args {
     /// Arc-length spacing of the matched pairs, cm.
     #[arg(long, default_value_t = 0.5)]
     pair_every_cm: f64,
+    /// The clinical error ceiling, cm: practice's burden is its time above it.
+    #[arg(long, default_value_t = 1.0)]
+    ceiling_cm: f64,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     if !(a.pair_every_cm.is_finite() && a.pair_every_cm > 0.0) {
         anyhow::bail!("--pair-every-cm must be positive, got {}", a.pair_every_cm);
+    }
+    if !(a.ceiling_cm.is_finite() && a.ceiling_cm > 0.0) {
+        anyhow::bail!("--ceiling-cm must be positive, got {}", a.ceiling_cm);
     }
     let store = crate::study::open_existing(&a.db)?;
     let study = crate::study::find_study(&store, a.study.as_deref())?;
@@ -44,6 +50,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         after: a.after,
         training: a.training,
         pair_every_cm: a.pair_every_cm,
+        ceiling_cm: a.ceiling_cm,
     };
     let (analysis, figures) = ar3n_analysis::analyze(&store, &study, &protocol.name, hash, &opt)?;
     let html = ar3n_analysis::write_report(&analysis, &figures, &a.out)?;
@@ -73,6 +80,18 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             r.ci95_pct
                 .map_or("—".into(), |(l, h)| format!("{l:+.1} … {h:+.1}")),
             r.improved
+        );
+    }
+    for p in &analysis.practice {
+        println!(
+            "practice {:<14} above {} cm {:.1} % of the time, error {:.3} cm, force {:.3} N, Σ Δκ² {:.4}/s, force rate {:.1} N/s rms",
+            p.arm,
+            analysis.options.ceiling_cm,
+            p.above_ceiling_pct,
+            p.mean_error_cm,
+            p.mean_force_n,
+            p.kappa_change_sq_per_s,
+            p.force_rate_rms_n_per_s
         );
     }
     for b in &analysis.between {

@@ -9,6 +9,7 @@ pub mod cohort;
 mod load;
 pub mod measures;
 pub mod pairing;
+pub mod practice;
 pub mod progress;
 mod report;
 
@@ -27,6 +28,8 @@ pub struct Options {
     pub after: String,
     pub training: String,
     pub pair_every_cm: f64,
+    /// The clinical error ceiling practice is judged against, cm (the burden: time above it).
+    pub ceiling_cm: f64,
 }
 
 impl Default for Options {
@@ -36,6 +39,7 @@ impl Default for Options {
             after: "T3".into(),
             training: "T2".into(),
             pair_every_cm: 0.5,
+            ceiling_cm: 1.0,
         }
     }
 }
@@ -101,6 +105,9 @@ pub struct Analysis {
     /// Each decision of a `personalised` arm (empty while the study is blinded: a decision
     /// tells the arm).
     pub personalisations: Vec<PersonalisationOut>,
+    /// Each arm's practice in the training phase: time above the ceiling, assistance,
+    /// smoothness ([`practice`]).
+    pub practice: Vec<practice::PracticeResult>,
     /// Problems that left a subject or arm out, in words.
     pub notes: Vec<String>,
 }
@@ -165,6 +172,7 @@ pub struct OptionsOut {
     pub after: String,
     pub training: String,
     pub pair_every_cm: f64,
+    pub ceiling_cm: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -370,6 +378,17 @@ pub fn analyze(
         })
         .unzip();
     let between = between(&changes, &mut notes);
+    let practice: Vec<practice::PracticeResult> = labels
+        .iter()
+        .filter_map(|l| {
+            let of: Vec<practice::SubjectPractice> = data
+                .iter()
+                .filter(|d| d.subject.arm == *l)
+                .filter_map(|d| practice::subject(d, &opt.training, opt.ceiling_cm))
+                .collect();
+            practice::arm(&arm_shown(l, &arms), &of)
+        })
+        .collect();
     let cohort = cohort::analyze(store, study, &changes, &subjects, &arms, &mut notes)?;
     let personalisations = personalisations(store, study, blinded)?;
     let analysis = Analysis {
@@ -383,12 +402,14 @@ pub fn analyze(
             after: opt.after.clone(),
             training: opt.training.clone(),
             pair_every_cm: opt.pair_every_cm,
+            ceiling_cm: opt.ceiling_cm,
         },
         subjects,
         arms: arm_results,
         between,
         cohort,
         personalisations,
+        practice,
         notes,
     };
     let shown_labels = labels

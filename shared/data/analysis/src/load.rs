@@ -39,6 +39,7 @@ pub fn subjects(store: &Store, study: &StudyRow) -> Result<Vec<SubjectData>, Sto
                     progress_cm: s.progress_cm,
                     kappa: s.kappa,
                     force_n: (s.applied[0] * s.applied[0] + s.applied[1] * s.applied[1]).sqrt(),
+                    force: s.applied,
                 })
                 .collect();
             let reference = samples

@@ -19,6 +19,8 @@ pub struct Point {
     pub kappa: f64,
     /// ‖applied force‖, N.
     pub force_n: f64,
+    /// The applied force, N.
+    pub force: [f64; 2],
 }
 
 /// The error at each grid point of arc length (0, step, 2·step, …) the tracing reached;
@@ -72,6 +74,7 @@ mod tests {
             progress_cm,
             kappa: 0.0,
             force_n: 0.0,
+            force: [0.0; 2],
         }
     }
 

@@ -5,6 +5,7 @@
 mod cohort;
 pub mod patient;
 pub mod pdf;
+mod practice;
 
 use crate::{Analysis, AnalyzeError, Figures};
 use ar3n_plot::study as fig;
@@ -508,6 +509,7 @@ pub fn write_report(a: &Analysis, f: &Figures, out: &Path) -> Result<PathBuf, An
     let subject_rows = subjects_table(a, &mut h);
     let arm_rows = arms_table(a, &mut h);
     let between_rows = between_text(a, &mut h);
+    let practice_rows = practice::table(a, &mut h);
     let mut figs = figs;
     figs.extend(cohort::report(a, out, &mut h)?);
     personalised_section(a, &mut h);
@@ -537,6 +539,12 @@ pub fn write_report(a: &Analysis, f: &Figures, out: &Path) -> Result<PathBuf, An
         "between.csv",
         "arm_a,arm_b,test,statistic,p,p_holm,difference_pct,ci95_lo,ci95_hi,hedges_g",
         &between_rows,
+    )?;
+    csv(
+        out,
+        "practice.csv",
+        "arm,subjects,learning_change_pct,above_ceiling_pct,above_ci95_lo,above_ci95_hi,mean_error_cm,mean_force_n,kappa_change_sq_per_s,force_rate_rms_n_per_s",
+        &practice_rows,
     )?;
     std::fs::write(
         out.join("analysis.json"),
