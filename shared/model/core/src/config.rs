@@ -115,6 +115,13 @@ impl Config {
         v.non_negative("reward.alpha", r.alpha);
         v.non_negative("reward.beta", r.beta);
         v.non_negative("reward.delta", r.delta);
+        v.positive("reward.ceiling_cm", r.ceiling_cm);
+        v.range(
+            "reward.ceiling_margin_cm",
+            r.ceiling_margin_cm,
+            0.0,
+            r.ceiling_cm.max(0.0),
+        );
         self.validate_env(&mut v);
         let t = &self.tracking;
         v.non_negative("tracking.window_back_cm", t.window_back_cm);

@@ -1,4 +1,5 @@
-//! The reward of the paper's eq. 5: r = −α ê − β û − δ κ̇².
+//! The reward of the paper's eq. 5: r = −α ê − β û − δ κ̇²; and, for a policy that teaches
+//! (issue 35), ê read against a clinical error ceiling instead of from zero.
 
 use serde::{Deserialize, Serialize};
 
@@ -12,6 +13,11 @@ pub enum ErrorTerm {
     /// ê = ((1/n) Σ e)², the squared mean error, as the paper's words describe it. The
     /// default: it is the reading under which assistance "as needed" is optimal.
     SquaredMean,
+    /// ê = ((1/n) Σ max(e − (c − m), 0))², c the ceiling (`ceiling_cm`), m its margin
+    /// (`ceiling_margin_cm`): error below the margin costs nothing, so that the patient keeps
+    /// the error they learn from (the guidance hypothesis), and error approaching the
+    /// ceiling costs as the paper's does.
+    AboveCeiling,
 }
 
 /// The unit of κ̇, which the paper does not give.
@@ -35,6 +41,10 @@ pub struct RewardParams {
     pub delta: f64,
     pub error_term: ErrorTerm,
     pub kappa_rate: KappaRate,
+    /// `above-ceiling`: the clinical error ceiling, cm.
+    pub ceiling_cm: f64,
+    /// `above-ceiling`: how far below the ceiling the error starts to cost, cm.
+    pub ceiling_margin_cm: f64,
 }
 
 impl Default for RewardParams {
@@ -45,6 +55,8 @@ impl Default for RewardParams {
             delta: 0.5,
             error_term: ErrorTerm::SquaredMean,
             kappa_rate: KappaRate::PerStep,
+            ceiling_cm: 1.0,
+            ceiling_margin_cm: 0.3,
         }
     }
 }
@@ -81,6 +93,11 @@ impl RewardParams {
         let e_hat = match self.error_term {
             ErrorTerm::AsTypeset => sum_e * sum_e / n,
             ErrorTerm::SquaredMean => (sum_e / n) * (sum_e / n),
+            ErrorTerm::AboveCeiling => {
+                let onset = self.ceiling_cm - self.ceiling_margin_cm;
+                let over = errors.iter().map(|e| (e - onset).max(0.0)).sum::<f64>() / n;
+                over * over
+            }
         };
         let u_hat = forces.iter().sum::<f64>() / forces.len() as f64;
         let kdot = self.kappa_rate(dkappa, control_dt);
@@ -126,6 +143,19 @@ mod tests {
         assert!((r.error + 0.16).abs() < 1e-12);
         assert!((r.smoothness + 12.5).abs() < 1e-12);
         assert!((r.total + (0.16 + 0.54 + 12.5)).abs() < 1e-12);
+    }
+
+    /// Errors of 0.5 and 0.9 cm against a ceiling of 1 cm with a 0.3 cm margin: only 0.2 cm
+    /// of the second counts, ê = (0.2 / 2)² = 0.01.
+    #[test]
+    fn above_the_ceiling_only_the_error_past_its_margin_costs() {
+        let p = RewardParams {
+            error_term: ErrorTerm::AboveCeiling,
+            ..RewardParams::default()
+        };
+        let r = p.reward(&[0.5, 0.9], &[0.0, 0.0], 0.0, 0.02);
+        assert!((r.error + 0.01).abs() < 1e-12, "{r:?}");
+        assert_eq!(p.reward(&[0.5, 0.7], &[0.0; 2], 0.0, 0.02).error, 0.0);
     }
 
     #[test]
