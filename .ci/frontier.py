@@ -125,7 +125,7 @@ def main():
             f"Goals: dominates every band and constant: {g['dominates_every_band_and_constant']} "
             f"({', '.join(a for a, ok in g['dominates'].items() if not ok) or 'all'} "
             f"{'not ' if not g['dominates_every_band_and_constant'] else ''}dominated); "
-            f"dominated by: {', '.join(g['dominated_by']) or 'none'}; non-inferior to none (1 point, half its burden): "
+            f"dominated by: {', '.join(g['dominated_by']) or 'no arm'}; non-inferior to none (1 point, half its burden): "
             f"{g['non_inferior_to_none']}; better than AR3n: {g['better_than_ar3n']}; better than ER: {g['better_than_er']}",
             "",
         ]
@@ -136,7 +136,8 @@ def main():
         "",
         f"- dominates every ER band (0.3–0.9 cm) and constant: {count('dominates_every_band_and_constant')} of {n} cells "
         f"(the goal asks it of the typical cohort's {len(RESPONSES)})",
-        f"- never dominated: {sum(not c['goals']['dominated_by'] for c in cells)} of {n} cells",
+        f"- never dominated: {sum(not c['goals']['dominated_by'] for c in cells)} of {n} cells; "
+        f"dominated by more than 0.1 point of learning in {sum(any(r['arm'] in c['goals']['dominated_by'] and r['d'] < -0.1 for r in c['rows']) for c in cells)}",
         f"- non-inferior to none with at most half its burden: {count('non_inferior_to_none')} of {n}",
         f"- resolved better than AR3n: {count('better_than_ar3n')} of {n}; than ER: {count('better_than_er')} of {n} "
         f"(the goal: both in at least three quarters)",

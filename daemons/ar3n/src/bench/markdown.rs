@@ -138,6 +138,13 @@ fn environment_and_training(s: &mut String, r: &Report) {
         r.train_wall_s,
         r.train_steps as f64 / r.train_wall_s
     );
+    if let Some((steps, wall_s)) = r.teach_training {
+        let _ = writeln!(
+            s,
+            "| training `ar3n-teach` as shipped: {steps} steps | {wall_s:.1} s, {:.0} steps/s |",
+            steps as f64 / wall_s
+        );
+    }
     let b = &r.personalisation;
     let _ = writeln!(
         s,

@@ -47,6 +47,10 @@ pub struct Args {
     /// Environment steps of the training-speed run (the paper's settings otherwise).
     #[arg(long, default_value_t = 10_000)]
     train_steps: u64,
+    /// Train the teaching policy as shipped (`policies/ar3n-teach.sac.toml` and
+    /// `.config.toml` under the working directory) and report its wall time.
+    #[arg(long)]
+    teach: bool,
     /// Fine-tune and gate settings of the break's preparation (TOML, `ar3n_personal::Settings`;
     /// default: the defaults a study uses).
     #[arg(long, value_name = "FILE")]
@@ -71,6 +75,8 @@ struct Report {
     train_steps: u64,
     train_updates: u64,
     train_wall_s: f64,
+    /// `--teach`: the teaching policy's training as shipped (steps, wall time).
+    teach_training: Option<(u64, f64)>,
     personalisation: personal::BreakFigures,
 }
 
@@ -163,6 +169,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let trained = ar3n_trainer::train(&cfg, &params, &shapes, 1, |_| {})?;
 
+    let teach_training = if args.teach {
+        eprintln!("4/5 (--teach) the teaching policy's training as shipped");
+        let t = teach_training()?;
+        Some((t.steps, t.wall_s))
+    } else {
+        None
+    };
+
     eprintln!("5/5 the break's preparation: fit, fine-tune and gate for a personalised arm");
     let settings = ar3n_personal::Settings::load(args.personalisation.as_deref())?;
     let personalisation = personal::run(&cfg, &policy, &settings, &out)?;
@@ -178,9 +192,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         train_steps: trained.steps,
         train_updates: trained.updates,
         train_wall_s: trained.wall_s,
+        teach_training,
         personalisation,
     };
     write_report(&out, &report)
+}
+
+/// `policies/ar3n-teach.onnx`'s training, with its own SAC settings and reward, in this
+/// process (the file is not written).
+fn teach_training() -> anyhow::Result<ar3n_trainer::Trained> {
+    let dir = Path::new("policies");
+    let cfg = crate::load_config(Some(&dir.join("ar3n-teach.config.toml")))?;
+    let (text, origin) = ar3n_core::config::read_file(&dir.join("ar3n-teach.sac.toml"))?;
+    let params: ar3n_trainer::SacParams = ar3n_core::config::parse_toml(&text, &origin)?;
+    params.validate()?;
+    let shapes = ar3n_core::Shape::split(ar3n_core::shapes::Split::Train, &cfg)?;
+    Ok(ar3n_trainer::train(&cfg, &params, &shapes, 1, |_| {})?)
 }
 
 fn write_report(out: &Path, report: &Report) -> anyhow::Result<()> {
