@@ -100,6 +100,51 @@ def cell(out, name):
     return {"cell": name, "teach": t, "rows": rows, "goals": goals}
 
 
+def plot(cells, path):
+    """One panel per cell: learning against the force's roughness, the burden as colour."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print(f"no matplotlib: {path} not drawn (pip install matplotlib)", file=sys.stderr)
+        return
+    fig, axes = plt.subplots(3, 3, figsize=(15, 13), constrained_layout=True)
+    top = max(max(r["above_pct"] for r in c["rows"]) for c in cells) or 1.0
+    for ax, c in zip(axes.flat, cells):
+        pts = [(r["arm"], r["force_rate"], r["learning"], r["above_pct"]) for r in c["rows"]]
+        t = c["teach"]
+        pts.append(("ar3n-teach", t["force_rate"], t["learning"], t["above_pct"]))
+        # Arms on the same spot (the skilled cohort's, which give no force) share one label.
+        spots = {}
+        for arm, x, y, b in pts:
+            key = (round(max(x, 0.1), 1), round(y, 1), round(b, 1))
+            spots.setdefault(key, []).append(arm)
+        for (x, y, b), arms in spots.items():
+            teach = "ar3n-teach" in arms
+            ax.scatter(
+                x,
+                y,
+                s=140 if teach else 60,
+                c=[[min(b / top, 1.0), 0.2, 1.0 - min(b / top, 1.0)]],
+                marker="*" if teach else "o",
+                edgecolors="black",
+                zorder=3,
+            )
+            ax.annotate(f"{', '.join(arms)} ({b:.1f} %)", (x, y), fontsize=7, xytext=(4, 3), textcoords="offset points")
+        ax.set_xscale("log")
+        ax.set_title(c["cell"])
+        ax.set_xlabel("force rate of change, N/s rms (log; 0 drawn at 0.1)")
+        ax.set_ylabel("learning: −(T1→T3 change), points")
+        ax.grid(True, which="both", alpha=0.3)
+    fig.suptitle(
+        "Learning against smoothness, the time above the 1 cm ceiling in brackets (blue 0 %, red most); ★ ar3n-teach"
+    )
+    fig.savefig(path, dpi=80)
+    print(f"figure: {path}", file=sys.stderr)
+
+
 def main():
     out = Path(sys.argv[1])
     cells = [cell(out, f"{c}-{r}") for c in COHORTS for r in RESPONSES]
@@ -143,6 +188,7 @@ def main():
         f"(the goal: both in at least three quarters)",
     ]
     (out / "frontier.md").write_text("\n".join(md) + "\n")
+    plot(cells, out / "frontier.png")
     (out / "frontier.json").write_text(json.dumps(cells, indent=1))
     print("\n".join(md))
 
