@@ -52,27 +52,47 @@ fn up_runs_a_session_that_matches_the_offline_simulator() {
 #[test]
 fn an_emken_session_adapts_its_gain_from_one_trial_to_the_next() {
     let sys = System::new("emken");
-    let out = sys
-        .up(
-            "seed = 5\n[[trial]]\nname = \"emken\"\nshapes = \"wave\"\nrepetitions = 4\n\
-             assistance = \"emken\"\n",
-            &[],
-        )
-        .output()
-        .expect("ar3n up starts");
+    let lines = session_ok(
+        &sys,
+        "seed = 5\n[[trial]]\nname = \"emken\"\nshapes = \"wave\"\nrepetitions = 4\n\
+         assistance = \"emken\"\n",
+    );
+    assert_eq!(lines.len(), 4, "{lines:?}");
+    assert!(
+        lines.iter().all(|l| l["assistance"] == "emken"),
+        "{lines:?}"
+    );
+    let rule = ar3n_core::EmkenParams::default();
+    let kappas = assert_folded_kappas(&lines, rule.initial_kappa, |k, m| {
+        rule.next(k, m["mean_error_cm"].as_f64().unwrap())
+    });
+    assert!(
+        kappas.windows(2).any(|w| w[0] != w[1]),
+        "κ never changed: {kappas:?}"
+    );
+}
+
+/// `ar3n up` over `session` succeeded; its summaries.
+fn session_ok(sys: &System, session: &str) -> Vec<serde_json::Value> {
+    let out = sys.up(session, &[]).output().expect("ar3n up starts");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "ar3n up failed:\n{stderr}");
-    let lines = sys.summaries();
-    assert_eq!(lines.len(), 4, "{lines:?}");
-    let rule = ar3n_core::EmkenParams::default();
-    let mut kappa = rule.initial_kappa;
-    let mut checked = 0;
+    sys.summaries()
+}
+
+/// Each trial ran at the κ its rule folds from the earlier whole trials (`next` of the last
+/// κ and a trial's metrics), from `first`; the κs checked. A trial a host stall hit
+/// (zero-force ticks) applied less than its κ on average, so it is not checked; it still
+/// counts for the next κ if it was not interrupted. At least two must be checked.
+fn assert_folded_kappas(
+    lines: &[serde_json::Value],
+    first: f64,
+    next: impl Fn(f64, &serde_json::Value) -> f64,
+) -> Vec<f64> {
+    let mut kappa = first;
     let mut kappas = Vec::new();
-    for line in &lines {
-        assert_eq!(line["assistance"], "emken", "{line}");
+    for line in lines {
         let m = &line["metrics"];
-        // A trial a host stall hit (zero-force ticks) applied less than its κ on average;
-        // it still counts for the next κ only if it was not interrupted.
         if line["unsafe_ticks"] == 0 {
             let applied = m["mean_kappa"].as_f64().unwrap();
             assert!(
@@ -80,41 +100,29 @@ fn an_emken_session_adapts_its_gain_from_one_trial_to_the_next() {
                 "{line}: κ {applied}, the rule's {kappa}"
             );
             kappas.push(applied);
-            checked += 1;
         }
         if line["interrupted"] == false {
-            kappa = rule.next(kappa, m["mean_error_cm"].as_f64().unwrap());
+            kappa = next(kappa, m);
         }
     }
     assert!(
-        checked >= 2,
-        "only {checked} trials ran without a stall: {lines:?}"
+        kappas.len() >= 2,
+        "only {} trials ran without a stall: {lines:?}",
+        kappas.len()
     );
-    assert!(
-        kappas.windows(2).any(|w| w[0] != w[1]),
-        "κ never changed: {kappas:?}"
-    );
+    kappas
 }
 
-/// The literature's baselines with their parameters in their names, through the real
-/// daemons: each trial recorded under its own name, a fading schedule's κ halving from one
-/// of its whole trials to the next (the task's fold, the servo's law).
 #[test]
 fn named_bands_a_tunnel_and_a_fading_schedule_run_live_as_named() {
     let sys = System::new("baselines");
-    let out = sys
-        .up(
-            "seed = 6\n\
-             [[trial]]\nshapes = \"wave\"\nassistance = \"er:0.7\"\n\
-             [[trial]]\nshapes = \"wave\"\nassistance = \"tunnel:0.5\"\n\
-             [[trial]]\nshapes = \"wave\"\nrepetitions = 3\nassistance = \"fade:0.5:0.5\"\n",
-            &[],
-        )
-        .output()
-        .expect("ar3n up starts");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "ar3n up failed:\n{stderr}");
-    let lines = sys.summaries();
+    let lines = session_ok(
+        &sys,
+        "seed = 6\n\
+         [[trial]]\nshapes = \"wave\"\nassistance = \"er:0.7\"\n\
+         [[trial]]\nshapes = \"wave\"\nassistance = \"tunnel:0.5\"\n\
+         [[trial]]\nshapes = \"wave\"\nrepetitions = 3\nassistance = \"fade:0.5:0.5\"\n",
+    );
     let names: Vec<&str> = lines
         .iter()
         .map(|l| l["assistance"].as_str().unwrap())
@@ -129,25 +137,7 @@ fn named_bands_a_tunnel_and_a_fading_schedule_run_live_as_named() {
             "fade:0.5:0.5"
         ]
     );
-    let mut kappa = 0.5;
-    let mut checked = 0;
-    for line in &lines[2..] {
-        if line["unsafe_ticks"] == 0 {
-            let applied = line["metrics"]["mean_kappa"].as_f64().unwrap();
-            assert!(
-                (applied - kappa).abs() < 1e-9,
-                "{line}: κ {applied}, the schedule's {kappa}"
-            );
-            checked += 1;
-        }
-        if line["interrupted"] == false {
-            kappa *= 0.5;
-        }
-    }
-    assert!(
-        checked >= 2,
-        "only {checked} trials ran without a stall: {lines:?}"
-    );
+    assert_folded_kappas(&lines[2..], 0.5, |k, _| k * 0.5);
 }
 
 #[test]
