@@ -29,6 +29,8 @@ def t975(df):
 
 def paired(a, b):
     d = [x - y for x, y in zip(a, b)]
+    if len(d) < 2:
+        raise SystemExit(f"a paired interval needs 2 patients or more, got {len(d)}")
     m = statistics.fmean(d)
     h = t975(len(d) - 1) * statistics.stdev(d) / math.sqrt(len(d))
     return m, m - h, m + h
@@ -39,7 +41,7 @@ def load(path):
     label = lambda shown: shown[shown.index("(") + 1 : -1]
     learning, practice = {}, {}
     for s in a["subjects"]:
-        index = int(s["code"][1:4])
+        index = int(s["code"][1:].split("-")[0])
         learning.setdefault(label(s["arm"]), {})[index] = -s["change_pct"]
     for p in a["practice"]:
         practice[label(p["arm"])] = p

@@ -26,10 +26,23 @@ def t_quantile(q, df):
     return z + g1 / df + g2 / df**2 + g3 / df**3
 
 
+def arm_labels(c):
+    """Label -> the arm as `--arms` spells it, from its kind and parameters (schema 8)."""
+
+    def num(x):
+        t = repr(float(x))
+        return t[:-2] if t.endswith(".0") else t
+
+    out = {}
+    for label, kind, p1, p2 in c.execute("SELECT label, kind, param_1, param_2 FROM arms"):
+        out[label] = ":".join([kind] + [num(p) for p in (p1, p2) if p is not None])
+    return out
+
+
 def per_subject(db):
     """(patient index, arm) -> (T1 -> T3 change in percent, T2's mean reward per decision)."""
     c = sqlite3.connect(db)
-    arms = dict(c.execute("SELECT label, assistance FROM arms"))
+    arms = arm_labels(c)
     rows = c.execute(
         """SELECT sub.code, t.name, AVG(x.error_cm), s.summary_json
            FROM trials t JOIN runs r ON t.run = r.id JOIN subjects sub ON r.subject = sub.id

@@ -117,7 +117,7 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
         ("study_events", "SELECT study, unix_ms, event FROM study_events".into()),
         // Courses of therapy: nothing in them is concealed (a course's study is unblinded).
         ("patients", "SELECT id, code, created_unix_ms, patient_seed FROM patients".into()),
-        // The assistance is the course study's one arm (`arms.kind`, `arms.kappa`).
+        // The assistance is the course study's one arm (`arms.kind`, `param_1`, `param_2`).
         ("courses", format!(
             "SELECT patient, study, plan, \
              (SELECT kind FROM arms a WHERE a.study = courses.study AND a.label = '{arm}') AS assistance_kind, \

@@ -60,8 +60,8 @@ pub enum ErrorResponse {
     /// saturation): assistance costs the most here.
     Linear,
     /// The challenge point: s = min(x, 1) · R(ε), where R, the relevance of the error (Wei
-    /// & Körding 2009, J Neurophysiol 101:655), falls from 1 to ½ at `relevance_cm` and
-    /// towards 0 beyond: errors far beyond what the patient can correct teach less, so the
+    /// & Körding 2009, J Neurophysiol 101:655), falls from 1 to about 0.57 at `relevance_cm`
+    /// (where the unnormalised posterior is ½) and towards 0 beyond: errors far beyond what the patient can correct teach less, so the
     /// less skilled (larger errors) learn more with moderate guidance and the skilled most
     /// without (Guadagnoli & Lee 2004; Marchal-Crespo et al. 2010; Milot et al. 2010).
     ChallengePoint,
@@ -101,7 +101,8 @@ pub struct LearningParams {
     pub response: ErrorResponse,
     /// `linear`: the most a large error teaches, in units of `error_ref_cm`.
     pub linear_cap: f64,
-    /// `challenge-point`: the error at which half of it is taken as the patient's own, cm.
+    /// `challenge-point`: the error at which the posterior that it is the patient's own is ½
+    /// (R ≈ 0.57 after normalising R(0) to 1), cm.
     pub relevance_cm: f64,
     /// The most of the impairment a patient can learn to cancel.
     pub skill_max: f64,

@@ -1,8 +1,8 @@
 //! What a study arm assists with: one of the session's assistances, or `personalised` — the
 //! policy, personalised to the subject in the break before the arm's first phase (issue 24).
 //! The session the task runs only ever says `policy` (blinded): the personalisation is the
-//! runner's, between trials. Stored as its kind and its gain in columns of their own
-//! (`arms.kind`, `arms.kappa`; schema version 8), as an interruption is.
+//! runner's, between trials. Stored as its kind and its parameters in columns of their own
+//! (`arms.kind`, `arms.param_1`, `arms.param_2`; schema version 8), as an interruption is.
 
 use ar3n_types::{Assistance, AssistanceError};
 

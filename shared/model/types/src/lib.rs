@@ -165,10 +165,12 @@ pub enum AssistanceError {
 impl FromStr for Assistance {
     type Err = AssistanceError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
+        // `+ 0.0` turns −0 into 0: stored and read back it would be 0, another label.
         let number = |v: &str, lo: f64, hi: f64| {
             v.parse::<f64>()
                 .ok()
                 .filter(|x| x.is_finite() && (lo..=hi).contains(x))
+                .map(|x| x + 0.0)
         };
         let band = |v: &str, make: fn(f64) -> Assistance| {
             number(v, 0.0, MAX_BAND_CM)
