@@ -14,20 +14,7 @@ import statistics
 import sys
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from paired import per_subject, t_quantile  # noqa: E402
-
-
-def arm_labels(c):
-    """Label -> the arm as `--arms` spells it, from its kind and parameters (schema 8)."""
-
-    def num(x):
-        t = repr(float(x))
-        return t[:-2] if t.endswith(".0") else t
-
-    out = {}
-    for label, kind, p1, p2 in c.execute("SELECT label, kind, param_1, param_2 FROM arms"):
-        out[label] = ":".join([kind] + [num(p) for p in (p1, p2) if p is not None])
-    return out
+from paired import arm_labels, per_subject, t_quantile  # noqa: E402
 
 
 def kappa_t2(db):

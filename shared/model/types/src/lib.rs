@@ -115,14 +115,6 @@ impl Assistance {
             _ => None,
         }
     }
-
-    /// Error reduction, with the configured band or its own.
-    pub fn is_error_reduction(&self) -> bool {
-        matches!(
-            self,
-            Assistance::ErrorReduction | Assistance::ErrorReductionZone(_)
-        )
-    }
 }
 
 impl fmt::Display for Assistance {
