@@ -50,13 +50,14 @@ fn made_database() -> PathBuf {
         config_toml: "",
         cfg: &cfg,
         policy: Ok(root.join("policies/ar3n-default.onnx")),
+        teach: Ok(root.join("policies/ar3n-teach.onnx")),
         clock: || 0,
         personalisation: &settings,
         online: None,
     };
     let plans = cohort::sessions(&mut store, &study, &plan).unwrap();
     let policy = cohort::policy_for(&plans, &plan).unwrap();
-    cohort::simulate_all(&mut store, &plan, &plans, policy.as_deref(), |_, _| {}).unwrap();
+    cohort::simulate_all(&mut store, &plan, &plans, &policy, |_, _| {}).unwrap();
     store.checkpoint().unwrap();
     drop(store);
     std::fs::rename(&partial, &db).unwrap();

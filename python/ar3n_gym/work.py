@@ -83,13 +83,14 @@ def check(*, params_file=None, params=None, config_file=None, config=None, steps
 
 
 def cohort(subjects, *, arms="policy,er", protocol="paper", seed=1, config_file=None,
-           config=None, policy_file=None, sample_every=20, threads=1, before="T1", after="T3",
-           db=None):
+           config=None, policy_file=None, teach_policy_file=None, sample_every=20, threads=1,
+           before="T1", after="T3", db=None):
     """A virtual cohort as ``ar3n study run --offline --cohort N`` runs it: ``subjects``
     virtual patients in every arm of ``arms`` (``ar3n study init --arms``; the same patients
     in each), the ``protocol`` (``paper``, ``paper-short`` or a protocol file), recorded every
     ``sample_every``-th tick into a new study database ``db`` (a temporary one, deleted after,
-    when not given), unblinded and analysed as ``ar3n analyze`` does.
+    when not given), unblinded and analysed as ``ar3n analyze`` does. A ``policy`` or
+    ``personalised`` arm runs ``policy_file``, a ``teach`` arm ``teach_policy_file``.
 
     Returns a dict: ``arms`` (label → assistance), ``given_arms`` (the assistances in the
     order given), ``analysis`` (the per-arm T1→T3 changes,
@@ -98,7 +99,8 @@ def cohort(subjects, *, arms="policy,er", protocol="paper", seed=1, config_file=
     """
     args = dict(subjects=int(subjects), arms=arms, protocol=str(protocol), seed=int(seed),
                 config_file=_path(config_file), config=config_json(config),
-                policy_file=_path(policy_file), sample_every=int(sample_every),
+                policy_file=_path(policy_file), teach_policy_file=_path(teach_policy_file),
+                sample_every=int(sample_every),
                 threads=int(threads), before=before, after=after)
     if db is not None:
         return json.loads(_ar3n.cohort(str(db), **args))
@@ -166,9 +168,10 @@ def between(result, first=None, second=None):
 
 
 def check_cohort(*, arms="policy,er", protocol="paper", config_file=None, config=None,
-                 policy_file=None, before="T1", after="T3"):
+                 policy_file=None, teach_policy_file=None, before="T1", after="T3"):
     """Checks what :func:`cohort` would be given without running it (raises ``ValueError``
     naming the argument); returns the arms' assistances in the order given."""
     return json.loads(_ar3n.check_cohort(
         arms=arms, protocol=str(protocol), config_file=_path(config_file),
-        config=config_json(config), policy_file=_path(policy_file), before=before, after=after))
+        config=config_json(config), policy_file=_path(policy_file),
+        teach_policy_file=_path(teach_policy_file), before=before, after=after))

@@ -22,8 +22,9 @@ const STUDY: &str = "cohort";
 /// comparison on the same patients), `sessions` and `wall_s`.
 #[pyfunction]
 #[pyo3(signature = (db, *, subjects, arms="policy,er", protocol="paper", seed=1,
-                    config_file=None, config=None, policy_file=None, sample_every=20,
-                    threads=1, before="T1", after="T3"))]
+                    config_file=None, config=None, policy_file=None,
+                    teach_policy_file=None, sample_every=20, threads=1, before="T1",
+                    after="T3"))]
 #[allow(clippy::too_many_arguments)]
 pub fn cohort(
     py: Python<'_>,
@@ -35,6 +36,7 @@ pub fn cohort(
     config_file: Option<&str>,
     config: Option<&str>,
     policy_file: Option<PathBuf>,
+    teach_policy_file: Option<PathBuf>,
     sample_every: u64,
     threads: usize,
     before: &str,
@@ -57,11 +59,12 @@ pub fn cohort(
         protocol,
         config_file,
         config,
-        policy_file.as_deref(),
+        [policy_file.as_deref(), teach_policy_file.as_deref()],
         (before, after),
     )?;
     let n_arms = given.len() as u32;
     let policy = policy_file.ok_or_else(|| NO_POLICY.into());
+    let teach = teach_policy_file.ok_or_else(|| NO_TEACH_POLICY.into());
     let settings = ar3n_personal::Settings::default();
     let config_toml = cfg.to_toml();
     let plan = CohortPlan {
@@ -71,6 +74,7 @@ pub fn cohort(
         config_toml: &config_toml,
         cfg: &cfg,
         policy,
+        teach,
         clock: ar3n_rt::unix_ms,
         personalisation: &settings,
         online: None,
@@ -96,6 +100,16 @@ pub fn cohort(
 /// The shipped policy, named where a policy is asked for and none was given.
 const NO_POLICY: &str = "an arm runs the policy and no policy_file was given \
                          (the shipped one is policies/ar3n-default.onnx)";
+const NO_TEACH_POLICY: &str = "an arm is `teach` and no teach_policy_file was given \
+                               (the shipped one is policies/ar3n-teach.onnx)";
+
+/// The shipped file of a kind of policy, for the messages.
+fn ar3n_system_shipped(kind: ar3n_study::PolicyKind) -> &'static str {
+    match kind {
+        ar3n_study::PolicyKind::Generalist => "policies/ar3n-default.onnx",
+        ar3n_study::PolicyKind::Teach => "policies/ar3n-teach.onnx",
+    }
+}
 
 /// What a cohort is run with, checked.
 struct Prepared {
@@ -111,7 +125,7 @@ fn prepare(
     protocol: &str,
     config_file: Option<&str>,
     config: Option<&str>,
-    policy_file: Option<&Path>,
+    [policy_file, teach_file]: [Option<&Path>; 2],
     (before, after): (&str, &str),
 ) -> PyResult<Prepared> {
     let cfg = crate::work::model(config_file, config)?;
@@ -124,6 +138,8 @@ fn prepare(
     let (text, origin) =
         admin::protocol_text(protocol).map_err(|e| bad(format!("protocol: {e}")))?;
     let p = ar3n_study::Protocol::parse(&text, &origin, &cfg).map_err(bad)?;
+    p.check_arms(&given)
+        .map_err(|e| bad(format!("arms: {e}")))?;
     for phase in [before, after] {
         if !p.phases.iter().any(|x| x.name == phase) {
             let names: Vec<&str> = p.phases.iter().map(|x| x.name.as_str()).collect();
@@ -133,18 +149,33 @@ fn prepare(
             )));
         }
     }
-    let needs_policy = given
-        .iter()
-        .any(|a| a.uses_policy() || *a == ar3n_study::Arm::Personalised);
-    match policy_file {
-        Some(f) if !f.is_file() => {
-            return Err(bad(format!(
-                "policy_file: {} is not a file (the shipped one is policies/ar3n-default.onnx)",
-                f.display()
-            )));
+    use ar3n_study::PolicyKind;
+    for (kind, file, key, none) in [
+        (
+            PolicyKind::Generalist,
+            policy_file,
+            "policy_file",
+            NO_POLICY,
+        ),
+        (
+            PolicyKind::Teach,
+            teach_file,
+            "teach_policy_file",
+            NO_TEACH_POLICY,
+        ),
+    ] {
+        let needed = given.iter().any(|a| a.policy_kind() == Some(kind));
+        match file {
+            Some(f) if !f.is_file() => {
+                return Err(bad(format!(
+                    "{key}: {} is not a file (the shipped one is {})",
+                    f.display(),
+                    ar3n_system_shipped(kind)
+                )));
+            }
+            None if needed => return Err(bad(none)),
+            _ => {}
         }
-        None if needs_policy => return Err(bad(NO_POLICY)),
-        _ => {}
     }
     Ok(Prepared { cfg, given })
 }
@@ -153,13 +184,15 @@ fn prepare(
 /// the argument); returns the arms' assistances in the order given (JSON text).
 #[pyfunction]
 #[pyo3(signature = (*, arms="policy,er", protocol="paper", config_file=None, config=None,
-                    policy_file=None, before="T1", after="T3"))]
+                    policy_file=None, teach_policy_file=None, before="T1", after="T3"))]
+#[allow(clippy::too_many_arguments)]
 pub fn check_cohort(
     arms: &str,
     protocol: &str,
     config_file: Option<&str>,
     config: Option<&str>,
     policy_file: Option<PathBuf>,
+    teach_policy_file: Option<PathBuf>,
     before: &str,
     after: &str,
 ) -> PyResult<String> {
@@ -168,7 +201,7 @@ pub fn check_cohort(
         protocol,
         config_file,
         config,
-        policy_file.as_deref(),
+        [policy_file.as_deref(), teach_policy_file.as_deref()],
         (before, after),
     )?;
     let labels: Vec<String> = p.given.iter().map(|a| a.label()).collect();
@@ -188,7 +221,7 @@ fn run(
     let sessions = offline::sessions(&mut store, &study, plan)?;
     let policy = offline::policy_for(&sessions, plan)?;
     let t0 = std::time::Instant::now();
-    offline::simulate_all(&mut store, plan, &sessions, policy.as_deref(), |_, _| {})?;
+    offline::simulate_all(&mut store, plan, &sessions, &policy, |_, _| {})?;
     let wall_s = t0.elapsed().as_secs_f64();
     // A simulation has nothing to conceal: the analysis names the arms.
     let arms = store.unblind(&study, "ar3n_gym.cohort", ar3n_rt::unix_ms())?;

@@ -354,6 +354,97 @@ fn assert_agrees_with_offline(db_s: &str, db: &Path, rows: &[Row]) {
     assert!(compared >= 1, "no trial ran whole live: {rows:?}");
 }
 
+/// A study of `teach` and `policy` arms live: the subject's daemons run its arm's policy
+/// file (the learning-aware one for `teach`), every trial is recorded, and a missing
+/// learning-aware file stops a subject of either arm before anything starts (it must not
+/// tell the arm).
+#[test]
+fn a_teach_arm_runs_the_learning_aware_policy_live() {
+    let sys = System::new("study-lessons");
+    let db = sys.dir.path().join("study.sqlite");
+    let db_s = db.to_str().unwrap();
+    ar3n(&[
+        "study",
+        "init",
+        db_s,
+        "--name",
+        "lessons",
+        "--protocol",
+        "paper-short",
+        "--arms",
+        "teach,policy",
+        "--seed",
+        "5",
+    ]);
+    ar3n(&["study", "enroll", db_s, "S01"]);
+    ar3n(&["study", "enroll", db_s, "S02"]);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = Command::new(bin("ar3n"))
+        .current_dir(&root)
+        .args(["study", "run", db_s, "S01", "--web-listen", "127.0.0.1:0"])
+        .args(["--instance", sys.instance.name()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        !stdout.contains("teach"),
+        "the live run names the arm:\n{stdout}"
+    );
+    let rows = trials(&db);
+    assert_eq!(
+        rows.iter().map(|r| r.2).collect::<Vec<_>>(),
+        [1, 2, 3, 4],
+        "{rows:?}"
+    );
+    let c = rusqlite::Connection::open(&db).unwrap();
+    let kind: String = c
+        .query_row(
+            "SELECT a.kind FROM subjects s JOIN arms a ON a.study = s.study AND a.label = s.arm
+             WHERE s.code = 'S01'",
+            [],
+            |r| r.get(0),
+        )
+        .unwrap();
+    let file = match kind.as_str() {
+        "teach" => "policies/ar3n-teach.onnx",
+        "policy" => "policies/ar3n-default.onnx",
+        k => panic!("arm kind {k}"),
+    };
+    let expected = ar3n_policy::policy_id(&std::fs::read(root.join(file)).unwrap()) as i64;
+    let ids: Vec<i64> = c
+        .prepare("SELECT DISTINCT policy_id FROM gains")
+        .unwrap()
+        .query_map([], |r| r.get(0))
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
+    assert_eq!(ids, [expected], "arm {kind}");
+    let out = Command::new(bin("ar3n"))
+        .current_dir(&root)
+        .args([
+            "study",
+            "run",
+            db_s,
+            "S02",
+            "--teach-policy",
+            "nowhere.onnx",
+        ])
+        .args(["--instance", sys.instance.name()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("nowhere.onnx") && stderr.contains("--teach-policy"),
+        "{stderr}"
+    );
+}
+
 #[test]
 fn a_database_that_cannot_be_opened_is_said_and_the_session_goes_on() {
     let sys = System::new("rec-unwritable");

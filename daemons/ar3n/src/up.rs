@@ -23,6 +23,10 @@ pub struct SystemArgs {
     /// `policies/ar3n-default.onnx` under the working directory.
     #[arg(long)]
     pub policy: Option<PathBuf>,
+    /// The learning-aware policy a study's or a course's `teach` arm runs; default: the
+    /// shipped `policies/ar3n-teach.onnx` under the working directory.
+    #[arg(long, value_name = "FILE")]
+    pub teach_policy: Option<PathBuf>,
     /// Where the daemon binaries are; default: beside this `ar3n`.
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
@@ -42,6 +46,7 @@ impl SystemArgs {
         ar3n_system::SystemOptions {
             config: self.config.clone(),
             policy: self.policy.clone(),
+            teach_policy: self.teach_policy.clone(),
             bin_dir: self.bin_dir.clone(),
             device: self.device,
             web_listen: self.web_listen.clone(),
@@ -51,6 +56,16 @@ impl SystemArgs {
     /// `--policy`, or the shipped policy; an error naming both when it is not a file.
     pub fn policy_or_shipped(&self) -> anyhow::Result<PathBuf> {
         Ok(ar3n_system::policy_or_shipped(self.policy.as_deref())?)
+    }
+
+    /// The policy file a study subject's or a course session's runs start with, if any
+    /// (`SubjectSession::policy_file`).
+    pub fn subject_policy(
+        &self,
+        s: &ar3n_study::SubjectSession,
+    ) -> anyhow::Result<Option<PathBuf>> {
+        let o = self.options();
+        Ok(s.policy_file(|k| o.policy_file(k))?)
     }
 }
 

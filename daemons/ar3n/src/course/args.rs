@@ -13,7 +13,8 @@ pub struct AddArgs {
     /// `paper-short`, or a protocol file (TOML).
     #[arg(long, default_value = "course")]
     pub(crate) plan: String,
-    /// The assistance of the plan's assisted phases (`policy`, `er`, `none`, `const:K`).
+    /// The assistance of the plan's assisted phases (`policy`, `teach`: the learning-aware
+    /// policy, `er`, `er:Z`, `none`, `const:K`, `emken`, `tunnel:W`, `fade:K0:R`).
     #[arg(long, default_value = "policy")]
     pub(crate) assistance: String,
     /// The days of the week of the sessions.

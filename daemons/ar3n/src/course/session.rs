@@ -49,10 +49,7 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
             sys_cfg,
         );
     }
-    let policy = match s.uses_policy {
-        true => Some(a.system.policy_or_shipped()?),
-        false => None,
-    };
+    let policy = a.system.subject_policy(&s)?;
     let mut controllers = ar3n_study::offline::simulate::Controllers::new(policy.as_deref())?;
     let end = ar3n_study::offline::course::run_session(
         &mut store,

@@ -32,7 +32,7 @@ pub fn run(db: &std::path::Path, study: Option<&str>, p: CohortPlan) -> anyhow::
         }
     );
     let t0 = std::time::Instant::now();
-    let means = cohort::simulate_all(&mut store, &p, &plans, policy.as_deref(), |done, of| {
+    let means = cohort::simulate_all(&mut store, &p, &plans, &policy, |done, of| {
         if done.is_multiple_of((of / 10).max(1)) {
             println!("    {done}/{of} sessions done");
         }

@@ -60,7 +60,8 @@ pub struct InitArgs {
     #[arg(long, default_value = "paper")]
     protocol: String,
     /// The arms' assistances, comma-separated (`er`, `er:Z`, `policy`, `const:K`, `none`,
-    /// `emken`, `tunnel:W`, `fade:K0:R`, `personalised`).
+    /// `emken`, `tunnel:W`, `fade:K0:R`, `personalised`, `teach`: the learning-aware
+    /// policy).
     #[arg(long, default_value = "er,policy")]
     arms: String,
     /// Seed of the allocation and of the virtual patients; default: drawn from the operating

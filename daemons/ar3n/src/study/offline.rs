@@ -26,10 +26,7 @@ pub(super) fn subject(
     let mut store = Store::open(a.db)?;
     let run = begin_offline_run(&mut store, &sys_cfg.to_toml(), p.subject.key, unix_ms())?;
     let session_id = unix_ms() as u64;
-    let policy = match p.uses_policy {
-        true => Some(a.system.policy_or_shipped()?),
-        false => None,
-    };
+    let policy = a.system.subject_policy(p)?;
     let mut controllers = Controllers::new(policy.as_deref())?;
     let base = cfg;
     let cfg = subject_model(cfg, &p.subject);

@@ -66,7 +66,9 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
         anyhow::bail!("--sample-every is for offline runs (a live recording keeps every tick)");
     }
     if let Some(n) = a.cohort {
-        let policy = a.system.policy_or_shipped().map_err(|e| e.into());
+        let o = a.system.options();
+        let policy = o.policy_file(ar3n_study::PolicyKind::Generalist);
+        let teach = o.policy_file(ar3n_study::PolicyKind::Teach);
         let settings = ar3n_personal::Settings::load(a.personalisation.as_deref())?;
         let cfg = sys_cfg.model();
         let config_toml = sys_cfg.to_toml();
@@ -78,7 +80,8 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
                 .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
             config_toml: &config_toml,
             cfg: &cfg,
-            policy,
+            policy: policy.map_err(Into::into),
+            teach: teach.map_err(Into::into),
             clock: super::cohort::CLOCK,
             personalisation: &settings,
             online: match &a.online_scale {

@@ -59,6 +59,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 "arm {l}: a personalised arm needs a break to personalise in, which the \
                  sensitivity grid does not run; give the grid a study without one"
             ),
+            ar3n_study::Arm::Teach => bail!(
+                "arm {l}: the sensitivity grid runs one policy file (--policy); grid the \
+                 learning-aware policy as a `policy` arm with --policy policies/ar3n-teach.onnx"
+            ),
         };
         arms.push(arm);
     }

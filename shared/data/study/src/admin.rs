@@ -137,6 +137,7 @@ pub fn create_study(db: &Path, r: &NewStudyRequest) -> Result<CreatedStudy, Admi
     let (text, origin) = protocol_text(r.protocol)?;
     let protocol = Protocol::parse(&text, &origin, &ar3n_core::Config::default())?;
     let arms = parse_arms(r.arms)?;
+    protocol.check_arms(&arms)?;
     if !protocol.uses_arm() {
         tracing::warn!(
             "protocol {origin} has no phase with `assistance = \"arm\"`: the arms change nothing"

@@ -185,7 +185,10 @@ pub enum CourseAdminError {
     Protocol(#[from] crate::ProtocolError),
     #[error(transparent)]
     Session(#[from] crate::SubjectSessionError),
-    #[error("--assistance `{0}` is not an assistance (write er, policy, none or const:K)")]
+    #[error(
+        "--assistance `{0}` is not an assistance (write policy, teach, er, er:Z, none, const:K, \
+         emken, tunnel:W or fade:K0:R)"
+    )]
     Assistance(String),
     #[error(
         "--assistance personalised: personalising is a study arm's (issue 24); a course runs one \
@@ -265,7 +268,7 @@ pub fn add_patient(
     }
     let (text, _) = protocol_text(r.plan)?;
     // The plan must make a session (every phase's shapes and assistance known).
-    crate::Protocol::parse(&text, r.plan, cfg)?;
+    crate::Protocol::parse(&text, r.plan, cfg)?.check_arms(&[arm])?;
     let seed = r.seed.unwrap_or_else(|| code_seed(r.code));
     let p = store.add_patient(&NewPatient {
         code: r.code.to_owned(),

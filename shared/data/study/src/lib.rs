@@ -16,7 +16,7 @@ mod protocol;
 mod subject;
 
 pub use allocation::{Allocation, AllocationError, arm_labels};
-pub use ar3n_session::Arm;
+pub use ar3n_session::{Arm, PolicyKind};
 pub use code::{BadSubjectCode, NotVirtual, VirtualSubject, check_subject_code};
 pub use protocol::{
     PAPER, PAPER_SHORT, PhaseAssistance, Protocol, ProtocolError, ProtocolPhase, builtin,

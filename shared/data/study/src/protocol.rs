@@ -214,6 +214,13 @@ pub enum ProtocolError {
     },
     #[error("protocol {origin}: {problem}")]
     Session { origin: String, problem: String },
+    #[error(
+        "protocol `{protocol}`'s phase `{phase}` runs the policy outside the arms, beside a \
+         `teach` arm: a subject runs one policy file a session, so that phase would run the \
+         learning-aware policy for the teach arm and the generalist for the others; make the \
+         phase's assistance `arm`, or another mode"
+    )]
+    TeachBesideFixedPolicy { protocol: String, phase: String },
 }
 
 impl Protocol {
@@ -284,6 +291,22 @@ impl Protocol {
             problem: e.to_string(),
         })?;
         Ok(protocol)
+    }
+
+    /// Whether these arms can run under this protocol: a `teach` arm cannot beside a phase
+    /// fixed to `policy` (each subject's session runs one policy file).
+    pub fn check_arms(&self, arms: &[crate::Arm]) -> Result<(), ProtocolError> {
+        let fixed = self
+            .phases
+            .iter()
+            .find(|p| p.assistance == PhaseAssistance::Fixed(Assistance::Policy));
+        match (arms.contains(&crate::Arm::Teach), fixed) {
+            (true, Some(phase)) => Err(ProtocolError::TeachBesideFixedPolicy {
+                protocol: self.name.clone(),
+                phase: phase.name.clone(),
+            }),
+            _ => Ok(()),
+        }
     }
 
     /// Whether any phase uses the subject's arm.
@@ -376,6 +399,21 @@ mod tests {
             assert_eq!(s.seed, 42);
         }
         Protocol::parse(PAPER_SHORT, "paper-short", &cfg).unwrap();
+    }
+
+    #[test]
+    fn a_teach_arm_is_refused_beside_a_phase_fixed_to_the_policy() {
+        let cfg = ar3n_core::Config::default();
+        let text = "name = \"x\"\n[[phase]]\nname = \"warm\"\nshapes = \"test\"\n\
+                    assistance = \"policy\"\n[[phase]]\nname = \"P\"\nshapes = \"test\"\n\
+                    assistance = \"arm\"\n";
+        let p = Protocol::parse(text, "p.toml", &cfg).unwrap();
+        let arms = |l: &str| crate::admin::parse_arms(l).unwrap();
+        p.check_arms(&arms("er,policy,personalised")).unwrap();
+        let m = p.check_arms(&arms("er,teach")).unwrap_err().to_string();
+        assert!(m.contains("`warm`") && m.contains("teach"), "{m}");
+        let paper = Protocol::parse(PAPER, "paper", &cfg).unwrap();
+        paper.check_arms(&arms("teach,policy,er")).unwrap();
     }
 
     #[test]

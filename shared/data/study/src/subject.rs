@@ -2,6 +2,7 @@
 //! console's start both run.
 
 use crate::{PhaseAssistance, Protocol};
+use ar3n_session::PolicyKind;
 use ar3n_session::Session;
 use ar3n_store::{StudyRow, SubjectRow};
 use ar3n_types::Assistance;
@@ -16,9 +17,14 @@ pub struct SubjectSession {
     pub session: Session,
     /// The first run not yet done.
     pub first: usize,
-    /// Some arm or phase of the study uses the policy: every subject's run needs it, so
-    /// that a missing policy file cannot tell which subjects are in the policy's arm.
+    /// Some arm or phase of the study uses the generalist policy: every subject's run needs
+    /// it, so that a missing policy file cannot tell which subjects are in the policy's arm.
     pub uses_policy: bool,
+    /// Some arm of the study is `teach`: every subject's run needs the learning-aware
+    /// policy's file, for the same reason.
+    pub uses_teach: bool,
+    /// The subject's arm is `teach`: the policy daemon runs the learning-aware policy.
+    pub teaches: bool,
     /// The subject's arm is `personalised`: the runner personalises the policy before the
     /// first arm trial ([`SubjectSession::personalise_before`]).
     pub personalised: bool,
@@ -62,12 +68,16 @@ impl SubjectSession {
             .phases
             .iter()
             .any(|p| p.assistance == PhaseAssistance::Fixed(Assistance::Policy));
-        let mut study_personalised = false;
+        let mut arms = Vec::new();
         for label in store.arm_labels(study.key)? {
-            let a = store.arm_assistance(&study, &label)?;
-            uses_policy |= a.uses_policy();
-            study_personalised |= a == crate::Arm::Personalised;
+            arms.push(store.arm_assistance(&study, &label)?);
         }
+        protocol.check_arms(&arms)?;
+        uses_policy |= arms
+            .iter()
+            .any(|a| a.policy_kind() == Some(PolicyKind::Generalist));
+        let uses_teach = arms.contains(&crate::Arm::Teach);
+        let study_personalised = arms.contains(&crate::Arm::Personalised);
         Ok(SubjectSession {
             study,
             subject,
@@ -76,6 +86,8 @@ impl SubjectSession {
             session,
             first,
             uses_policy,
+            uses_teach,
+            teaches: arm == crate::Arm::Teach,
             personalised: arm == crate::Arm::Personalised,
             study_personalised,
         })
@@ -102,6 +114,24 @@ impl SubjectSession {
             .unwrap_or(0);
         let full = self.study_personalised;
         move |i| if full && i < arm_from { 1 } else { every }
+    }
+
+    /// The policy file this subject's session starts with, if it needs one: `file` gives a
+    /// kind's file or fails. Every kind the study uses is resolved for every subject, so that
+    /// a missing file cannot tell which subjects are in which arm.
+    pub fn policy_file<E>(
+        &self,
+        mut file: impl FnMut(PolicyKind) -> Result<std::path::PathBuf, E>,
+    ) -> Result<Option<std::path::PathBuf>, E> {
+        let generalist = match self.uses_policy {
+            true => Some(file(PolicyKind::Generalist)?),
+            false => None,
+        };
+        let teach = match self.uses_teach {
+            true => Some(file(PolicyKind::Teach)?),
+            false => None,
+        };
+        Ok(if self.teaches { teach } else { generalist })
     }
 
     /// Every trial of the protocol is done.

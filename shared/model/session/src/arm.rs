@@ -1,25 +1,40 @@
-//! What a study arm assists with: one of the session's assistances, or `personalised` — the
-//! policy, personalised to the subject in the break before the arm's first phase (issue 24).
-//! The session the task runs only ever says `policy` (blinded): the personalisation is the
-//! runner's, between trials. Stored as its kind and its parameters in columns of their own
+//! What a study arm assists with: one of the session's assistances, `personalised` — the
+//! policy, personalised to the subject in the break before the arm's first phase (issue 24)
+//! — or `teach`, the learning-aware policy (`policies/ar3n-teach.onnx`, issue 35). The
+//! session the task runs only ever says `policy` (blinded): which policy file the policy
+//! daemon runs is the runner's choice. Stored as its kind and its parameters in columns of their own
 //! (`arms.kind`, `arms.param_1`, `arms.param_2`; schema version 8), as an interruption is.
 
 use ar3n_types::{Assistance, AssistanceError};
 
 /// The arm label of a personalised policy.
 pub const PERSONALISED: &str = "personalised";
+/// The arm label of the learning-aware policy.
+pub const TEACH: &str = "teach";
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Arm {
     Assist(Assistance),
     Personalised,
+    /// The learning-aware policy's trials (`policy` to the session).
+    Teach,
+}
+
+/// Which policy file an arm's policy trials run: the generalist (`--policy`, the paper's
+/// AR3n; a personalised arm's starting point) or the learning-aware one (`--teach-policy`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PolicyKind {
+    Generalist,
+    Teach,
 }
 
 impl std::str::FromStr for Arm {
     type Err = AssistanceError;
     fn from_str(s: &str) -> Result<Arm, AssistanceError> {
-        if s == PERSONALISED {
-            return Ok(Arm::Personalised);
+        match s {
+            PERSONALISED => return Ok(Arm::Personalised),
+            TEACH => return Ok(Arm::Teach),
+            _ => {}
         }
         s.parse().map(Arm::Assist)
     }
@@ -55,7 +70,7 @@ pub struct UnknownArm {
 
 impl Arm {
     /// Every kind.
-    pub const KINDS: [&'static str; 8] = [
+    pub const KINDS: [&'static str; 9] = [
         "none",
         "er",
         "const",
@@ -64,6 +79,7 @@ impl Arm {
         "tunnel",
         "fade",
         "personalised",
+        "teach",
     ];
 
     /// The column codes.
@@ -78,6 +94,7 @@ impl Arm {
             Arm::Assist(Assistance::Tunnel(w)) => ("tunnel", [Some(w), None]),
             Arm::Assist(Assistance::Fade { start, ratio }) => ("fade", [Some(start), Some(ratio)]),
             Arm::Personalised => ("personalised", [None, None]),
+            Arm::Teach => ("teach", [None, None]),
         };
         ArmColumns { kind, params }
     }
@@ -90,6 +107,7 @@ impl Arm {
         };
         let words = match (kind, params) {
             ("personalised", [None, None]) => return Ok(Arm::Personalised),
+            ("teach", [None, None]) => return Ok(Arm::Teach),
             ("none" | "er" | "policy" | "emken", [None, None]) => kind.to_owned(),
             ("er" | "const" | "tunnel", [Some(p), None]) => format!("{kind}:{p}"),
             ("fade", [Some(p), Some(q)]) => format!("fade:{p}:{q}"),
@@ -103,14 +121,25 @@ impl Arm {
         match self {
             Arm::Assist(a) => a.label(),
             Arm::Personalised => PERSONALISED.into(),
+            Arm::Teach => TEACH.into(),
         }
     }
 
-    /// What the session's arm trials run: the policy daemon's, for a personalised arm.
+    /// What the session's arm trials run: the policy daemon's, for a personalised or a
+    /// teach arm.
     pub fn assistance(&self) -> Assistance {
         match self {
             Arm::Assist(a) => *a,
-            Arm::Personalised => Assistance::Policy,
+            Arm::Personalised | Arm::Teach => Assistance::Policy,
+        }
+    }
+
+    /// The policy file the arm's trials run, if they run one.
+    pub fn policy_kind(&self) -> Option<PolicyKind> {
+        match self {
+            Arm::Teach => Some(PolicyKind::Teach),
+            Arm::Personalised | Arm::Assist(Assistance::Policy) => Some(PolicyKind::Generalist),
+            Arm::Assist(_) => None,
         }
     }
 
@@ -134,6 +163,11 @@ mod tests {
         assert_eq!(er, Arm::Assist(Assistance::ErrorReduction));
         assert!(!er.uses_policy());
         assert!("personalized".parse::<Arm>().is_err());
+        let t: Arm = "teach".parse().unwrap();
+        assert_eq!(t.assistance(), Assistance::Policy);
+        assert_eq!(t.policy_kind(), Some(PolicyKind::Teach));
+        assert_eq!(a.policy_kind(), Some(PolicyKind::Generalist));
+        assert_eq!(er.policy_kind(), None);
     }
 
     #[test]
@@ -149,6 +183,7 @@ mod tests {
             "policy",
             "emken",
             "personalised",
+            "teach",
         ];
         let mut kinds = std::collections::BTreeSet::new();
         for text in arms {

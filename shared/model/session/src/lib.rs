@@ -6,7 +6,7 @@ mod arm;
 pub mod interruption;
 mod kappa;
 pub mod summary;
-pub use arm::{Arm, ArmColumns, PERSONALISED, UnknownArm};
+pub use arm::{Arm, ArmColumns, PERSONALISED, PolicyKind, TEACH, UnknownArm};
 pub use interruption::{
     BLINDED_REASON, Interruption, InterruptionColumns, OperatorAction, UnknownKind,
 };

@@ -180,9 +180,9 @@ impl LiveSession<'_> {
         instance: &ar3n_msg::Instance,
         sys_cfg: &SystemConfig,
     ) -> Result<(Option<PathBuf>, Option<LiveBreak>), LiveError> {
-        let policy = match p.uses_policy {
-            true => Some(self.system.policy_or_shipped()?),
-            false => self.system.policy.clone(),
+        let policy = match p.policy_file(|k| self.system.policy_file(k))? {
+            Some(f) => Some(f),
+            None => self.system.policy.clone(),
         };
         let (true, Some(generalist), Some(k)) = (p.personalised, &policy, p.personalise_before())
         else {

@@ -11,7 +11,7 @@ use crate::lock::{InstanceLock, LockError, lock_instance};
 use crate::supervise::{Poll, Spec, StartError, Supervisor};
 use ar3n_config::SystemConfig;
 use ar3n_msg::{Daemon, Instance, LoopStatus};
-use ar3n_session::Session;
+use ar3n_session::{PolicyKind, Session};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -38,8 +38,14 @@ pub enum PrepareError {
         file: PathBuf,
         source: std::io::Error,
     },
-    #[error("no policy at {}; run from the repository (it ships {DEFAULT_POLICY}) or pass --policy", .0.display())]
-    NoPolicy(PathBuf),
+    #[error(
+        "no {} at {}; run from the repository (it ships {}) or pass {}",
+        match kind { PolicyKind::Generalist => "policy", PolicyKind::Teach => "learning-aware policy" },
+        file.display(),
+        shipped_policy(*kind),
+        match kind { PolicyKind::Generalist => "--policy", PolicyKind::Teach => "--teach-policy" },
+    )]
+    NoPolicy { kind: PolicyKind, file: PathBuf },
 }
 
 /// The daemons did not all start; those that did were stopped.
@@ -50,6 +56,17 @@ pub struct NotStarted(pub StartError);
 /// The policy shipped with the system, relative to the working directory (the
 /// repository, or the installed data directory).
 pub const DEFAULT_POLICY: &str = "policies/ar3n-default.onnx";
+/// The learning-aware policy shipped beside it (issue 35; docs/teaching.md), which a study's
+/// `teach` arm runs.
+pub const DEFAULT_TEACH_POLICY: &str = "policies/ar3n-teach.onnx";
+
+/// The shipped file of a kind of policy.
+pub fn shipped_policy(kind: PolicyKind) -> &'static str {
+    match kind {
+        PolicyKind::Generalist => DEFAULT_POLICY,
+        PolicyKind::Teach => DEFAULT_TEACH_POLICY,
+    }
+}
 
 /// The console on any free port (headless tools; the address is in `<run dir>/web.addr`).
 pub const ANY_PORT: &str = "127.0.0.1:0";
@@ -61,6 +78,8 @@ pub const ANY_PORT: &str = "127.0.0.1:0";
 pub struct SystemOptions {
     pub config: Option<PathBuf>,
     pub policy: Option<PathBuf>,
+    /// The learning-aware policy a study's `teach` arm runs (default: the shipped one).
+    pub teach_policy: Option<PathBuf>,
     pub bin_dir: Option<PathBuf>,
     pub device: Option<ar3n_config::DeviceKind>,
     pub web_listen: Option<String>,
@@ -94,15 +113,30 @@ impl SystemOptions {
     pub fn policy_or_shipped(&self) -> Result<PathBuf, PrepareError> {
         policy_or_shipped(self.policy.as_deref())
     }
+
+    /// The file of a kind of policy: the one given, or the shipped one; an error naming
+    /// both when it is not a file.
+    pub fn policy_file(&self, kind: PolicyKind) -> Result<PathBuf, PrepareError> {
+        let given = match kind {
+            PolicyKind::Generalist => self.policy.as_deref(),
+            PolicyKind::Teach => self.teach_policy.as_deref(),
+        };
+        given_or_shipped(kind, given)
+    }
 }
 
 /// `policy`, or the shipped policy; an error naming both when it is not a file.
 pub fn policy_or_shipped(policy: Option<&Path>) -> Result<PathBuf, PrepareError> {
-    let policy = policy.map_or_else(|| PathBuf::from(DEFAULT_POLICY), Path::to_path_buf);
-    if !policy.is_file() {
-        return Err(PrepareError::NoPolicy(policy));
+    given_or_shipped(PolicyKind::Generalist, policy)
+}
+
+/// `given`, or the shipped policy of `kind`; an error naming both when it is not a file.
+pub fn given_or_shipped(kind: PolicyKind, given: Option<&Path>) -> Result<PathBuf, PrepareError> {
+    let file = given.map_or_else(|| PathBuf::from(shipped_policy(kind)), Path::to_path_buf);
+    if !file.is_file() {
+        return Err(PrepareError::NoPolicy { kind, file });
     }
-    Ok(policy)
+    Ok(file)
 }
 
 /// An instance made ready to start: checked inputs, locked run directory, daemon specs.

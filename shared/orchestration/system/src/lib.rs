@@ -22,9 +22,9 @@ pub mod supervise;
 pub mod watch;
 
 pub use launch::{
-    ANY_PORT, DEFAULT_POLICY, NotStarted, Plan, PrepareError, Prepared, SystemOptions,
-    policy_or_shipped, prepare, read_stats, start_all, start_system, stats_file, stop_on_signals,
-    supervise_until_done,
+    ANY_PORT, DEFAULT_POLICY, DEFAULT_TEACH_POLICY, NotStarted, Plan, PrepareError, Prepared,
+    SystemOptions, given_or_shipped, policy_or_shipped, prepare, read_stats, shipped_policy,
+    start_all, start_system, stats_file, stop_on_signals, supervise_until_done,
 };
 pub use lock::{InstanceLock, LockError, lock_instance};
 pub use supervise::{

@@ -22,6 +22,8 @@ pub struct CohortPlan<'a> {
     pub cfg: &'a ar3n_core::Config,
     /// The policy file, or why there is none (an error only if an arm needs it).
     pub policy: Result<std::path::PathBuf, Box<dyn std::error::Error + Send + Sync>>,
+    /// The learning-aware policy a `teach` arm runs, or why there is none (the same).
+    pub teach: Result<std::path::PathBuf, Box<dyn std::error::Error + Send + Sync>>,
     /// The wall clock, Unix milliseconds: when each subject was enrolled and each run began.
     pub clock: fn() -> i64,
     /// How a `personalised` arm's policy is made in the break.
@@ -90,16 +92,27 @@ pub fn sessions(
     Ok(out)
 }
 
-/// The policy the sessions need, if any: an error when an arm needs it and there is none.
-pub fn policy_for(
-    plans: &[SubjectSession],
-    p: &CohortPlan,
-) -> Result<Option<std::path::PathBuf>, OfflineError> {
-    match (plans.iter().any(|s| s.uses_policy), &p.policy) {
+/// The policy files a cohort's sessions run.
+#[derive(Debug, Default, PartialEq)]
+pub struct Policies {
+    /// The generalist (a `policy` or `personalised` arm, a phase fixed to `policy`).
+    pub generalist: Option<std::path::PathBuf>,
+    /// The learning-aware policy (a `teach` arm).
+    pub teach: Option<std::path::PathBuf>,
+}
+
+/// The policies the sessions need: an error when an arm needs one and there is none.
+pub fn policy_for(plans: &[SubjectSession], p: &CohortPlan) -> Result<Policies, OfflineError> {
+    type Given = Result<std::path::PathBuf, Box<dyn std::error::Error + Send + Sync>>;
+    let need = |needed: bool, given: &Given| match (needed, given) {
         (true, Ok(f)) => Ok(Some(f.clone())),
         (true, Err(e)) => Err(OfflineError::PolicyMissing(e.to_string())),
         (false, _) => Ok(None),
-    }
+    };
+    Ok(Policies {
+        generalist: need(plans.iter().any(|s| s.uses_policy), &p.policy)?,
+        teach: need(plans.iter().any(|s| s.uses_teach), &p.teach)?,
+    })
 }
 
 /// Each arm's subjects' `before`→`after` changes (percent), from the phase means.
@@ -127,9 +140,10 @@ pub fn simulate_all(
     store: &mut Store,
     p: &CohortPlan,
     plans: &[SubjectSession],
-    policy: Option<&std::path::Path>,
+    policies: &Policies,
     done: impl FnMut(usize, usize),
 ) -> Result<BTreeMap<usize, PhaseMeans>, OfflineError> {
+    let policy = policies.generalist.as_deref();
     let next = AtomicUsize::new(0);
     let (tx, rx) = mpsc::sync_channel::<Msg>(4 * p.threads.max(1));
     let generalist = match (plans.iter().any(|s| s.personalised), policy) {
@@ -151,8 +165,17 @@ pub fn simulate_all(
             let tx = tx.clone();
             let next = &next;
             sc.spawn(move || {
-                let mut ctl = match Controllers::new(policy) {
-                    Ok(c) => c.with_online(p.online.clone()),
+                // The generalist's controllers, and the learning-aware policy's for a
+                // `teach` subject (each subject runs one policy file, as live).
+                let made = Controllers::new(policy).and_then(|g| {
+                    let t = match &policies.teach {
+                        Some(f) => Some(Controllers::new(Some(f))?.with_online(p.online.clone())),
+                        None => None,
+                    };
+                    Ok((g.with_online(p.online.clone()), t))
+                });
+                let (mut ctl, mut ctl_teach) = match made {
+                    Ok(c) => c,
                     Err(e) => {
                         let _ = tx.send(Msg::Done(usize::MAX, Some(e)));
                         return;
@@ -162,12 +185,21 @@ pub fn simulate_all(
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(s) = plans.get(i) else { return };
                     let c = subject_model(p.cfg, &s.subject);
+                    let ctl = match (s.teaches, ctl_teach.as_mut()) {
+                        (true, Some(t)) => t,
+                        (true, None) => {
+                            let e = OfflineError::PolicyMissing("the learning-aware policy".into());
+                            let _ = tx.send(Msg::Done(i, Some(e)));
+                            return;
+                        }
+                        (false, _) => &mut ctl,
+                    };
                     let r = match s.personalise_before() {
                         None => simulate::subject_with(
                             &s.session,
                             s.first,
                             &c,
-                            &mut ctl,
+                            ctl,
                             &s.keep_every(p.sample_every),
                             |_, _| Ok(()),
                             |rec| {
@@ -363,6 +395,7 @@ mod tests {
             config_toml: "# test\n",
             cfg: &cfg,
             policy: Err("no policy in this test".into()),
+            teach: Err("no policy in this test".into()),
             clock,
             personalisation: &Default::default(),
             online: None,
@@ -373,10 +406,12 @@ mod tests {
         // The same patient (seed) in each arm.
         assert_eq!(plans[0].subject.patient_seed, plans[1].subject.patient_seed);
         assert_ne!(plans[0].subject.patient_seed, plans[2].subject.patient_seed);
-        assert_eq!(policy_for(&plans, &plan).unwrap(), None);
+        assert_eq!(policy_for(&plans, &plan).unwrap(), Policies::default());
         let mut done = Vec::new();
-        let means =
-            simulate_all(&mut store, &plan, &plans, None, |n, of| done.push((n, of))).unwrap();
+        let means = simulate_all(&mut store, &plan, &plans, &Policies::default(), |n, of| {
+            done.push((n, of))
+        })
+        .unwrap();
         assert_eq!(done.last(), Some(&(4, 4)));
         let by_arm = changes_by_arm(&plans, &means, "T1", "T3");
         assert_eq!(by_arm.values().map(Vec::len).collect::<Vec<_>>(), [2, 2]);
@@ -454,12 +489,15 @@ mod tests {
             config_toml: "# test\n",
             cfg: &cfg,
             policy: Ok(shipped.clone()),
+            teach: Err("no teach arm in this test".into()),
             clock,
             personalisation: &settings,
             online: None,
         };
         let plans = sessions(&mut store, &row, &plan).unwrap();
-        simulate_all(&mut store, &plan, &plans, Some(&shipped), |_, _| {}).unwrap();
+        let policies = policy_for(&plans, &plan).unwrap();
+        assert_eq!(policies.generalist.as_ref(), Some(&shipped));
+        simulate_all(&mut store, &plan, &plans, &policies, |_, _| {}).unwrap();
         for s in &plans {
             let trials = store.subject_trials(s.subject.key).unwrap();
             assert_eq!(trials.len(), 14, "{}", s.subject.code);
@@ -479,6 +517,68 @@ mod tests {
                 false => assert!(decisions.is_empty()),
             }
         }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A `teach` arm runs the learning-aware policy's file and a `policy` arm the
+    /// generalist's, on the same patients: the practice differs, the unassisted phase does
+    /// not; given the generalist's file as the teach policy, the two arms are the same.
+    #[test]
+    fn a_teach_arm_runs_the_learning_aware_policy_file() {
+        let dir = std::env::temp_dir().join(format!("ar3n-cohort-t-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let policies =
+            std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../policies"));
+        let cfg = ar3n_core::Config::default();
+        let run = |name: &str, teach_file: &str| {
+            let mut store = Store::open(&dir.join(format!("{name}.sqlite"))).unwrap();
+            store
+                .create_study(&NewStudy {
+                    name: name.into(),
+                    created_unix_ms: clock(),
+                    protocol_toml: crate::PAPER_SHORT.into(),
+                    allocation_seed: 5,
+                    block_size: 2,
+                    arms: vec![
+                        ("A".into(), "teach".parse().unwrap()),
+                        ("B".into(), "policy".parse().unwrap()),
+                    ],
+                })
+                .unwrap();
+            let row = store.study(name).unwrap();
+            let plan = CohortPlan {
+                subjects: 1,
+                sample_every: 20,
+                threads: 2,
+                config_toml: "# test\n",
+                cfg: &cfg,
+                policy: Ok(policies.join("ar3n-default.onnx")),
+                teach: Ok(policies.join(teach_file)),
+                clock,
+                personalisation: &Default::default(),
+                online: None,
+            };
+            let plans = sessions(&mut store, &row, &plan).unwrap();
+            assert!(plans.iter().all(|s| s.uses_policy && s.uses_teach));
+            assert_eq!(
+                plans.iter().map(|s| s.teaches).collect::<Vec<_>>(),
+                [true, false]
+            );
+            let policies = policy_for(&plans, &plan).unwrap();
+            let means = simulate_all(&mut store, &plan, &plans, &policies, |_, _| {}).unwrap();
+            let phase = |i: usize, ph: &str| means[&i].mean(ph).unwrap();
+            (
+                phase(0, "T2") - phase(1, "T2"),
+                phase(0, "T1") - phase(1, "T1"),
+            )
+        };
+        let (practice, unassisted) = run("teach", "ar3n-teach.onnx");
+        assert_eq!(unassisted, 0.0);
+        // ar3n-teach lets more error through in practice than the paper's AR3n.
+        assert!(practice > 0.01, "{practice}");
+        let (practice, unassisted) = run("same", "ar3n-default.onnx");
+        assert_eq!((practice, unassisted), (0.0, 0.0));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
