@@ -25,8 +25,9 @@ pub struct Args {
     /// Arc-length spacing of the matched pairs, cm.
     #[arg(long, default_value_t = 0.5)]
     pair_every_cm: f64,
-    /// The clinical error ceiling, cm: practice's burden is its time above it.
-    #[arg(long, default_value_t = 1.0)]
+    /// The clinical error ceiling, cm: practice's burden is its time above it (default:
+    /// the configuration's `assist.ceiling_cm`, 1).
+    #[arg(long, default_value_t = ar3n_core::AssistParams::default().ceiling_cm)]
     ceiling_cm: f64,
 }
 

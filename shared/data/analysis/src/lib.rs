@@ -39,7 +39,7 @@ impl Default for Options {
             after: "T3".into(),
             training: "T2".into(),
             pair_every_cm: 0.5,
-            ceiling_cm: 1.0,
+            ceiling_cm: ar3n_core::AssistParams::default().ceiling_cm,
         }
     }
 }

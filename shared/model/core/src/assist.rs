@@ -32,6 +32,12 @@ pub struct AssistParams {
     pub force_rate_limit_n_per_s: f64,
     /// The `emken` mode's trial-to-trial rule (`[assist.emken]`).
     pub emken: EmkenParams,
+    /// The clinical error ceiling, cm: the error practice should stay under (the
+    /// therapist's setting; issue 35). The burden the analysis and the reports show is the
+    /// time above it; a ceiling the device cannot hold is refused before a session
+    /// ([`held_error_cm`]). The learning-aware policy was trained for 1 cm
+    /// (`reward.ceiling_cm` of its training configuration).
+    pub ceiling_cm: f64,
 }
 
 impl Default for AssistParams {
@@ -43,6 +49,7 @@ impl Default for AssistParams {
             force_limit_n: 3.3,
             force_rate_limit_n_per_s: 1000.0,
             emken: EmkenParams::default(),
+            ceiling_cm: 1.0,
         }
     }
 }
@@ -64,7 +71,7 @@ impl AssistParams {
         let non_negative = |x: f64| x.is_finite() && x >= 0.0;
         let positive = |x: f64| x.is_finite() && x > 0.0;
         let within = |x: f64, lo: f64, hi: f64| x.is_finite() && (lo..=hi).contains(&x);
-        let checks: [(&'static str, f64, bool, String); 10] = [
+        let checks: [(&'static str, f64, bool, String); 11] = [
             (
                 "assist.rho_n_per_cm",
                 self.rho_n_per_cm,
@@ -87,6 +94,12 @@ impl AssistParams {
                 "assist.force_limit_n",
                 self.force_limit_n,
                 positive(self.force_limit_n),
+                "must be a positive finite number".into(),
+            ),
+            (
+                "assist.ceiling_cm",
+                self.ceiling_cm,
+                positive(self.ceiling_cm),
                 "must be a positive finite number".into(),
             ),
             (
@@ -131,6 +144,30 @@ impl AssistParams {
             Some((key, value, _, reason)) => Err(BadParam { key, value, reason }),
             None => Ok(()),
         }
+    }
+}
+
+/// The smallest error the device can hold the patient at, cm: at full gain (κ = 1, `rho`
+/// N/cm) and its force limit, against the strongest push across the path the configured
+/// patient's wind can give (λ_W's upper bound at the widest wind angle), the patient's own
+/// pull toward the path at full effort helping. Quasi-static: the wind holds for 0.75–1.5 s,
+/// long against the arm's settling, so the error reaches this balance. A ceiling below it
+/// cannot be held by any assistance; infinite when not even the force limit balances it.
+pub fn held_error_cm(patient: &crate::PatientParams, rho_n_per_cm: f64, force_limit_n: f64) -> f64 {
+    let angle = patient
+        .wind_angle_min_rad
+        .abs()
+        .max(patient.wind_angle_max_rad.abs())
+        .min(std::f64::consts::FRAC_PI_2);
+    let push = patient.lambda_w_max * patient.force_unit_n * angle.sin();
+    let own = patient.lambda_n * patient.normal_stiffness_n_per_cm;
+    let unsaturated = push / (own + rho_n_per_cm).max(1e-12);
+    if rho_n_per_cm * unsaturated <= force_limit_n {
+        return unsaturated;
+    }
+    match own > 0.0 {
+        true => (push - force_limit_n) / own,
+        false => f64::INFINITY,
     }
 }
 
@@ -388,6 +425,20 @@ pub fn saturate(f: Vec2, limit: f64) -> (Vec2, bool) {
 
 #[cfg(test)]
 mod tests {
+    /// The paper's patient (λ_W ≤ 2.2 at ±60°: a 1.91 N push; its own pull 1 N/cm) on the
+    /// Touch (ρ 3 N/cm, 3.3 N): held at 1.91 / 4 = 0.48 cm. With 1 N the force saturates:
+    /// (1.91 − 1) / 1 = 0.91 cm; with no pull of its own and too little force, never.
+    #[test]
+    fn the_held_error_balances_the_strongest_wind() {
+        let p = crate::PatientParams::default();
+        let push = 2.2 * (std::f64::consts::PI / 3.0).sin();
+        assert!((held_error_cm(&p, 3.0, 3.3) - push / 4.0).abs() < 1e-12);
+        assert!((held_error_cm(&p, 3.0, 1.0) - (push - 1.0)).abs() < 1e-12);
+        let limp = crate::PatientParams { lambda_n: 0.0, ..p };
+        assert_eq!(held_error_cm(&limp, 3.0, 1.0), f64::INFINITY);
+        assert!((held_error_cm(&limp, 3.0, 3.3) - push / 3.0).abs() < 1e-12);
+    }
+
     use super::*;
 
     /// A tunnel's force grows from zero at its wall; ER's steps to its full gain there.

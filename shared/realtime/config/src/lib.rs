@@ -374,6 +374,14 @@ impl SystemConfig {
         if s.max_consecutive_overruns == 0 {
             return bad("servo.max_consecutive_overruns", 0.0, "must be at least 1");
         }
+        // The simulated device's patient is the configured one: a ceiling it cannot be held
+        // under is refused here, before any session (a hardware device's patient is a
+        // person: `ar3n up` warns instead).
+        if d.kind == DeviceKind::Sim
+            && let Err(why) = self.ceiling_held()
+        {
+            return bad("assist.ceiling_cm", self.assist.ceiling_cm, &why);
+        }
         self.validate_timing(origin)?;
         self.touch.validate(origin)?;
         self.dhd.validate(origin)?;
@@ -391,6 +399,41 @@ impl SystemConfig {
 }
 
 impl SystemConfig {
+    /// The force the assistance may exert: the least of the model's, the servo's and the
+    /// device's limits, N.
+    pub fn force_limit_n(&self) -> f64 {
+        self.assist
+            .force_limit_n
+            .min(self.servo.force_limit_n)
+            .min(self.device.force_limit_n)
+    }
+
+    /// Whether the configured patient can be held under `assist.ceiling_cm` at full gain
+    /// and the force limit (`ar3n_core::assist::held_error_cm`); why not, with the fix.
+    pub fn ceiling_held(&self) -> Result<(), String> {
+        let limit = self.force_limit_n();
+        let held = ar3n_core::assist::held_error_cm(&self.patient, self.assist.rho_n_per_cm, limit);
+        if held <= self.assist.ceiling_cm {
+            return Ok(());
+        }
+        let (at, fix) = match held.is_finite() {
+            true => (
+                format!("holds the error at {held:.2} cm"),
+                format!("raise the ceiling to at least {held:.2} cm, or the force limit"),
+            ),
+            false => (
+                "is not balanced at any error".into(),
+                "raise the force limit".into(),
+            ),
+        };
+        Err(format!(
+            "cannot be held by the device: at full gain ({} N/cm) and the force limit of {limit} N \
+             (the least of assist, servo and device force_limit_n), the patient's strongest \
+             wind ([patient] lambda_w_max and the wind angles) {at}; {fix}",
+            self.assist.rho_n_per_cm,
+        ))
+    }
+
     /// Combinations that cannot run: a timeout shorter than the period of what it waits for
     /// would make every state stale, expire every command before the next, or ramp every
     /// policy gain away before it could be used.
@@ -449,6 +492,32 @@ impl SystemConfig {
 
 #[cfg(test)]
 mod tests {
+    /// A ceiling the simulated device cannot hold is refused with its key, the balance and
+    /// the fix; the same ceiling with more force, or on a hardware device, loads.
+    #[test]
+    fn a_ceiling_the_device_cannot_hold_is_refused_before_a_session() {
+        let e = SystemConfig::from_toml_str("[assist]\nceiling_cm = 0.3\n", "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("assist.ceiling_cm") && e.contains("0.48 cm") && e.contains("3.3 N"),
+            "{e}"
+        );
+        SystemConfig::from_toml_str("[assist]\nceiling_cm = 0.5\n", "c.toml").unwrap();
+        let weak = "[assist]\nceiling_cm = 0.5\n[servo]\nforce_limit_n = 1.0\n";
+        let e = SystemConfig::from_toml_str(weak, "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("0.91 cm") && e.contains("1 N"), "{e}");
+        let hw = format!("{weak}[device]\nkind = \"touch\"\n");
+        let c = SystemConfig::from_toml_str(&hw, "c.toml").unwrap();
+        assert!(c.ceiling_held().is_err());
+        let e = SystemConfig::from_toml_str("[assist]\nceiling_cm = 0\n", "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("assist.ceiling_cm"), "{e}");
+    }
+
     use super::*;
 
     #[test]
