@@ -10,6 +10,11 @@
 //! The assistance received (force impulse, time with assistance on, mean κ) is measured on
 //! the assisted trials. A session's value is the mean over its measured trials; a session
 //! begun and not finished counts with the trials it has, and is marked.
+//!
+//! Learning against burden (issue 35): the practice's share of time above the clinical
+//! error ceiling (`assist.ceiling_cm`) is a measure of the assisted trials, and the course's
+//! [`Fading`] compares how fast the assistance and the error fall (Emken et al. 2007: the
+//! assistance must fade faster than the patient improves, or it takes over the learning).
 
 use ar3n_measures::{MeasureParams, Measures, measure_trial};
 use ar3n_stats::{StatsError, Trend, linear_trend};
@@ -30,7 +35,7 @@ pub struct Measure {
     pub assisted: bool,
 }
 
-pub const MEASURES: [Measure; 11] = [
+pub const MEASURES: [Measure; 12] = [
     m("error_cm", "tracing error", "cm", -1, false),
     m("sparc", "SPARC", "", 1, false),
     m("ldlj", "log dimensionless jerk", "", 1, false),
@@ -54,6 +59,13 @@ pub const MEASURES: [Measure; 11] = [
         true,
     ),
     m("mean_kappa", "assistance: mean κ", "", 0, true),
+    m(
+        "above_ceiling",
+        "practice above the ceiling",
+        "fraction",
+        -1,
+        true,
+    ),
 ];
 
 const fn m(
@@ -72,7 +84,9 @@ const fn m(
     }
 }
 
-fn value(m: &Measure, x: &Measures) -> Option<f64> {
+/// Measure `m` of a trial: `x` its movement measures, `above` its share of samples with
+/// the error above the ceiling.
+fn value(m: &Measure, x: &Measures, above: Option<f64>) -> Option<f64> {
     let v = match m.key {
         "error_cm" => Some(x.error_cm),
         "sparc" => x.sparc,
@@ -87,6 +101,7 @@ fn value(m: &Measure, x: &Measures) -> Option<f64> {
             (x.movement_time_s > 0.0).then(|| (x.assisted_s / x.movement_time_s).min(1.0))
         }
         "mean_kappa" => x.mean_kappa,
+        "above_ceiling" => above,
         _ => None,
     };
     v.filter(|v| v.is_finite())
@@ -185,6 +200,71 @@ pub struct Progress {
     pub own_from_all_trials: bool,
     /// The plan has no assisted trials (nothing to fade).
     pub no_assisted_trials: bool,
+    /// The clinical error ceiling the practice's burden is read against, cm.
+    pub ceiling_cm: f64,
+    /// How fast the assistance fades against how fast the error falls, once three sessions
+    /// have both.
+    pub fading: Option<Fading>,
+}
+
+/// The course's rates of change, each the log-linear least-squares slope of the sessions'
+/// means over the day held, as a percentage per week (−10: a tenth less each week).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Fading {
+    /// The unassisted tracing error's, with its 95 % interval.
+    pub error_pct_per_week: f64,
+    pub error_ci95_pct_per_week: (f64, f64),
+    /// The assistance received's (force impulse per assisted trial), with its interval.
+    pub assistance_pct_per_week: f64,
+    pub assistance_ci95_pct_per_week: (f64, f64),
+    /// The practice's mean share of time above the ceiling over the sessions, %.
+    pub burden_pct: f64,
+    /// Emken et al. 2007's condition, on the point estimates: the assistance falls, and
+    /// faster than the error.
+    pub assistance_fades_faster: bool,
+    pub sessions: usize,
+}
+
+impl Fading {
+    fn of(sessions: &[SessionPoint]) -> Option<Fading> {
+        let (e, f, b) = (
+            measure_index("error_cm")?,
+            measure_index("force_impulse_ns")?,
+            measure_index("above_ceiling")?,
+        );
+        let rows: Vec<(f64, f64, f64)> = sessions
+            .iter()
+            .filter_map(|s| {
+                let (err, imp) = s.values[e].zip(s.values[f])?;
+                (err > 0.0 && imp > 0.0).then_some((s.day / 7.0, err.ln(), imp.ln()))
+            })
+            .collect();
+        if rows.len() < 3 {
+            return None;
+        }
+        let weeks: Vec<f64> = rows.iter().map(|r| r.0).collect();
+        let pct = |slope: f64| 100.0 * (slope.exp() - 1.0);
+        let rate = |y: Vec<f64>| {
+            linear_trend(&weeks, &y)
+                .ok()
+                .map(|t| (pct(t.slope), (pct(t.ci95.0), pct(t.ci95.1))))
+        };
+        let (error_pct_per_week, error_ci95_pct_per_week) =
+            rate(rows.iter().map(|r| r.1).collect())?;
+        let (assistance_pct_per_week, assistance_ci95_pct_per_week) =
+            rate(rows.iter().map(|r| r.2).collect())?;
+        let burden: Vec<f64> = sessions.iter().filter_map(|s| s.values[b]).collect();
+        Some(Fading {
+            error_pct_per_week,
+            error_ci95_pct_per_week,
+            assistance_pct_per_week,
+            assistance_ci95_pct_per_week,
+            burden_pct: 100.0 * burden.iter().sum::<f64>() / burden.len().max(1) as f64,
+            assistance_fades_faster: assistance_pct_per_week < 0.0
+                && assistance_pct_per_week < error_pct_per_week,
+            sessions: rows.len(),
+        })
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -248,6 +328,13 @@ pub fn of_patient(
                 unmeasured += 1;
                 continue;
             };
+            let above = (!samples.is_empty()).then(|| {
+                let n = samples
+                    .iter()
+                    .filter(|(_, x)| x.error_cm > cfg.assist.ceiling_cm)
+                    .count();
+                n as f64 / samples.len() as f64
+            });
             measured += 1;
             let assisted = assisted_run(t.index);
             for (k, m) in MEASURES.iter().enumerate() {
@@ -256,7 +343,7 @@ pub fn of_patient(
                 } else {
                     !assisted || !any_unassisted
                 };
-                if counts && let Some(v) = value(m, &tm.trial) {
+                if counts && let Some(v) = value(m, &tm.trial, above) {
                     own[k].push(v);
                 }
             }
@@ -300,6 +387,7 @@ pub fn of_patient(
         .iter()
         .filter_map(|s| s.values[e].zip(s.values[f]))
         .unzip();
+    let fading = Fading::of(&sessions);
     Ok(Progress {
         patient: view.patient.code.clone(),
         plan: course.plan.clone(),
@@ -320,11 +408,60 @@ pub fn of_patient(
         assistance_vs_error: linear_trend(&err, &imp),
         own_from_all_trials: !any_unassisted,
         no_assisted_trials: !any_assisted,
+        ceiling_cm: cfg.assist.ceiling_cm,
+        fading,
     })
 }
 
 impl Progress {
     pub fn trend(&self, key: &str) -> Option<&MeasureTrend> {
         self.trends.iter().find(|t| t.measure.key == key)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn session(week: f64, error: f64, impulse: f64, above: f64) -> SessionPoint {
+        let mut values = vec![None; MEASURES.len()];
+        values[measure_index("error_cm").unwrap()] = Some(error);
+        values[measure_index("force_impulse_ns").unwrap()] = Some(impulse);
+        values[measure_index("above_ceiling").unwrap()] = Some(above);
+        SessionPoint {
+            session: 1,
+            scheduled: String::new(),
+            held: String::new(),
+            day: 7.0 * week,
+            status: SlotStatus::Done,
+            trials_measured: 1,
+            trials_unmeasured: 0,
+            values,
+        }
+    }
+
+    /// An error falling a tenth a week and an assistance halving a week: −10 % and −50 %
+    /// exactly (log-linear), so the assistance fades faster; the reverse does not.
+    #[test]
+    fn fading_compares_the_weekly_rates_of_the_assistance_and_the_error() {
+        let s: Vec<SessionPoint> = (0..4)
+            .map(|w| {
+                let w = w as f64;
+                session(w, 0.8 * 0.9f64.powf(w), 2.0 * 0.5f64.powf(w), 0.01 * w)
+            })
+            .collect();
+        let f = Fading::of(&s).unwrap();
+        assert!((f.error_pct_per_week + 10.0).abs() < 1e-9, "{f:?}");
+        assert!((f.assistance_pct_per_week + 50.0).abs() < 1e-9, "{f:?}");
+        assert!((f.burden_pct - 1.5).abs() < 1e-9, "{f:?}");
+        assert!(f.assistance_fades_faster && f.sessions == 4);
+        let slow: Vec<SessionPoint> = (0..4)
+            .map(|w| {
+                let w = w as f64;
+                session(w, 0.8 * 0.5f64.powf(w), 2.0 * 0.9f64.powf(w), 0.0)
+            })
+            .collect();
+        assert!(!Fading::of(&slow).unwrap().assistance_fades_faster);
+        assert_eq!(Fading::of(&s[..2]), None);
     }
 }

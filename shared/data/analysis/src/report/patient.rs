@@ -160,6 +160,7 @@ pub fn patient_page(
         let _ = write!(h, "<p>{}</p>", esc(&v));
     }
     h.push_str("</div>");
+    learning_against_burden(&mut h, p);
     if p.own_from_all_trials {
         h.push_str(
             "<p><em>The plan has no unassisted trials: the patient's own measures are over every \
@@ -270,6 +271,50 @@ pub fn patient_page(
     super::figures_shown_stamp(&mut h);
     h.push_str("</body></html>\n");
     Ok(h)
+}
+
+/// What the patient kept against what the practice cost them, and whether the assistance
+/// fades faster than the error falls (Emken et al. 2007).
+fn learning_against_burden(h: &mut String, p: &Progress) {
+    if p.no_assisted_trials {
+        return;
+    }
+    let _ = write!(
+        h,
+        "<h2>Learning against burden</h2><p>Learning is how fast the unassisted error falls; \
+         the burden is the share of practice time with the error above the clinical ceiling of \
+         {} cm (assist.ceiling_cm); the assistance is the force impulse of the assisted \
+         trials. Rates are log-linear fits over the days held.</p>",
+        p.ceiling_cm
+    );
+    let Some(f) = &p.fading else {
+        h.push_str("<p>Three sessions with assisted and unassisted trials are needed.</p>");
+        return;
+    };
+    let _ = write!(
+        h,
+        "<table><tr><th>over {} sessions</th><th>per week</th><th>95 % CI</th></tr>\
+         <tr><td>unassisted error (learning)</td><td>{:+.1} %</td><td>[{:+.1}, {:+.1}] %</td></tr>\
+         <tr><td>assistance received</td><td>{:+.1} %</td><td>[{:+.1}, {:+.1}] %</td></tr>\
+         <tr><td>practice above the ceiling (burden), mean</td><td>{:.1} % of the time</td><td></td></tr></table>\
+         <p class=verdict>By the point estimates: {}</p>",
+        f.sessions,
+        f.error_pct_per_week,
+        f.error_ci95_pct_per_week.0,
+        f.error_ci95_pct_per_week.1,
+        f.assistance_pct_per_week,
+        f.assistance_ci95_pct_per_week.0,
+        f.assistance_ci95_pct_per_week.1,
+        f.burden_pct,
+        if f.assistance_fades_faster {
+            "the assistance fades faster than the error falls (Emken et al. 2007's condition): \
+             the patient, not the device, takes over the task."
+        } else {
+            "the assistance does not fade faster than the error falls (Emken et al. 2007's \
+             condition is not met): the device keeps doing part of what the patient could \
+             learn to do."
+        }
+    );
 }
 
 fn unit(u: &str) -> String {
