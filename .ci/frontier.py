@@ -49,11 +49,18 @@ def load(path):
 
 
 def cell(out, name):
-    default_l, default_p = load(out / f"{name}-default" / "analysis.json")
-    teach_l, teach_p = load(out / f"{name}-teach" / "analysis.json")
+    one = out / name / "analysis.json"
+    if one.exists():
+        # One study with both policies' arms (`policy` the shipped AR3n, `teach` ar3n-teach).
+        default_l, default_p = load(one)
+        teach = (default_l.pop("teach"), default_p.pop("teach"))
+    else:
+        # Two studies on the same patients, ar3n-teach behind the second's `policy` arm.
+        default_l, default_p = load(out / f"{name}-default" / "analysis.json")
+        teach_l, teach_p = load(out / f"{name}-teach" / "analysis.json")
+        teach = (teach_l["policy"], teach_p["policy"])
     arms = {k: (default_l[k], default_p[k]) for k in default_l}
     arms["AR3n"] = arms.pop("policy")
-    teach = (teach_l["policy"], teach_p["policy"])
     rows = []
     idx = sorted(teach[0])
     for arm, (l, p) in arms.items():
@@ -112,7 +119,8 @@ def plot(cells, path):
     except ImportError:
         print(f"no matplotlib: {path} not drawn (pip install matplotlib)", file=sys.stderr)
         return
-    fig, axes = plt.subplots(3, 3, figsize=(15, 13), constrained_layout=True)
+    rows = (len(cells) + 2) // 3
+    fig, axes = plt.subplots(rows, 3, figsize=(15, 4.4 * rows), constrained_layout=True, squeeze=False)
     top = max(max(r["above_pct"] for r in c["rows"]) for c in cells) or 1.0
     for ax, c in zip(axes.flat, cells):
         pts = [(r["arm"], r["force_rate"], r["learning"], r["above_pct"]) for r in c["rows"]]
@@ -149,8 +157,10 @@ def plot(cells, path):
 
 def main():
     out = Path(sys.argv[1])
-    cells = [cell(out, f"{c}-{r}") for c in COHORTS for r in RESPONSES]
-    md = ["# The frontier (`.ci/frontier`)", ""]
+    # The cells named after OUT (.ci/frontier-sensitivity's), or the nine of .ci/frontier.
+    names = sys.argv[2:] or [f"{c}-{r}" for c in COHORTS for r in RESPONSES]
+    cells = [cell(out, n) for n in names]
+    md = [f"# The frontier (`.ci/{'frontier-sensitivity' if sys.argv[2:] else 'frontier'}`)", ""]
     for c in cells:
         t, g = c["teach"], c["goals"]
         md += [
@@ -182,7 +192,7 @@ def main():
         "## Summary",
         "",
         f"- dominates every ER band (0.3–0.9 cm) and constant: {count('dominates_every_band_and_constant')} of {n} cells "
-        f"(the goal asks it of the typical cohort's {len(RESPONSES)})",
+        f"(the goal asks it of the typical cohort's)",
         f"- never dominated: {sum(not c['goals']['dominated_by'] for c in cells)} of {n} cells; "
         f"dominated by more than 0.1 point of learning in {sum(any(r['arm'] in c['goals']['dominated_by'] and r['d'] < -0.1 for r in c['rows']) for c in cells)}",
         f"- non-inferior to none with at most half its burden: {count('non_inferior_to_none')} of {n}",

@@ -13,6 +13,7 @@ const POLICY_HELP: &str =
 
 #[derive(clap::Args)]
 #[command(mut_arg("policy", |a| a.help(POLICY_HELP)))]
+#[command(mut_arg("faults", |a| a.help(faults_help())))]
 pub struct Args {
     #[command(flatten)]
     system: SystemArgs,
@@ -34,9 +35,7 @@ pub struct Args {
     /// How long the CPU-load fault keeps every core busy.
     #[arg(long, value_parser = humantime::parse_duration, default_value = "15s")]
     load_for: Duration,
-    /// The faults to rotate through, comma-separated (default: all, in this order):
-    /// kill-servo, stop-policy, kill-device, bad-policy, kill-recorder, kill-task, cpu-load,
-    /// kill-policy, kill-recorder-loaded (the recorder killed during a CPU load).
+    /// The faults to rotate through ([`faults_help`]: from the soak's own list).
     #[arg(long)]
     faults: Option<String>,
     /// Where to write `soak.json`, `summary.txt`, the sessions' summaries and the recording
@@ -67,4 +66,32 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         burner: std::env::current_exe()?,
     })?;
     Ok(())
+}
+
+/// `--faults`' help, from the soak's own list of faults (so that it cannot leave one out).
+fn faults_help() -> String {
+    let names: Vec<&str> = ar3n_soak::FaultKind::ALL.iter().map(|k| k.name()).collect();
+    format!(
+        "The faults to rotate through, comma-separated (default: all, in this order): {} \
+         (kill-recorder-loaded: the recorder killed during a CPU load)",
+        names.join(", ")
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_faults_help_lists_every_fault_the_soak_runs() {
+        use clap::Args as _;
+        let mut cmd = super::Args::augment_args(clap::Command::new("soak"));
+        let help = cmd.render_help().to_string();
+        for k in ar3n_soak::FaultKind::ALL {
+            assert!(
+                help.contains(k.name()),
+                "{} missing from:\n{help}",
+                k.name()
+            );
+        }
+        assert!(help.contains("kill-web") && help.contains("stop-web"));
+    }
 }
