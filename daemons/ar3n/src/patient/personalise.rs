@@ -59,6 +59,11 @@ pub(super) fn personalise(a: PersonaliseArgs) -> anyhow::Result<()> {
         row("over the generalist, fitted", &g.fitted);
         row("over the generalist, draws", &g.draws);
         row("over ER, standard population", &g.against_er);
+        row("over ER, fitted patient", &g.fitted_against_er);
+        row(
+            "generalist over ER, fitted patient",
+            &g.generalist_fitted_against_er,
+        );
         let e = &g.envelope;
         for (what, b) in [
             ("peak force (N)", e.peak_force_n),
@@ -76,6 +81,9 @@ pub(super) fn personalise(a: PersonaliseArgs) -> anyhow::Result<()> {
                 v(b.generalist),
                 if b.within { "" } else { "  OUTSIDE" }
             );
+        }
+        for w in &g.warnings {
+            println!("  warning: {w}");
         }
     }
     match &o.decision {

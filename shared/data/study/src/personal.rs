@@ -101,13 +101,14 @@ pub fn decide_on(
         Shape::split(Split::Train, p.cfg),
         Shape::split(Split::Test, p.cfg),
     );
-    let (decision, policy, card_json, fit) = match (fit, shapes) {
+    let (decision, policy, card_json, fit, caveat) = match (fit, shapes) {
         (Err(e), _) => (
             Decision::Generalist {
                 reason: format!("the patient could not be fitted: {e}"),
             },
             p.generalist.to_vec(),
             "{}".to_string(),
+            None,
             None,
         ),
         (Ok(_), (Err(e), _) | (_, Err(e))) => (
@@ -116,6 +117,7 @@ pub fn decide_on(
             },
             p.generalist.to_vec(),
             "{}".to_string(),
+            None,
             None,
         ),
         (Ok(fit), (Ok(train), Ok(test))) => {
@@ -129,8 +131,16 @@ pub fn decide_on(
             let o =
                 ar3n_personal::personalise(p.generalist, &fit.profile, &world, p.settings, seed);
             let card = serde_json::to_string(&o.card).expect("a card serialises");
+            // What the gate saw beside its decision (a policy worse than ER on this very
+            // patient) is recorded with a personalised decision as its caveat.
+            let caveat = o
+                .card
+                .gate
+                .as_ref()
+                .filter(|g| !g.warnings.is_empty())
+                .map(|g| g.warnings.join("; "));
             let policy = o.policy(p.generalist).to_vec();
-            (o.decision, policy, card, Some(fit))
+            (o.decision, policy, card, Some(fit), caveat)
         }
     };
     if let Decision::Generalist { reason } = &decision {
@@ -150,7 +160,7 @@ pub fn decide_on(
         personalised,
         reason: match &decision {
             Decision::Generalist { reason } => Some(reason.clone()),
-            Decision::Personalised => None,
+            Decision::Personalised => caveat.map(|c| format!("personalised, although {c}")),
         },
         generalist_sha256,
         policy_sha256: ar3n_policy::sha256_hex(&policy),
@@ -612,7 +622,8 @@ mod tests {
             true => {
                 let file = d.policy.as_ref().unwrap();
                 assert_eq!(ar3n_policy::sha256_hex(file), d.policy_sha256);
-                assert!(d.reason.is_none());
+                // A reason only as the gate's caveat (worse than ER on this patient).
+                assert!(d.reason.as_deref().is_none_or(|r| r.contains("than ER")));
             }
             false => {
                 assert!(d.policy.is_none() && d.reason.is_some());

@@ -2,6 +2,11 @@
 //! fitted model and on draws of the fit's uncertainty (paired, Holm-corrected, the lower
 //! bound above zero), stays inside the generalist's safety envelope there, and still beats
 //! ER on the standard population. Otherwise the generalist stays.
+//!
+//! It also asks how ER does on the fitted patient itself (issue 36): a candidate, or the
+//! generalist, resolved worse than ER there is said in the report's warnings (and in the
+//! decision's record), so that a policy preferred to the generalist is never silently worse
+//! than the rule on the very patient it was fitted to.
 
 use ar3n_core::{Assistance, Config, EpisodeMetrics, PatientParams, Shape};
 use ar3n_policy::{Limits, Policy, PolicyError};
@@ -113,10 +118,17 @@ pub struct GateReport {
     pub draws: PairedComparison,
     /// Candidate − ER on the standard population (a family of one).
     pub against_er: PairedComparison,
+    /// Candidate − ER and generalist − ER on the fitted patient, on the same episodes as
+    /// `fitted` (each a family of one).
+    pub fitted_against_er: PairedComparison,
+    pub generalist_fitted_against_er: PairedComparison,
     pub envelope: Envelope,
     pub passed: bool,
     /// Why it did not pass, each failed condition in words (empty when it passed).
     pub reasons: Vec<String>,
+    /// What it saw beside the decision, in words: a policy resolved worse than ER on the
+    /// fitted patient.
+    pub warnings: Vec<String>,
     pub wall_s: f64,
 }
 
@@ -225,6 +237,34 @@ pub fn gate(
         &mut cand,
         &mut general,
     );
+    // ER on the fitted patient's very episodes (paired_runs' plan for its first patient).
+    let fitted_er = {
+        let mut c = cfg.clone();
+        c.patient = *fitted;
+        let plan = SeedStream::Report.plan(
+            shapes.len(),
+            settings.fitted_episodes,
+            ar3n_core::rng::derive_seed(seed, 0),
+        );
+        let mut er = Rule::new(Assistance::ErrorReduction).expect("ER is a rule");
+        run_controller(&c, "er", &mut er, shapes, &plan).episodes
+    };
+    let versus_er = |mine: &[EpisodeMetrics], what: &'static str| {
+        ar3n_stats::compare_paired(
+            &reward(mine),
+            &[(what, &reward(&fitted_er))],
+            settings.alpha,
+            settings.resamples,
+            seed,
+        )
+        .map(|mut v| v.remove(0))
+        .map_err(|source| GateError::Stats {
+            what: "with ER on the fitted patient",
+            source,
+        })
+    };
+    let fitted_against_er = versus_er(&fc, "er, fitted patient")?;
+    let generalist_fitted_against_er = versus_er(&fg, "er, fitted patient (generalist)")?;
     let n = settings.draws.min(draws.len());
     let (dc, dg) = paired_runs(
         cfg,
@@ -326,13 +366,28 @@ pub fn gate(
     if !e.onset_error_cm.within {
         reasons.push(format!("assistance switches on at {oc:.3} cm against the generalist's {og:.3} cm (at most {} cm earlier)", settings.onset_margin_cm));
     }
+    let mut warnings = Vec::new();
+    for (c, who) in [
+        (&fitted_against_er, "the personalised policy"),
+        (&generalist_fitted_against_er, "the generalist"),
+    ] {
+        if c.ci.high < 0.0 {
+            warnings.push(format!(
+                "{who} is worse than ER on the fitted patient: reward {:+.4} per decision [{:+.4}, {:+.4}]",
+                c.mean_difference, c.ci.low, c.ci.high
+            ));
+        }
+    }
     Ok(GateReport {
         passed: reasons.is_empty(),
         fitted: fitted_cmp,
         draws: draws_cmp,
         against_er,
+        fitted_against_er,
+        generalist_fitted_against_er,
         envelope,
         reasons,
+        warnings,
         wall_s: started.elapsed().as_secs_f64(),
     })
 }

@@ -124,6 +124,69 @@ fn the_gate_refuses_a_worse_policy_and_says_why() {
     );
 }
 
+/// The patient whose wind pushes mostly from one side: the generalist loses to ER on it
+/// (issue 36 measured −0.0104 per decision), and the gate says so of it and of a candidate;
+/// on the paper's patient, where the generalist beats ER, it says nothing.
+#[test]
+fn the_gate_says_when_a_policy_is_worse_than_er_on_the_fitted_patient() {
+    let cfg = Config::default();
+    let test = Shape::split(Split::Test, &cfg).unwrap();
+    let settings = GateSettings {
+        fitted_episodes: 24,
+        ..small_gate()
+    };
+    let run = |fitted: PatientParams| {
+        let draws = vec![fitted; 4];
+        let on = Patients {
+            cfg: &cfg,
+            fitted: &fitted,
+            draws: &draws,
+            standard: &cfg,
+            shapes: &test,
+        };
+        gate(&always_full(), &generalist(), &on, &settings, 1).unwrap()
+    };
+    // The paper's patient with its wind always to one side of the path (0.6–1.3 rad):
+    // measured here −0.016 per decision [−0.017, −0.015] against ER.
+    let one_sided = PatientParams {
+        wind_angle_min_rad: 0.6,
+        wind_angle_max_rad: 1.3,
+        ..PatientParams::default()
+    };
+    let r = run(one_sided);
+    let g = &r.generalist_fitted_against_er;
+    assert_eq!(g.n, 24);
+    assert!(g.ci.high < 0.0, "the generalist against ER: {g:?}");
+    assert!(
+        r.warnings
+            .iter()
+            .any(|w| w.starts_with("the generalist is worse than ER on the fitted patient")),
+        "{:?}",
+        r.warnings
+    );
+    let full = &r.fitted_against_er;
+    assert_eq!(
+        full.ci.high < 0.0,
+        r.warnings.iter().any(|w| w.starts_with("the personalised")),
+        "{full:?} {:?}",
+        r.warnings
+    );
+    let typical = run(PatientParams::default());
+    assert!(
+        typical.generalist_fitted_against_er.ci.low > 0.0,
+        "{:?}",
+        typical.generalist_fitted_against_er
+    );
+    assert!(
+        !typical
+            .warnings
+            .iter()
+            .any(|w| w.starts_with("the generalist")),
+        "{:?}",
+        typical.warnings
+    );
+}
+
 #[test]
 fn a_personalisation_runs_from_a_recording_to_a_recorded_decision() {
     let (cfg, p) = profile(atypical(), 6);
