@@ -334,3 +334,141 @@ fn cut_after_first_trial(db: &str, subject: &str) -> usize {
     )
     .unwrap()
 }
+
+/// A `personalised` course (issue 36): before each session the patient is refitted from the
+/// unassisted trials of the sessions before it and the generalist tuned and gated; the first
+/// session, with nothing to fit, runs the generalist and says so; a resumed session runs the
+/// decision it began with (one decision a session); the report shows each session's policy,
+/// why, and the gate's figures.
+#[test]
+fn a_personalised_course_refits_before_each_session_and_a_resumed_session_keeps_its_decision() {
+    let dir = Scratch::new("course-refit");
+    let db = dir.path().join("c.sqlite");
+    let db = db.to_str().unwrap();
+    let settings = dir.path().join("small.toml");
+    std::fs::write(
+        &settings,
+        "train_draws = 2\n[sac]\nsteps = 400\nactor_delay = 200\nvalidate_every = 200\n\
+         validation_episodes = 2\n[gate]\nfitted_episodes = 4\ndraws = 2\ner_episodes = 4\n\
+         resamples = 200\n",
+    )
+    .unwrap();
+    let settings = settings.to_str().unwrap();
+    // Short sessions whose assessments are long enough to fit (20 wind draws: about 20 s
+    // of tracing; a circle takes about 10).
+    let plan = dir.path().join("plan.toml");
+    std::fs::write(
+        &plan,
+        "name = \"refit\"\n\
+         [[phase]]\nname = \"A1\"\nshapes = \"circle\"\nassistance = \"none\"\nrepetitions = 2\n\
+         [[phase]]\nname = \"P\"\nshapes = \"circle\"\nassistance = \"arm\"\n\
+         [[phase]]\nname = \"A2\"\nshapes = \"circle\"\nassistance = \"none\"\nrepetitions = 2\n",
+    )
+    .unwrap();
+    let plan = plan.to_str().unwrap();
+    ar3n_ok(&[
+        "patient",
+        "add",
+        db,
+        "P01",
+        "--assistance",
+        "personalised",
+        "--plan",
+        plan,
+        "--start",
+        "2027-01-04",
+        "--weeks",
+        "1",
+    ]);
+    let p = policy();
+    let session = |date: &str, extra: &[&str]| {
+        let mut args = vec![
+            "patient",
+            "session",
+            db,
+            "P01",
+            "--offline",
+            "--date",
+            date,
+            "--policy",
+            &p,
+            "--personalisation",
+            settings,
+        ];
+        args.extend(extra);
+        ar3n_ok(&args).0
+    };
+    let first = session("2027-01-04", &[]);
+    assert!(
+        first.contains("policy of this session: the generalist: the course's first session"),
+        "{first}"
+    );
+    let second = session("2027-01-06", &[]);
+    assert!(
+        second.contains("policy of this session: ") && second.contains("(decided now"),
+        "{second}"
+    );
+    // The second session stopped after its first trial, then resumed the next day.
+    assert_eq!(cut_after_first_trial(db, "P01-s02"), 4);
+    let resumed = session("2027-01-07", &["--slot", "2"]);
+    assert!(
+        resumed.contains("the decision recorded when the session began"),
+        "{resumed}"
+    );
+    let c = rusqlite::Connection::open(db).unwrap();
+    let decisions: Vec<(String, String)> = c
+        .prepare(
+            "SELECT s.code, p.fitted_trials_json FROM personalisations p
+             JOIN subjects s ON p.subject = s.id ORDER BY s.code",
+        )
+        .unwrap()
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
+    // One decision a session; the second fitted the first session's unassisted trials (A1
+    // and A2, numbered 1000 · session + trial).
+    assert_eq!(
+        decisions,
+        [
+            ("P01-s01".to_string(), "[]".to_string()),
+            ("P01-s02".into(), "[1001,1002,1004,1005]".into())
+        ]
+    );
+    let out = dir.path().join("report");
+    ar3n_ok(&[
+        "patient",
+        "report",
+        db,
+        "P01",
+        "--date",
+        "2027-01-08",
+        "--no-pdf",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let progress: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("progress.json")).unwrap()).unwrap();
+    let policies: Vec<&Value> = progress["sessions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| &s["policy"])
+        .collect();
+    assert_eq!(policies.len(), 2);
+    assert!(
+        policies[0]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("first session")
+    );
+    assert_eq!(policies[1]["fitted_trials"], 4);
+    assert!(policies[1]["over_generalist"].is_array(), "{}", policies[1]);
+    assert!(
+        policies[1]["generalist_over_er_fitted"].is_array(),
+        "{}",
+        policies[1]
+    );
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("Policy by session"));
+}

@@ -54,13 +54,14 @@ fn mapping_for(p: &ar3n_study::Protocol, cfg: &SystemConfig, study: &str) -> any
 }
 
 /// A study with a `personalised` arm prepares that arm's policy in the break, which takes
-/// the trainer the console does not have: every subject of such a study (whatever its arm, so
-/// that the refusal does not tell it) is run with `ar3n study run`.
-fn runnable_here(study_personalised: bool, study: &str) -> anyhow::Result<()> {
-    if study_personalised {
+/// the trainer the console does not have, and one with a `teach` arm runs another policy
+/// file than the running daemon's: every subject of such a study (whatever its arm, so that
+/// the refusal does not tell it) is run with `ar3n study run`.
+fn runnable_here(needs_runner: bool, study: &str) -> anyhow::Result<()> {
+    if needs_runner {
         bail!(
-            "`{study}` has an arm whose policy is prepared in the break, which the console cannot do: \
-             run its subjects with `ar3n study run`"
+            "`{study}` has an arm whose policy file the console cannot prepare or load: run its \
+             subjects with `ar3n study run`"
         );
     }
     Ok(())
@@ -132,7 +133,6 @@ fn course_error(e: ar3n_study::course::CourseAdminError) -> ConsoleError {
         | E::Protocol(_)
         | E::Session(_)
         | E::Assistance(_)
-        | E::Personalised
         | E::Code(_)
         | E::CodeTooLong { .. } => ConsoleError::Internal(e.into()),
     }
@@ -203,7 +203,7 @@ impl Console {
             )));
         }
         mapping_for(&p.protocol, &self.cfg, study)
-            .and_then(|()| runnable_here(p.study_personalised, study))
+            .and_then(|()| runnable_here(p.study_personalised || p.uses_teach, study))
             .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
         let file = self.write_session_file(&p)?;
         store
@@ -273,6 +273,13 @@ impl Console {
         let slot = v.session_slot(today, None).map_err(course_error)?.clone();
         let (_, p) = course::begin_session(&mut store, &v, &slot, today, unix_ms(), &model)
             .map_err(course_error)?;
+        if p.course_refit || p.teaches {
+            return Err(ConsoleError::Refused(format!(
+                "{code}'s course runs its own policy file ({}), which the console cannot \
+                 prepare or load: run the session with `ar3n patient session`",
+                v.patient.course.assistance
+            )));
+        }
         let total = p.session.runs.len();
         mapping_for(&p.protocol, &self.cfg, &v.patient.course.plan)
             .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;

@@ -78,6 +78,10 @@ pub struct SessionArgs {
     /// The instance name (live sessions).
     #[arg(long, default_value = "course")]
     pub(crate) instance: String,
+    /// How a `personalised` course's refit before the session fine-tunes and gates (TOML,
+    /// `ar3n_personal::Settings`; default: sized for the protocol's 120 s break).
+    #[arg(long, value_name = "FILE")]
+    pub(crate) personalisation: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]

@@ -18,6 +18,46 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
     let v = course::view(&store, &a.code, today, &cfg)?;
     let slot = v.session_slot(today, a.slot)?.clone();
     let (row, s) = course::begin_session(&mut store, &v, &slot, today, ar3n_rt::unix_ms(), &cfg)?;
+    // A `personalised` course: the policy of this session, chosen from the sessions before.
+    let refitted = match s.course_refit {
+        false => None,
+        true => {
+            let settings = ar3n_personal::Settings::load(a.personalisation.as_deref())?;
+            let generalist_file = a.system.policy_or_shipped()?;
+            let generalist = std::fs::read(&generalist_file)?;
+            let p = ar3n_study::personal::Personaliser {
+                generalist: &generalist,
+                settings: &settings,
+                cfg: &cfg,
+            };
+            let t0 = std::time::Instant::now();
+            let (bytes, now) = ar3n_study::refit::before_session(
+                &mut store,
+                &v,
+                &row,
+                &s,
+                &p,
+                ar3n_rt::unix_ms(),
+            )?;
+            let d = store
+                .personalisation_for(s.subject.key, 0)?
+                .expect("before_session records a decision");
+            println!(
+                "policy of this session: {}{} ({})",
+                if d.personalised {
+                    "personalised"
+                } else {
+                    "the generalist"
+                },
+                d.reason.map_or(String::new(), |r| format!(": {r}")),
+                match now {
+                    true => format!("decided now, {:.1} s", t0.elapsed().as_secs_f64()),
+                    false => "the decision recorded when the session began".into(),
+                }
+            );
+            Some(bytes)
+        }
+    };
     let total = s.session.runs.len();
     println!(
         "{}: session {} of {} (scheduled {}), trials {}–{total} of {} ({}), {}",
@@ -36,11 +76,20 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
     );
     if !a.offline {
         drop(store);
+        // The refitted policy as the file the policy daemon starts with.
+        let mut system = a.system.clone();
+        if let Some(bytes) = &refitted {
+            let inst = ar3n_msg::Instance::new(&a.instance)?;
+            inst.create_dirs()?;
+            let file = inst.run_dir().join("course-policy.onnx");
+            ar3n_policy::write_file(&file, bytes)?;
+            system.policy = Some(file);
+        }
         return live(
             &Live {
                 db: &a.db,
                 instance: &a.instance,
-                system: &a.system,
+                system: &system,
                 personalisation: None,
                 model_seed: v.patient.patient_seed,
                 again: "`ar3n patient session` again (the same day, or with --slot) goes on at the next trial",
@@ -51,6 +100,9 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
     }
     let policy = a.system.subject_policy(&s)?;
     let mut controllers = ar3n_study::offline::simulate::Controllers::new(policy.as_deref())?;
+    if let Some(bytes) = &refitted {
+        controllers.swap_policy(bytes)?;
+    }
     let end = ar3n_study::offline::course::run_session(
         &mut store,
         &v,

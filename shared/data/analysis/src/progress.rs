@@ -121,6 +121,51 @@ pub struct SessionPoint {
     pub trials_unmeasured: usize,
     /// Each of [`MEASURES`], the session's mean (none where no trial had it).
     pub values: Vec<Option<f64>>,
+    /// A `personalised` course's decision for this session (issue 36): none for a course
+    /// of one fixed assistance.
+    pub policy: Option<SessionPolicy>,
+}
+
+/// The policy a session of a `personalised` course ran, why, and the gate's figures (a
+/// course is unblinded: all of it is shown).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SessionPolicy {
+    pub personalised: bool,
+    /// Why the generalist stayed, or the personalised decision's caveat.
+    pub reason: Option<String>,
+    /// How many unassisted trials of the earlier sessions were fitted.
+    pub fitted_trials: usize,
+    /// The gate's paired comparisons on the fitted patient, reward per decision (mean, 95 %
+    /// interval): the fine-tuned candidate over the generalist and over ER, and the
+    /// generalist over ER; none when the gate did not run.
+    pub over_generalist: Option<(f64, f64, f64)>,
+    pub over_er_fitted: Option<(f64, f64, f64)>,
+    pub generalist_over_er_fitted: Option<(f64, f64, f64)>,
+    /// The first 12 hex digits of the file run.
+    pub policy_sha256: String,
+}
+
+impl SessionPolicy {
+    fn of(p: ar3n_store::Personalisation) -> SessionPolicy {
+        let card: serde_json::Value = serde_json::from_str(&p.card_json).unwrap_or_default();
+        let cmp = |k: &str| {
+            let c = &card["gate"][k];
+            Some((
+                c["mean_difference"].as_f64()?,
+                c["ci"]["low"].as_f64()?,
+                c["ci"]["high"].as_f64()?,
+            ))
+        };
+        SessionPolicy {
+            personalised: p.personalised,
+            reason: p.reason,
+            fitted_trials: p.fitted_trials.len(),
+            over_generalist: cmp("fitted"),
+            over_er_fitted: cmp("fitted_against_er"),
+            generalist_over_er_fitted: cmp("generalist_fitted_against_er"),
+            policy_sha256: p.policy_sha256.chars().take(12).collect(),
+        }
+    }
 }
 
 /// A result as `{"Ok": …}`, or `{"Err": "its words"}` (as it was serialised before the error
@@ -348,7 +393,11 @@ pub fn of_patient(
                 }
             }
         }
+        let policy = store
+            .personalisation_for(row.subject, 0)?
+            .map(SessionPolicy::of);
         sessions.push(SessionPoint {
+            policy,
             session: slot.index + 1,
             scheduled: slot.date.to_string(),
             held: row.held_date.clone(),
@@ -437,6 +486,7 @@ mod tests {
             trials_measured: 1,
             trials_unmeasured: 0,
             values,
+            policy: None,
         }
     }
 

@@ -48,7 +48,8 @@ pub struct Personalisation {
     pub seed: u64,
     /// The personalised policy is used (false: the generalist stays).
     pub personalised: bool,
-    /// Why the generalist stays, when it does.
+    /// Why the generalist stays, when it does; a personalised decision's caveat (the gate's
+    /// warnings), when it has one.
     pub reason: Option<String>,
     pub generalist_sha256: String,
     /// The file the subject runs.

@@ -190,11 +190,6 @@ pub enum CourseAdminError {
          emken, tunnel:W or fade:K0:R)"
     )]
     Assistance(String),
-    #[error(
-        "--assistance personalised: personalising is a study arm's (issue 24); a course runs one \
-         assistance"
-    )]
-    Personalised,
     #[error("the patient code: {0}")]
     Code(#[from] crate::BadSubjectCode),
     /// Its sessions are `CODE-s01`…, subject codes of at most 32.
@@ -263,9 +258,6 @@ pub fn add_patient(
         .assistance
         .parse()
         .map_err(|_| CourseAdminError::Assistance(r.assistance.to_owned()))?;
-    if matches!(arm, crate::Arm::Personalised) {
-        return Err(CourseAdminError::Personalised);
-    }
     let (text, _) = protocol_text(r.plan)?;
     // The plan must make a session (every phase's shapes and assistance known).
     crate::Protocol::parse(&text, r.plan, cfg)?.check_arms(&[arm])?;
@@ -465,12 +457,19 @@ pub fn begin_session(
             unix_ms,
         )?,
     };
-    let s = crate::SubjectSession::prepare(
+    let mut s = crate::SubjectSession::prepare(
         store,
         view.patient.course.study.clone(),
         &row.subject_code,
         cfg,
     )?;
+    // A `personalised` course chooses each session's policy before it (from the sessions
+    // before), not in a break within it.
+    if s.personalised {
+        s.personalised = false;
+        s.study_personalised = false;
+        s.course_refit = true;
+    }
     store.log_event(
         view.patient.course.study.key,
         unix_ms,

@@ -13,6 +13,8 @@ pub mod offline;
 pub mod personal;
 pub mod profile;
 mod protocol;
+#[cfg(feature = "offline")]
+pub mod refit;
 mod subject;
 
 pub use allocation::{Allocation, AllocationError, arm_labels};

@@ -460,7 +460,12 @@ impl LiveBreak {
 
 impl Personalised {
     /// The generalist kept before anything was fitted, for `reason`.
-    fn kept(subject: &SubjectRow, run: usize, generalist: &[u8], reason: String) -> Personalised {
+    pub(crate) fn kept(
+        subject: &SubjectRow,
+        run: usize,
+        generalist: &[u8],
+        reason: String,
+    ) -> Personalised {
         let sha = ar3n_policy::sha256_hex(generalist);
         Personalised {
             row: Personalisation {

@@ -31,6 +31,10 @@ pub struct SubjectSession {
     /// Some arm of the study is `personalised`: every subject's trials before the arm's
     /// first are kept at every tick ([`SubjectSession::keep_every`]).
     pub study_personalised: bool,
+    /// A session of a `personalised` course: its policy is chosen before it from the
+    /// patient's earlier sessions (`ar3n_study::refit`), not in a break within it (set by
+    /// `course::begin_session`; `personalised` is then false).
+    pub course_refit: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -90,6 +94,7 @@ impl SubjectSession {
             teaches: arm == crate::Arm::Teach,
             personalised: arm == crate::Arm::Personalised,
             study_personalised,
+            course_refit: false,
         })
     }
 

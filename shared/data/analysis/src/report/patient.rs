@@ -252,6 +252,7 @@ pub fn patient_page(
         h.push_str("</tr>");
     }
     h.push_str("</table></div>");
+    policy_by_session(&mut h, p);
     if !p.missed.is_empty() {
         let list: Vec<String> = p
             .missed
@@ -271,6 +272,50 @@ pub fn patient_page(
     super::figures_shown_stamp(&mut h);
     h.push_str("</body></html>\n");
     Ok(h)
+}
+
+/// A `personalised` course's decision before each session: the policy run, why, and the
+/// gate's figures.
+fn policy_by_session(h: &mut String, p: &Progress) {
+    if p.sessions.iter().all(|s| s.policy.is_none()) {
+        return;
+    }
+    h.push_str(
+        "<h2>Policy by session</h2><p>Before each session the patient was refitted from the \
+         unassisted trials of every session before it, the generalist fine-tuned to the fit and \
+         gated; the session ran what the gate decided. The gate's figures are reward per \
+         decision, paired on the fitted patient's episodes, with their 95 % intervals (the \
+         candidate: the fine-tuned policy the gate judged).</p>\
+         <table><tr><th>session</th><th>policy run</th><th>trials fitted</th>\
+         <th>candidate over the generalist</th><th>candidate over ER</th><th>generalist over ER</th>\
+         <th>why</th><th>file</th></tr>",
+    );
+    let cmp = |c: Option<(f64, f64, f64)>| {
+        c.map_or_else(
+            || "–".to_owned(),
+            |(m, lo, hi)| format!("{m:+.4} [{lo:+.4}, {hi:+.4}]"),
+        )
+    };
+    for s in &p.sessions {
+        let Some(d) = &s.policy else { continue };
+        let _ = write!(
+            h,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td style=\"text-align:left\">{}</td><td><code>{}</code></td></tr>",
+            s.session,
+            if d.personalised {
+                "personalised"
+            } else {
+                "generalist"
+            },
+            d.fitted_trials,
+            cmp(d.over_generalist),
+            cmp(d.over_er_fitted),
+            cmp(d.generalist_over_er_fitted),
+            esc(d.reason.as_deref().unwrap_or("the gate passed it")),
+            esc(&d.policy_sha256),
+        );
+    }
+    h.push_str("</table>");
 }
 
 /// What the patient kept against what the practice cost them, and whether the assistance
