@@ -1,0 +1,99 @@
+#!/usr/bin/env python3
+"""Summarises .ci/course-adaptive's courses: per cohort and assistance, over the patients,
+the last session's unassisted error, the assistance over the course (the sum over sessions of
+the assisted trials' mean force impulse), the share of sessions personalised and the gate's
+refusals by reason; and, paired by patient (the same P01… in every assistance), the adaptive
+course's last error and assistance against the fixed generalist's and ER's with t intervals.
+Writes course-adaptive.md and course-adaptive.json into OUT."""
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228]
+
+
+def ci(xs):
+    m = statistics.fmean(xs)
+    if len(xs) < 2:
+        return m, math.nan, math.nan
+    h = (T975[len(xs) - 2] if len(xs) <= 11 else 1.96) * statistics.stdev(xs) / math.sqrt(len(xs))
+    return m, m - h, m + h
+
+
+def course(path):
+    p = json.loads(path.read_text())
+    keys = [t["measure"]["key"] for t in p["trends"]]
+    e, f = keys.index("error_cm"), keys.index("force_impulse_ns")
+    s = p["sessions"]
+    decisions = [x["policy"] for x in s if x.get("policy")]
+    return {
+        "last_error_cm": s[-1]["values"][e],
+        "assistance_ns": sum(x["values"][f] or 0.0 for x in s),
+        "sessions": len(s),
+        "personalised": sum(d["personalised"] for d in decisions),
+        "refusals": [d["reason"] for d in decisions if not d["personalised"]],
+    }
+
+
+def refusal_kind(reason):
+    for key, words in [
+        ("first session", "first session"),
+        ("no fit", "could not be fitted"),
+        ("not better than the generalist", "not better than the generalist"),
+        ("κ̇² envelope", "mean κ̇²"),
+        ("peak force envelope", "peak force"),
+        ("onset envelope", "switches on"),
+        ("ER, standard population", "does not beat ER"),
+    ]:
+        if words in reason:
+            yield key
+
+
+def main(out):
+    out = Path(out)
+    rows, paired = [], []
+    for cohort in ["typical", "weak", "one-sided"]:
+        by = {}
+        for a in ["personalised", "policy", "er"]:
+            runs = {p.parent.name: course(p) for p in sorted((out / f"{cohort}-{a}").glob("*/progress.json"))}
+            by[a] = runs
+            kinds = {}
+            for c in runs.values():
+                for r in c["refusals"]:
+                    for k in refusal_kind(r):
+                        kinds[k] = kinds.get(k, 0) + 1
+            le = ci([c["last_error_cm"] for c in runs.values()])
+            rows.append({
+                "cohort": cohort, "assistance": a, "patients": len(runs),
+                "last_error_cm": le, "assistance_ns": ci([c["assistance_ns"] for c in runs.values()]),
+                "sessions_personalised": sum(c["personalised"] for c in runs.values()),
+                "sessions": sum(c["sessions"] for c in runs.values()),
+                "refusals": kinds,
+            })
+        for other in ["policy", "er"]:
+            common = sorted(set(by["personalised"]) & set(by[other]))
+            d_err = [by["personalised"][k]["last_error_cm"] - by[other][k]["last_error_cm"] for k in common]
+            d_ast = [by["personalised"][k]["assistance_ns"] - by[other][k]["assistance_ns"] for k in common]
+            paired.append({"cohort": cohort, "against": other, "patients": len(common),
+                           "last_error_cm": ci(d_err), "assistance_ns": ci(d_ast)})
+    (out / "course-adaptive.json").write_text(json.dumps({"arms": rows, "paired": paired}, indent=1))
+    f3 = lambda t: f"{t[0]:.3f} [{t[1]:.3f}, {t[2]:.3f}]"
+    f1 = lambda t: f"{t[0]:.1f} [{t[1]:.1f}, {t[2]:.1f}]"
+    md = ["| cohort | course | patients | last session's unassisted error, cm | assistance over the course, N·s "
+          "| sessions personalised | the generalist kept because (sessions) |", "|" + " --- |" * 7]
+    for r in rows:
+        why = ", ".join(f"{k} {n}" for k, n in sorted(r["refusals"].items())) or "–"
+        md.append(f"| {r['cohort']} | {r['assistance']} | {r['patients']} | {f3(r['last_error_cm'])} "
+                  f"| {f1(r['assistance_ns'])} | {r['sessions_personalised']}/{r['sessions']} | {why} |")
+    md += ["", "| cohort | personalised − | patients | last error, cm [95 % CI] | assistance, N·s [95 % CI] |",
+           "| --- | --- | --- | --- | --- |"]
+    for p in paired:
+        md.append(f"| {p['cohort']} | {p['against']} | {p['patients']} | {f3(p['last_error_cm'])} | {f1(p['assistance_ns'])} |")
+    (out / "course-adaptive.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
