@@ -34,7 +34,16 @@ def course(path):
         "sessions": len(s),
         "personalised": sum(d["personalised"] for d in decisions),
         "refusals": [d["reason"] for d in decisions if not d["personalised"]],
+        # What the candidates refused by the safety envelope alone would have scored over
+        # the generalist on the fitted patient (the envelope's cost).
+        "envelope_only": [d["over_generalist"][0] for d in decisions
+                          if not d["personalised"] and d.get("over_generalist")
+                          and set(refusal_kind(d["reason"] or "")) <= ENVELOPE
+                          and set(refusal_kind(d["reason"] or ""))],
     }
+
+
+ENVELOPE = {"κ̇² envelope", "peak force envelope", "onset envelope"}
 
 
 def refusal_kind(reason):
@@ -69,6 +78,7 @@ def main(out):
                 "cohort": cohort, "assistance": a, "patients": len(runs),
                 "last_error_cm": le, "assistance_ns": ci([c["assistance_ns"] for c in runs.values()]),
                 "sessions_personalised": sum(c["personalised"] for c in runs.values()),
+                "envelope_only": [x for c in runs.values() for x in c["envelope_only"]],
                 "sessions": sum(c["sessions"] for c in runs.values()),
                 "refusals": kinds,
             })
@@ -82,11 +92,14 @@ def main(out):
     f3 = lambda t: f"{t[0]:.3f} [{t[1]:.3f}, {t[2]:.3f}]"
     f1 = lambda t: f"{t[0]:.1f} [{t[1]:.1f}, {t[2]:.1f}]"
     md = ["| cohort | course | patients | last session's unassisted error, cm | assistance over the course, N·s "
-          "| sessions personalised | the generalist kept because (sessions) |", "|" + " --- |" * 7]
+          "| sessions personalised | the generalist kept because (sessions) "
+          "| refused by the envelope alone: n, their mean reward over the generalist |", "|" + " --- |" * 8]
     for r in rows:
         why = ", ".join(f"{k} {n}" for k, n in sorted(r["refusals"].items())) or "–"
         md.append(f"| {r['cohort']} | {r['assistance']} | {r['patients']} | {f3(r['last_error_cm'])} "
-                  f"| {f1(r['assistance_ns'])} | {r['sessions_personalised']}/{r['sessions']} | {why} |")
+                  f"| {f1(r['assistance_ns'])} | {r['sessions_personalised']}/{r['sessions']} | {why} "
+                  f"| {len(r['envelope_only'])}"
+                  f"{', ' + format(statistics.fmean(r['envelope_only']), '+.4f') if r['envelope_only'] else ''} |")
     md += ["", "| cohort | personalised − | patients | last error, cm [95 % CI] | assistance, N·s [95 % CI] |",
            "| --- | --- | --- | --- | --- |"]
     for p in paired:
