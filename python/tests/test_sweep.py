@@ -223,11 +223,27 @@ def test_cohort_is_ar3n_study_run_then_analyze():
     ({"protocol": "no-such-protocol.toml"}, "protocol: "),
     ({"config": {"patient.learning.rat": 1.0}}, "no key `patient.learning.rat`"),
     ({"subjects": 0}, "at least 1 subject"),
+    ({"arms": "teach,er"}, "no teach_policy_file was given"),
+    ({"arms": "teach,er", "teach_policy_file": "gone.onnx"}, "teach_policy_file: gone.onnx is not a file"),
 ])
 def test_a_bad_cohort_is_refused_with_its_reason(args, message):
     given = {"subjects": 2, "config_file": LEARN, "policy_file": SHIPPED, **args}
     with pytest.raises(ValueError, match=message):
         ar3n_gym.cohort(given.pop("subjects"), **given)
+
+
+def test_a_teach_arm_runs_the_learning_aware_policy_beside_the_generalist():
+    """`teach` runs teach_policy_file, `policy` policy_file, on the same patients: their
+    practice differs; with the same file behind both, they are the same."""
+    teach = ROOT / "policies/ar3n-teach.onnx"
+    r = ar3n_gym.cohort(2, arms="teach,policy", protocol="paper-short", config_file=LEARN,
+                        policy_file=SHIPPED, teach_policy_file=teach)
+    assert r["given_arms"] == ["teach", "policy"]
+    same = ar3n_gym.cohort(2, arms="teach,policy", protocol="paper-short", config_file=LEARN,
+                           policy_file=SHIPPED, teach_policy_file=SHIPPED)
+    d = ar3n_gym.between(r, "teach", "policy")["difference_pct"]
+    assert d != 0.0
+    assert ar3n_gym.between(same, "teach", "policy")["difference_pct"] == pytest.approx(0.0, abs=1e-12)
 
 
 def write_cohort_spec(d, space, extra="", base=""):
