@@ -376,24 +376,41 @@ fn a_teach_arm_runs_the_learning_aware_policy_live() {
         "--seed",
         "5",
     ]);
-    ar3n(&["study", "enroll", db_s, "S01"]);
-    ar3n(&["study", "enroll", db_s, "S02"]);
+    for code in ["S01", "S02", "S03", "S04"] {
+        ar3n(&["study", "enroll", db_s, code]);
+    }
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    // A missing learning-aware file stops every subject (a block of four: two of each arm)
+    // before anything starts.
+    for code in ["S01", "S02", "S03", "S04"] {
+        let out = Command::new(bin("ar3n"))
+            .current_dir(&root)
+            .args(["study", "run", db_s, code, "--teach-policy", "nowhere.onnx"])
+            .args(["--instance", sys.instance.name()])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{code}");
+        assert!(
+            stderr.contains("nowhere.onnx") && stderr.contains("--teach-policy"),
+            "{code}: {stderr}"
+        );
+    }
     let out = Command::new(bin("ar3n"))
         .current_dir(&root)
         .args(["study", "run", db_s, "S01", "--web-listen", "127.0.0.1:0"])
         .args(["--instance", sys.instance.name()])
         .output()
         .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
     );
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    // The daemons' logs (the policy's path among them) name no arm's policy.
     assert!(
-        !stdout.contains("teach"),
-        "the live run names the arm:\n{stdout}"
+        !format!("{stdout}{stderr}").contains("teach"),
+        "the live run names the arm:\n{stdout}\n{stderr}"
     );
     let rows = trials(&db);
     assert_eq!(
@@ -424,25 +441,6 @@ fn a_teach_arm_runs_the_learning_aware_policy_live() {
         .map(Result::unwrap)
         .collect();
     assert_eq!(ids, [expected], "arm {kind}");
-    let out = Command::new(bin("ar3n"))
-        .current_dir(&root)
-        .args([
-            "study",
-            "run",
-            db_s,
-            "S02",
-            "--teach-policy",
-            "nowhere.onnx",
-        ])
-        .args(["--instance", sys.instance.name()])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(
-        stderr.contains("nowhere.onnx") && stderr.contains("--teach-policy"),
-        "{stderr}"
-    );
 }
 
 #[test]

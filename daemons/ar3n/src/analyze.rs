@@ -25,8 +25,8 @@ pub struct Args {
     /// Arc-length spacing of the matched pairs, cm.
     #[arg(long, default_value_t = 0.5)]
     pair_every_cm: f64,
-    /// The clinical error ceiling, cm: practice's burden is its time above it (default:
-    /// the configuration's `assist.ceiling_cm`, 1).
+    /// The clinical error ceiling, cm: practice's burden is its time above it (default: 1,
+    /// `assist.ceiling_cm`'s default; the analysis reads no configuration).
     #[arg(long, default_value_t = ar3n_core::AssistParams::default().ceiling_cm)]
     ceiling_cm: f64,
 }

@@ -88,6 +88,14 @@ enum Command {
     },
 }
 
+/// Where a configuration came from, for messages.
+pub(crate) fn config_origin(file: Option<&std::path::Path>) -> String {
+    file.map_or_else(
+        || "the default configuration".to_owned(),
+        |p| p.display().to_string(),
+    )
+}
+
 /// Loads the model configuration, or the defaults when no file is given.
 /// The model's part of the system configuration file, so one file serves every command.
 pub fn load_config(file: Option<&std::path::Path>) -> anyhow::Result<Config> {

@@ -271,15 +271,19 @@ impl Console {
         let today = course::today();
         let v = course::view(&store, code, today, &model).map_err(course_error)?;
         let slot = v.session_slot(today, None).map_err(course_error)?.clone();
-        let (_, p) = course::begin_session(&mut store, &v, &slot, today, unix_ms(), &model)
-            .map_err(course_error)?;
-        if p.course_refit || p.teaches {
+        // Refused before the session is begun (nothing recorded as begun).
+        if matches!(
+            v.patient.course.assistance,
+            ar3n_study::Arm::Personalised | ar3n_study::Arm::Teach
+        ) {
             return Err(ConsoleError::Refused(format!(
                 "{code}'s course runs its own policy file ({}), which the console cannot \
                  prepare or load: run the session with `ar3n patient session`",
                 v.patient.course.assistance
             )));
         }
+        let (_, p) = course::begin_session(&mut store, &v, &slot, today, unix_ms(), &model)
+            .map_err(course_error)?;
         let total = p.session.runs.len();
         mapping_for(&p.protocol, &self.cfg, &v.patient.course.plan)
             .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;

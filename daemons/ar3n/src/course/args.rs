@@ -13,8 +13,9 @@ pub struct AddArgs {
     /// `paper-short`, or a protocol file (TOML).
     #[arg(long, default_value = "course")]
     pub(crate) plan: String,
-    /// The assistance of the plan's assisted phases (`policy`, `teach`: the learning-aware
-    /// policy, `er`, `er:Z`, `none`, `const:K`, `emken`, `tunnel:W`, `fade:K0:R`).
+    /// The assistance of the plan's assisted phases (`policy`, `personalised`: the policy
+    /// refitted and gated before every session, `teach`: the learning-aware policy, `er`,
+    /// `er:Z`, `none`, `const:K`, `emken`, `tunnel:W`, `fade:K0:R`).
     #[arg(long, default_value = "policy")]
     pub(crate) assistance: String,
     /// The days of the week of the sessions.

@@ -9,6 +9,9 @@ use ar3n_study::course;
 
 pub fn session(a: SessionArgs) -> anyhow::Result<()> {
     let sys_cfg = ar3n_config::SystemConfig::load_or_default(a.system.config.as_deref())?;
+    if a.offline {
+        sys_cfg.refuse_unheld_ceiling(&crate::config_origin(a.system.config.as_deref()))?;
+    }
     let cfg = sys_cfg.model();
     if a.sample_every.is_some() && !a.offline {
         bail!("--sample-every is for offline sessions (a live recording keeps every tick)");
@@ -18,6 +21,12 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
     let v = course::view(&store, &a.code, today, &cfg)?;
     let slot = v.session_slot(today, a.slot)?.clone();
     let (row, s) = course::begin_session(&mut store, &v, &slot, today, ar3n_rt::unix_ms(), &cfg)?;
+    if s.course_refit && a.sample_every.is_some_and(|k| k > 1) {
+        bail!(
+            "--sample-every: a personalised course refits the patient from its sessions' \
+             unassisted trials, which need every tick; leave it out"
+        );
+    }
     // A `personalised` course: the policy of this session, chosen from the sessions before.
     let refitted = match s.course_refit {
         false => None,
@@ -43,13 +52,16 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
                 .personalisation_for(s.subject.key, 0)?
                 .expect("before_session records a decision");
             println!(
-                "policy of this session: {}{} ({})",
-                if d.personalised {
-                    "personalised"
-                } else {
-                    "the generalist"
+                "policy of this session: {} ({})",
+                match (d.personalised, d.reason) {
+                    (true, None) => "personalised".to_owned(),
+                    // The caveat says "personalised, although …".
+                    (true, Some(r)) => r,
+                    (false, r) => format!(
+                        "the generalist: {}",
+                        r.unwrap_or_else(|| "no reason recorded".into())
+                    ),
                 },
-                d.reason.map_or(String::new(), |r| format!(": {r}")),
                 match now {
                     true => format!("decided now, {:.1} s", t0.elapsed().as_secs_f64()),
                     false => "the decision recorded when the session began".into(),
@@ -81,7 +93,13 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
         if let Some(bytes) = &refitted {
             let inst = ar3n_msg::Instance::new(&a.instance)?;
             inst.create_dirs()?;
-            let file = inst.run_dir().join("course-policy.onnx");
+            // The patient's and the session's own name: another session's file on this
+            // instance (a daemon restarted reloads its path) is never overwritten.
+            let file = inst.run_dir().join(format!(
+                "course-{}-s{:02}.onnx",
+                v.patient.code,
+                slot.index + 1
+            ));
             ar3n_policy::write_file(&file, bytes)?;
             system.policy = Some(file);
         }

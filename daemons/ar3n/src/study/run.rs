@@ -62,6 +62,11 @@ fn prepare(
 
 pub fn run(a: RunArgs) -> anyhow::Result<()> {
     let sys_cfg = ar3n_config::SystemConfig::load_or_default(a.system.config.as_deref())?;
+    if a.offline {
+        // The virtual patient is the configured one: a ceiling it cannot be held under is
+        // refused before the session, as the simulated device's is live.
+        sys_cfg.refuse_unheld_ceiling(&crate::config_origin(a.system.config.as_deref()))?;
+    }
     if a.sample_every.is_some() && !a.offline {
         anyhow::bail!("--sample-every is for offline runs (a live recording keeps every tick)");
     }

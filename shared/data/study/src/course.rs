@@ -186,8 +186,8 @@ pub enum CourseAdminError {
     #[error(transparent)]
     Session(#[from] crate::SubjectSessionError),
     #[error(
-        "--assistance `{0}` is not an assistance (write policy, teach, er, er:Z, none, const:K, \
-         emken, tunnel:W or fade:K0:R)"
+        "--assistance `{0}` is not an assistance (write policy, personalised, teach, er, er:Z, \
+         none, const:K, emken, tunnel:W or fade:K0:R)"
     )]
     Assistance(String),
     #[error("the patient code: {0}")]

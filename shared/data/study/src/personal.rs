@@ -159,7 +159,12 @@ pub fn decide_on(
         seed,
         personalised,
         reason: match &decision {
-            Decision::Generalist { reason } => Some(reason.clone()),
+            // The gate's warnings go with either decision (the generalist kept may itself be
+            // worse than ER on this patient).
+            Decision::Generalist { reason } => Some(match &caveat {
+                None => reason.clone(),
+                Some(c) => format!("{reason}; and {c}"),
+            }),
             Decision::Personalised => caveat.map(|c| format!("personalised, although {c}")),
         },
         generalist_sha256,

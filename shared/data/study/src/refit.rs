@@ -91,7 +91,8 @@ fn decide(
             (false, 0) => "no unassisted trial in the earlier sessions to fit".to_owned(),
             (false, n) => format!(
                 "the earlier sessions' {n} unassisted trials were kept at fewer than every tick \
-                 (a fit needs every tick: run the sessions with --sample-every 1)"
+                 (a fit needs every tick; `ar3n patient session` refuses --sample-every for a \
+                 personalised course)"
             ),
         };
         return Ok(Personalised::kept(&s.subject, 0, p.generalist, reason));

@@ -121,9 +121,10 @@ impl SubjectSession {
         move |i| if full && i < arm_from { 1 } else { every }
     }
 
-    /// The policy file this subject's session starts with, if it needs one: `file` gives a
-    /// kind's file or fails. Every kind the study uses is resolved for every subject, so that
-    /// a missing file cannot tell which subjects are in which arm.
+    /// The policy file this subject's session starts with, if the study uses one: `file`
+    /// gives a kind's file or fails. Every kind the study uses is resolved for every subject,
+    /// and a subject whose arm runs no policy starts with one the study uses, so that neither
+    /// a missing file nor a daemon without a policy tells which subjects are in which arm.
     pub fn policy_file<E>(
         &self,
         mut file: impl FnMut(PolicyKind) -> Result<std::path::PathBuf, E>,
@@ -136,7 +137,11 @@ impl SubjectSession {
             true => Some(file(PolicyKind::Teach)?),
             false => None,
         };
-        Ok(if self.teaches { teach } else { generalist })
+        Ok(if self.teaches {
+            teach
+        } else {
+            generalist.or(teach)
+        })
     }
 
     /// Every trial of the protocol is done.

@@ -143,6 +143,7 @@ impl Arm {
         }
     }
 
+    /// The arm's trials run a policy file, whichever kind ([`Arm::policy_kind`]).
     pub fn uses_policy(&self) -> bool {
         self.assistance() == Assistance::Policy
     }

@@ -181,6 +181,14 @@ impl LiveSession<'_> {
         sys_cfg: &SystemConfig,
     ) -> Result<(Option<PathBuf>, Option<LiveBreak>), LiveError> {
         let policy = match p.policy_file(|k| self.system.policy_file(k))? {
+            // Under one name for every subject: the daemon logs and publishes the path, and
+            // `policies/ar3n-teach.onnx` would name a `teach` subject's arm.
+            Some(f) if p.uses_teach => {
+                let file = instance.run_dir().join("study-policy.onnx");
+                let bytes = std::fs::read(&f).map_err(io("read the policy", &f))?;
+                ar3n_policy::write_file(&file, &bytes).map_err(io("write", &file))?;
+                Some(file)
+            }
             Some(f) => Some(f),
             None => self.system.policy.clone(),
         };

@@ -207,15 +207,22 @@ pub fn prepare(plan: &Plan) -> Result<Prepared, PrepareError> {
     }
     let bin_dir = crate::supervise::bin_dir(plan.bin_dir)?;
     let device = plan.device.unwrap_or(cfg.device.kind);
-    // A person holds a hardware device: the configured patient only stands for them, so an
-    // unheld ceiling is said, not refused (the simulated device's is refused on loading).
-    if device != ar3n_config::DeviceKind::Sim
-        && let Err(why) = cfg.ceiling_held()
-    {
-        tracing::warn!(
-            "assist.ceiling_cm = {} {why} (for the configured [patient]; the person at the device may differ)",
-            cfg.assist.ceiling_cm
-        );
+    // The simulated device's patient is the configured one: a ceiling it cannot be held
+    // under is refused. A person holds a hardware device, whom the configured patient only
+    // stands for: it is said, not refused.
+    match device {
+        ar3n_config::DeviceKind::Sim => cfg.refuse_unheld_ceiling(&plan.config.map_or_else(
+            || "the default configuration".to_owned(),
+            |p| p.display().to_string(),
+        ))?,
+        _ => {
+            if let Err(why) = cfg.ceiling_held() {
+                tracing::warn!(
+                    "assist.ceiling_cm = {} {why} (for the configured [patient]; the person at the device may differ)",
+                    cfg.assist.ceiling_cm
+                );
+            }
+        }
     }
     let db = match (plan.db, cfg.recorder.db.as_str()) {
         (Some(d), _) => d.to_path_buf(),

@@ -374,14 +374,6 @@ impl SystemConfig {
         if s.max_consecutive_overruns == 0 {
             return bad("servo.max_consecutive_overruns", 0.0, "must be at least 1");
         }
-        // The simulated device's patient is the configured one: a ceiling it cannot be held
-        // under is refused here, before any session (a hardware device's patient is a
-        // person: `ar3n up` warns instead).
-        if d.kind == DeviceKind::Sim
-            && let Err(why) = self.ceiling_held()
-        {
-            return bad("assist.ceiling_cm", self.assist.ceiling_cm, &why);
-        }
         self.validate_timing(origin)?;
         self.touch.validate(origin)?;
         self.dhd.validate(origin)?;
@@ -432,6 +424,19 @@ impl SystemConfig {
              wind ([patient] lambda_w_max and the wind angles) {at}; {fix}",
             self.assist.rho_n_per_cm,
         ))
+    }
+
+    /// [`SystemConfig::ceiling_held`] as the configuration's error: what a session on the
+    /// simulated device (whose patient is the configured one) is refused with before it
+    /// starts, live (`ar3n_system::prepare`) or offline. A hardware device's patient is a
+    /// person: its launch warns instead.
+    pub fn refuse_unheld_ceiling(&self, origin: &str) -> Result<(), ConfigError> {
+        self.ceiling_held().map_err(|why| ConfigError::Invalid {
+            origin: origin.to_owned(),
+            key: "assist.ceiling_cm".into(),
+            value: self.assist.ceiling_cm.to_string(),
+            reason: why,
+        })
     }
 
     /// Combinations that cannot run: a timeout shorter than the period of what it waits for
@@ -492,26 +497,24 @@ impl SystemConfig {
 
 #[cfg(test)]
 mod tests {
-    /// A ceiling the simulated device cannot hold is refused with its key, the balance and
-    /// the fix; the same ceiling with more force, or on a hardware device, loads.
+    /// A ceiling the device cannot hold is refused with its key, the balance and the fix;
+    /// the same ceiling with more force is not.
     #[test]
     fn a_ceiling_the_device_cannot_hold_is_refused_before_a_session() {
-        let e = SystemConfig::from_toml_str("[assist]\nceiling_cm = 0.3\n", "c.toml")
-            .unwrap_err()
-            .to_string();
+        let refused = |text: &str| {
+            SystemConfig::from_toml_str(text, "c.toml")
+                .unwrap()
+                .refuse_unheld_ceiling("c.toml")
+                .map_err(|e| e.to_string())
+        };
+        let e = refused("[assist]\nceiling_cm = 0.3\n").unwrap_err();
         assert!(
             e.contains("assist.ceiling_cm") && e.contains("0.48 cm") && e.contains("3.3 N"),
             "{e}"
         );
-        SystemConfig::from_toml_str("[assist]\nceiling_cm = 0.5\n", "c.toml").unwrap();
-        let weak = "[assist]\nceiling_cm = 0.5\n[servo]\nforce_limit_n = 1.0\n";
-        let e = SystemConfig::from_toml_str(weak, "c.toml")
-            .unwrap_err()
-            .to_string();
+        refused("[assist]\nceiling_cm = 0.5\n").unwrap();
+        let e = refused("[assist]\nceiling_cm = 0.5\n[servo]\nforce_limit_n = 1.0\n").unwrap_err();
         assert!(e.contains("0.91 cm") && e.contains("1 N"), "{e}");
-        let hw = format!("{weak}[device]\nkind = \"touch\"\n");
-        let c = SystemConfig::from_toml_str(&hw, "c.toml").unwrap();
-        assert!(c.ceiling_held().is_err());
         let e = SystemConfig::from_toml_str("[assist]\nceiling_cm = 0\n", "c.toml")
             .unwrap_err()
             .to_string();
