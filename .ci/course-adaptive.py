@@ -63,10 +63,10 @@ def refusal_kind(reason):
             yield key
 
 
-def main(out):
+def main(out, cohorts):
     out = Path(out)
     rows, paired = [], []
-    for cohort in ["typical", "weak", "one-sided"]:
+    for cohort in cohorts or ["typical", "weak", "one-sided"]:
         by = {}
         for a in ["personalised", "policy", "er"]:
             runs = {p.parent.name: course(p) for p in sorted((out / f"{cohort}-{a}").glob("*/progress.json"))}
@@ -112,4 +112,4 @@ def main(out):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1], sys.argv[2:])

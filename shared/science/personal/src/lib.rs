@@ -22,6 +22,10 @@ pub struct Settings {
     pub sac: SacParams,
     /// The pull toward the generalist's gain (0: a plain fine-tune).
     pub anchor: f64,
+    /// Pulls to choose among on validation (issue 36): one fine-tune each, the same seed
+    /// and budget, the one whose exported step validated best kept (empty: `anchor` alone).
+    /// A weaker pull lets the error-to-gain map move where the patient's data asks.
+    pub anchor_choices: Vec<f64>,
     pub initial_log_std: f32,
     /// Draws of the fit's uncertainty the episodes cycle through, besides the fitted patient.
     pub train_draws: usize,
@@ -49,6 +53,7 @@ impl Default for Settings {
                 ..SacParams::default()
             },
             anchor: 5.0,
+            anchor_choices: Vec::new(),
             initial_log_std: -2.0,
             train_draws: 16,
             gate: GateSettings::default(),
@@ -105,8 +110,10 @@ impl Settings {
         self.sac
             .validate()
             .map_err(|e| SettingsError::Sac(e.to_string()))?;
-        ar3n_trainer::finetune::validate(self.anchor, self.initial_log_std, &self.sac)
-            .map_err(|e| SettingsError::FineTune(e.to_string()))?;
+        for a in std::iter::once(self.anchor).chain(self.anchor_choices.iter().copied()) {
+            ar3n_trainer::finetune::validate(a, self.initial_log_std, &self.sac)
+                .map_err(|e| SettingsError::FineTune(e.to_string()))?;
+        }
         Ok(self.gate.validate()?)
     }
 }
@@ -123,6 +130,10 @@ pub struct Card {
     pub train_patients: usize,
     /// The step whose actor was kept (0: the generalist validated best).
     pub exported_step: Option<u64>,
+    /// Each pull tried ([`Settings::anchor_choices`]) with its exported step's validation
+    /// reward per decision, and the pull kept.
+    pub anchors_tried: Vec<(f64, f64)>,
+    pub anchor: f64,
     pub fine_tune_s: f64,
     pub gate: Option<GateReport>,
 }
@@ -233,6 +244,8 @@ pub fn personalise(
         settings: settings.clone(),
         train_patients: 1 + settings.train_draws,
         exported_step: None,
+        anchors_tried: Vec::new(),
+        anchor: settings.anchor,
         fine_tune_s: 0.0,
         gate: None,
     };
@@ -253,19 +266,45 @@ pub fn personalise(
     let mut fitted = cfg.clone();
     fitted.patient = as_fitted(profile.patient);
     let patients = train_patients(profile, cfg, settings.train_draws, seed);
-    let from = FineTuneFrom {
-        generalist: &layers,
-        anchor: settings.anchor,
-        initial_log_std: settings.initial_log_std,
-        patients: &patients,
+    let anchors = match settings.anchor_choices.is_empty() {
+        true => vec![settings.anchor],
+        false => settings.anchor_choices.clone(),
     };
-    let trained =
-        ar3n_trainer::fine_tune(&fitted, &settings.sac, train_shapes, seed, &from, |_| {});
+    let mut kept: Option<(f64, ar3n_trainer::Trained)> = None;
+    for anchor in anchors {
+        let from = FineTuneFrom {
+            generalist: &layers,
+            anchor,
+            initial_log_std: settings.initial_log_std,
+            patients: &patients,
+        };
+        let trained = match ar3n_trainer::fine_tune(
+            &fitted,
+            &settings.sac,
+            train_shapes,
+            seed,
+            &from,
+            |_| {},
+        ) {
+            Ok(t) => t,
+            Err(e) => {
+                card.fine_tune_s = started.elapsed().as_secs_f64();
+                return keep(card, format!("the fine-tune failed: {e}"));
+            }
+        };
+        let validated = trained
+            .validation
+            .iter()
+            .find(|v| v.step == trained.exported_step)
+            .map_or(f64::NEG_INFINITY, |v| v.mean_reward);
+        card.anchors_tried.push((anchor, validated));
+        if kept.as_ref().is_none_or(|(best, _)| validated > *best) {
+            card.anchor = anchor;
+            kept = Some((validated, trained));
+        }
+    }
     card.fine_tune_s = started.elapsed().as_secs_f64();
-    let trained = match trained {
-        Ok(t) => t,
-        Err(e) => return keep(card, format!("the fine-tune failed: {e}")),
-    };
+    let (_, trained) = kept.expect("at least one pull is tried");
     card.exported_step = Some(trained.exported_step);
     if settings.sac.keep_best && trained.exported_step == 0 {
         return keep(

@@ -235,6 +235,61 @@ fn a_personalisation_runs_from_a_recording_to_a_recorded_decision() {
     );
 }
 
+/// With several pulls to choose from, each is fine-tuned on the same seed and budget and
+/// the one whose kept step validated best is gated; one pull alone is the single fine-tune.
+#[test]
+fn the_pull_toward_the_generalist_is_chosen_on_validation() {
+    let (cfg, p) = profile(atypical(), 6);
+    let train = Shape::split(Split::Train, &cfg).unwrap();
+    let test = Shape::split(Split::Test, &cfg).unwrap();
+    let world = World {
+        cfg: &cfg,
+        standard: &cfg,
+        train_shapes: &train,
+        test_shapes: &test,
+    };
+    let mut s = Settings {
+        train_draws: 2,
+        gate: small_gate(),
+        anchor_choices: vec![5.0, 0.0],
+        ..Settings::default()
+    };
+    s.sac.steps = 600;
+    s.sac.actor_delay = 200;
+    s.sac.validate_every = 200;
+    s.sac.validation_episodes = 4;
+    s.sac.learning_rate = 1e-3;
+    s.validate().unwrap();
+    let g = generalist();
+    let both = personalise(&g, &p, &world, &s, 5);
+    let tried = &both.card.anchors_tried;
+    assert_eq!(tried.iter().map(|t| t.0).collect::<Vec<_>>(), [5.0, 0.0]);
+    let best = tried
+        .iter()
+        .cloned()
+        .fold(tried[0], |b, t| if t.1 > b.1 { t } else { b });
+    assert_eq!(both.card.anchor, best.0, "{tried:?}");
+    // The pull kept, alone, gives the same candidate (the same seed and budget).
+    let alone = personalise(
+        &g,
+        &p,
+        &world,
+        &Settings {
+            anchor: best.0,
+            anchor_choices: Vec::new(),
+            ..s.clone()
+        },
+        5,
+    );
+    assert_eq!(alone.card.anchors_tried, [best]);
+    assert_eq!(alone.card.candidate_sha256, both.card.candidate_sha256);
+    let bad = Settings {
+        anchor_choices: vec![5.0, -1.0],
+        ..s
+    };
+    assert!(bad.validate().is_err());
+}
+
 #[test]
 fn what_cannot_be_personalised_keeps_the_generalist_with_the_reason() {
     let (cfg, p) = profile(PatientParams::default(), 4);
