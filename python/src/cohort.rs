@@ -103,14 +103,6 @@ const NO_POLICY: &str = "an arm runs the policy and no policy_file was given \
 const NO_TEACH_POLICY: &str = "an arm is `teach` and no teach_policy_file was given \
                                (the shipped one is policies/ar3n-teach.onnx)";
 
-/// The shipped file of a kind of policy, for the messages.
-fn ar3n_system_shipped(kind: ar3n_study::PolicyKind) -> &'static str {
-    match kind {
-        ar3n_study::PolicyKind::Generalist => "policies/ar3n-default.onnx",
-        ar3n_study::PolicyKind::Teach => "policies/ar3n-teach.onnx",
-    }
-}
-
 /// What a cohort is run with, checked.
 struct Prepared {
     cfg: ar3n_core::Config,
@@ -170,7 +162,7 @@ fn prepare(
                 return Err(bad(format!(
                     "{key}: {} is not a file (the shipped one is {})",
                     f.display(),
-                    ar3n_system_shipped(kind)
+                    kind.shipped()
                 )));
             }
             None if needed => return Err(bad(none)),

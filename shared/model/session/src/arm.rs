@@ -28,6 +28,22 @@ pub enum PolicyKind {
     Teach,
 }
 
+/// The shipped generalist, relative to the working directory (the repository, or the
+/// installed data directory).
+pub const DEFAULT_POLICY: &str = "policies/ar3n-default.onnx";
+/// The learning-aware policy shipped beside it (issue 35; docs/teaching.md).
+pub const DEFAULT_TEACH_POLICY: &str = "policies/ar3n-teach.onnx";
+
+impl PolicyKind {
+    /// The shipped file of this kind.
+    pub fn shipped(self) -> &'static str {
+        match self {
+            PolicyKind::Generalist => DEFAULT_POLICY,
+            PolicyKind::Teach => DEFAULT_TEACH_POLICY,
+        }
+    }
+}
+
 impl std::str::FromStr for Arm {
     type Err = AssistanceError;
     fn from_str(s: &str) -> Result<Arm, AssistanceError> {

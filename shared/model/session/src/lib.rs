@@ -6,7 +6,10 @@ mod arm;
 pub mod interruption;
 mod kappa;
 pub mod summary;
-pub use arm::{Arm, ArmColumns, PERSONALISED, PolicyKind, TEACH, UnknownArm};
+pub use arm::{
+    Arm, ArmColumns, DEFAULT_POLICY, DEFAULT_TEACH_POLICY, PERSONALISED, PolicyKind, TEACH,
+    UnknownArm,
+};
 pub use interruption::{
     BLINDED_REASON, Interruption, InterruptionColumns, OperatorAction, UnknownKind,
 };

@@ -53,19 +53,13 @@ pub enum PrepareError {
 #[error("the system did not start: {0}")]
 pub struct NotStarted(pub StartError);
 
-/// The policy shipped with the system, relative to the working directory (the
-/// repository, or the installed data directory).
-pub const DEFAULT_POLICY: &str = "policies/ar3n-default.onnx";
-/// The learning-aware policy shipped beside it (issue 35; docs/teaching.md), which a study's
-/// `teach` arm runs.
-pub const DEFAULT_TEACH_POLICY: &str = "policies/ar3n-teach.onnx";
+/// The policies shipped with the system, relative to the working directory (the
+/// repository, or the installed data directory): owned by `ar3n_session::PolicyKind`.
+pub use ar3n_session::{DEFAULT_POLICY, DEFAULT_TEACH_POLICY};
 
 /// The shipped file of a kind of policy.
 pub fn shipped_policy(kind: PolicyKind) -> &'static str {
-    match kind {
-        PolicyKind::Generalist => DEFAULT_POLICY,
-        PolicyKind::Teach => DEFAULT_TEACH_POLICY,
-    }
+    kind.shipped()
 }
 
 /// The console on any free port (headless tools; the address is in `<run dir>/web.addr`).
