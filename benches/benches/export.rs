@@ -34,7 +34,7 @@ fn made_database() -> PathBuf {
             protocol: "paper",
             arms: "er,policy",
             seed: Some(1),
-            block_size: 2,
+            block_size: Some(2),
             created_unix_ms: 0,
         },
     )

@@ -85,7 +85,7 @@ pub fn cohort(
         arms,
         seed: Some(seed),
         // One subject of every arm a block: the cohort enrols whole blocks.
-        block_size: n_arms,
+        block_size: Some(n_arms),
         created_unix_ms: ar3n_rt::unix_ms(),
     };
     let opt = ar3n_analysis::Options {

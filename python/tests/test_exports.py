@@ -144,7 +144,8 @@ def test_a_patients_course_exports_alone_as_parquet_and_as_bids_sessions():
         m = pd.read_parquet(os.path.join(pq, "trial_measures.parquet"))
         assert set(m.subject) == {"P01-s01", "P01-s02"} and m.mean_kappa.notna().any()
         bids = os.path.join(d, "bids")
-        run("patient", "export", db, "P01", "--out", bids, "--format", "bids")
+        said = run("patient", "export", db, "P01", "--out", bids, "--format", "bids")
+        assert "BIDS-motion: 2 sessions, 8 recordings" in said, said
         part = pd.read_csv(os.path.join(bids, "participants.tsv"), sep="\t")
         assert list(part.participant_id) == ["sub-P01"]
         ses = pd.read_csv(os.path.join(bids, "sub-P01", "sub-P01_sessions.tsv"), sep="\t")
@@ -152,3 +153,43 @@ def test_a_patients_course_exports_alone_as_parquet_and_as_bids_sessions():
         for s in ["01", "02"]:
             files = glob.glob(os.path.join(bids, "sub-P01", f"ses-{s}", "motion", f"sub-P01_ses-{s}_task-tracing_*_motion.tsv"))
             assert len(files) == 4, files  # paper-short: T0–T3, a trial each
+
+
+def test_the_filter_is_scipys_filtfilt_with_the_documented_padding(exported):
+    """docs/measures.md gives the scipy call that reproduces the path length and the peak
+    speed: butter(2, 10, fs=fs), filtfilt with odd padding of ceil(3·fs/fc) samples (not
+    scipy's default of 9), np.gradient. Checked on every trial of the exported study."""
+    import math
+
+    import numpy as np
+    from scipy.signal import butter, filtfilt
+
+    db, _, pq = exported
+    m = pd.read_parquet(os.path.join(pq, "trial_measures.parquet"))
+    s = pd.read_parquet(os.path.join(pq, "samples.parquet"))
+    subjects = pd.read_parquet(os.path.join(pq, "subjects.parquet"))
+    t = pd.read_parquet(os.path.join(pq, "trials.parquet")).merge(
+        subjects[["id", "code"]].rename(columns={"id": "subject"}), on="subject")
+    worst, worst_default = 0.0, 0.0
+    for _, r in m.iterrows():
+        trial = t[(t.code == r.subject) & (t.trial_id == r.trial)]
+        assert len(trial) == 1, (r.subject, r.trial)
+        x = s[s.trial == trial.id.iloc[0]].sort_values("tick")
+        fs = 1000.0 / np.diff(x.tick).min()
+        b, a = butter(2, 10, fs=fs)
+        padlen = min(math.ceil(3 * fs / 10), len(x) - 1)
+
+        def length_and_peak(**kw):
+            xs, ys = filtfilt(b, a, x.x.values, **kw), filtfilt(b, a, x.y.values, **kw)
+            v = np.hypot(np.gradient(xs, 1 / fs), np.gradient(ys, 1 / fs))
+            return np.hypot(np.diff(xs), np.diff(ys)).sum(), v.max()
+
+        def off(got):
+            return max(abs(got[0] - r.path_length_cm) / r.path_length_cm,
+                       abs(got[1] - r.peak_speed_cm_s) / r.peak_speed_cm_s)
+
+        worst = max(worst, off(length_and_peak(padtype="odd", padlen=padlen)))
+        worst_default = max(worst_default, off(length_and_peak()))
+    assert worst < 1e-9, worst
+    # scipy's default padding gives other figures: the padding is what the docs must say.
+    assert worst_default > 1e-4, worst_default

@@ -30,8 +30,9 @@ pub struct SystemArgs {
     /// Where the daemon binaries are; default: beside this `ar3n`.
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
-    /// The device to drive: `sim` (the simulated device) or `touch` (a Geomagic Touch
-    /// through OpenHaptics); default: the configuration's `device.kind`.
+    /// The device to drive: `sim` (the simulated device), `touch` (a Geomagic Touch
+    /// through OpenHaptics) or `dhd` (a Force Dimension device through its SDK); default: the
+    /// configuration's `device.kind`.
     #[arg(long)]
     pub device: Option<ar3n_config::DeviceKind>,
     /// Where `ar3n-web` serves the patient display and the console (default: the

@@ -41,7 +41,7 @@ pub fn run(
             protocol: "paper",
             arms: "personalised",
             seed: Some(1),
-            block_size: 1,
+            block_size: Some(1),
             created_unix_ms: 0,
         },
     )?;

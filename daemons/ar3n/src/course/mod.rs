@@ -205,7 +205,7 @@ pub fn export(a: ExportArgs) -> anyhow::Result<()> {
                 ar3n_export::bids::export_course(&store, &p, &a.out, env!("CARGO_PKG_VERSION"))?;
             println!(
                 "BIDS-motion: {} sessions, {} recordings, {} samples → {}",
-                s.participants,
+                s.sessions,
                 s.recordings,
                 s.samples,
                 s.dir.display()

@@ -68,9 +68,10 @@ pub struct InitArgs {
     /// system (and never printed: it would tell the allocation).
     #[arg(long)]
     seed: Option<u64>,
-    /// Subjects per balanced block (a multiple of the number of arms).
-    #[arg(long, default_value_t = 4)]
-    block_size: u32,
+    /// Subjects per balanced block (a multiple of the number of arms); default: the smallest
+    /// multiple of the arms that is at least 4 (6 for three arms).
+    #[arg(long)]
+    block_size: Option<u32>,
 }
 
 #[derive(clap::Args)]
@@ -130,7 +131,7 @@ fn init(a: InitArgs) -> anyhow::Result<()> {
         created.protocol.name,
         created.protocol.phases.len(),
         created.labels.join(", "),
-        a.block_size
+        created.block_size
     );
     Ok(())
 }

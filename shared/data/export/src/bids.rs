@@ -33,6 +33,8 @@ pub const BIDS_VERSION: &str = "1.10.0";
 pub struct BidsSummary {
     pub dir: PathBuf,
     pub participants: usize,
+    /// A course's sessions (BIDS `ses-NN` directories); 0 for a study (no sessions level).
+    pub sessions: usize,
     pub recordings: usize,
     pub samples: u64,
 }
@@ -462,6 +464,7 @@ fn write_all(
     Ok(BidsSummary {
         dir: w.root.clone(),
         participants: if course.is_some() { 1 } else { subjects.len() },
+        sessions: sessions.len(),
         recordings,
         samples: total,
     })

@@ -118,7 +118,8 @@ pub struct NewStudyRequest<'a> {
     pub arms: &'a str,
     /// The allocation seed; none: from /dev/urandom.
     pub seed: Option<u64>,
-    pub block_size: u32,
+    /// Subjects per balanced block; none: [`Allocation::default_block_size`].
+    pub block_size: Option<u32>,
     pub created_unix_ms: i64,
 }
 
@@ -129,6 +130,8 @@ pub struct CreatedStudy {
     pub origin: String,
     /// The concealed arm labels.
     pub labels: Vec<String>,
+    /// Subjects per balanced block (as given, or the default for the arms).
+    pub block_size: u32,
 }
 
 /// Creates the study in `db` (creating the database if need be): its protocol, its arms
@@ -153,20 +156,24 @@ pub fn create_study(db: &Path, r: &NewStudyRequest) -> Result<CreatedStudy, Admi
             u64::from_le_bytes(b)
         }
     };
-    let alloc = Allocation::new(seed, arms.len(), r.block_size).map_err(AdminError::Allocation)?;
+    let block_size = r
+        .block_size
+        .unwrap_or_else(|| Allocation::default_block_size(arms.len()));
+    let alloc = Allocation::new(seed, arms.len(), block_size).map_err(AdminError::Allocation)?;
     let mut store = Store::open(db)?;
     let key = store.create_study(&NewStudy {
         name: r.name.to_owned(),
         created_unix_ms: r.created_unix_ms,
         protocol_toml: text,
         allocation_seed: seed,
-        block_size: r.block_size,
+        block_size,
         arms: alloc.label_arms(&arms),
     })?;
     Ok(CreatedStudy {
         protocol,
         origin,
         labels: store.arm_labels(key)?,
+        block_size,
     })
 }
 
@@ -279,7 +286,7 @@ mod tests {
                     protocol: "paper-short",
                     arms: "er,policy",
                     seed: Some(3),
-                    block_size: 2,
+                    block_size: Some(2),
                     created_unix_ms: 1,
                 },
             )
@@ -293,6 +300,20 @@ mod tests {
             "{err}"
         );
         assert_eq!(find_study(&store, Some("b")).unwrap().name, "b");
+        // Three arms and no block size: a block that fits them, not the old refused 4.
+        let three = create_study(
+            &db,
+            &NewStudyRequest {
+                name: "c",
+                protocol: "paper-short",
+                arms: "er,policy,none",
+                seed: Some(3),
+                block_size: None,
+                created_unix_ms: 1,
+            },
+        )
+        .unwrap();
+        assert_eq!(three.block_size, 6);
         std::fs::remove_dir_all(db.parent().unwrap()).unwrap();
     }
 
@@ -306,7 +327,7 @@ mod tests {
                 protocol: "paper-short",
                 arms: "er,policy",
                 seed: Some(11),
-                block_size: 2,
+                block_size: Some(2),
                 created_unix_ms: 1,
             },
         )

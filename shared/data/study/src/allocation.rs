@@ -33,6 +33,15 @@ pub enum AllocationError {
 }
 
 impl Allocation {
+    /// The block size a study gets when none is given: the smallest multiple of the arms
+    /// that is at least 4 (4 for one, two or four arms, 6 for three, 5 for five): small blocks
+    /// keep the arms balanced at any time, and a block of at least 4 keeps the next
+    /// allocation hard to guess.
+    pub fn default_block_size(arms: usize) -> u32 {
+        let arms = arms.max(1) as u32;
+        4u32.div_ceil(arms) * arms
+    }
+
     /// `block_size` must be a positive multiple of `arms`.
     pub fn new(seed: u64, arms: usize, block_size: u32) -> Result<Allocation, AllocationError> {
         if !(1..=26).contains(&arms) {
@@ -88,6 +97,19 @@ impl Allocation {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_default_block_fits_the_arms() {
+        let got: Vec<u32> = (1..=7).map(Allocation::default_block_size).collect();
+        assert_eq!(got, [4, 4, 6, 4, 5, 6, 7]);
+        for arms in 1..=26 {
+            let b = Allocation::default_block_size(arms);
+            assert!(
+                Allocation::new(1, arms, b).is_ok(),
+                "{arms} arms, block {b}"
+            );
+        }
+    }
 
     #[test]
     fn every_block_is_balanced_and_the_sequence_depends_on_the_seed() {

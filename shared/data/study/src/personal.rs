@@ -542,7 +542,7 @@ mod tests {
                 protocol,
                 arms: "personalised,er",
                 seed: Some(4),
-                block_size: 2,
+                block_size: Some(2),
                 created_unix_ms: 1,
             },
         )

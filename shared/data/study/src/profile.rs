@@ -150,7 +150,7 @@ mod tests {
                 protocol: "paper",
                 arms: "er,const:0.5",
                 seed: Some(2),
-                block_size: 2,
+                block_size: Some(2),
                 created_unix_ms: 1,
             },
         )

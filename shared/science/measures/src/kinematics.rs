@@ -19,8 +19,10 @@ impl Default for FilterParams {
     }
 }
 
-/// `x` low-passed forward and backward, each end padded with its odd reflection (as
-/// scipy's `filtfilt`) so that the filter starts settled.
+/// `x` low-passed forward and backward, each end padded with its odd reflection of
+/// ⌈3·fs/fc⌉ samples, so that the filter starts settled: scipy's
+/// `filtfilt(b, a, x, padtype="odd", padlen=min(ceil(3*fs/fc), len(x)-1))` with
+/// `butter(2, fc, fs=fs)` (docs/measures.md; scipy's default padlen of 9 gives other figures).
 pub fn zero_phase_lowpass(x: &[f64], fs: f64, p: &FilterParams) -> Vec<f64> {
     let Ok(coeffs) = Coefficients::<f64>::from_params(
         Type::LowPass,
