@@ -15,6 +15,8 @@ mod course;
 mod operator;
 #[path = "web/outage.rs"]
 mod outage;
+#[path = "web/personal.rs"]
+mod personal;
 use operator::{pause_resume_skip_by_keys, stop_measured, unless_stall_cut};
 
 /// A short protocol with a countdown and a break; arms that always push (so that a stop

@@ -44,6 +44,9 @@ function buttons() {
   $("pause").disabled = !["countdown", "running", "break"].includes(p);
   $("resume").disabled = p !== "paused";
   $("skip").disabled = !running;
+  // In a break, the operator may end it early (a personalised arm's preparation then stops
+  // and the generalist stays, recorded); in every arm's break alike.
+  $("skip").textContent = p === "break" ? "End the break" : "Skip trial";
   // Today's patients' starts, as the subject's.
   for (const b of document.querySelectorAll("#patients button")) b.disabled = running || !task.operated;
 }

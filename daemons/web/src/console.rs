@@ -18,6 +18,9 @@ pub struct Console {
     pub policies_dir: PathBuf,
     pub cfg: SystemConfig,
     pub instance: ar3n_msg::Instance,
+    /// How a `personalised` arm's break and a personalised course's refit fine-tune and gate
+    /// (`web.personalisation`).
+    pub settings: std::sync::Arc<ar3n_personal::Settings>,
 }
 
 /// A subject's session, ready for the task.
@@ -28,8 +31,11 @@ pub struct Prepared {
     /// The session's name on the screens.
     pub origin: String,
     pub message: String,
+    /// What the session runs beside the active policy (for the keeper, `session_policy`).
+    pub policy: Option<SessionPolicy>,
 }
 
+use crate::session_policy::{RESTORE_FILE, SessionPolicy};
 use ar3n_rt::unix_ms;
 
 /// The console starts sessions on the daemons as they run, so it cannot set the device's
@@ -53,15 +59,15 @@ fn mapping_for(p: &ar3n_study::Protocol, cfg: &SystemConfig, study: &str) -> any
     Ok(())
 }
 
-/// A study with a `personalised` arm prepares that arm's policy in the break, which takes
-/// the trainer the console does not have, and one with a `teach` arm runs another policy
-/// file than the running daemon's: every subject of such a study (whatever its arm, so that
-/// the refusal does not tell it) is run with `ar3n study run`.
+/// A study with a `teach` arm starts every subject (whatever its arm, so that the
+/// daemons look the same for every arm) from a copy of its policy files under one name,
+/// which only the runner does: every subject of such a study (the refusal the same for
+/// every arm) is run with `ar3n study run`.
 fn runnable_here(needs_runner: bool, study: &str) -> anyhow::Result<()> {
     if needs_runner {
         bail!(
-            "`{study}` has an arm whose policy file the console cannot prepare or load: run its \
-             subjects with `ar3n study run`"
+            "`{study}` has an arm whose policy file the console cannot load under the study's \
+             one name: run its subjects with `ar3n study run`"
         );
     }
     Ok(())
@@ -203,8 +209,12 @@ impl Console {
             )));
         }
         mapping_for(&p.protocol, &self.cfg, study)
-            .and_then(|()| runnable_here(p.study_personalised || p.uses_teach, study))
+            .and_then(|()| runnable_here(p.uses_teach, study))
             .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
+        let policy = match p.study_personalised {
+            true => Some(self.personalised_study(&p)?),
+            false => None,
+        };
         let file = self.write_session_file(&p)?;
         store
             .log_event(
@@ -223,7 +233,116 @@ impl Console {
                 p.first + 1,
                 p.subject.arm
             ),
+            policy,
         })
+    }
+
+    /// The policy the console's sessions start from: the one a finished session's keeper
+    /// is to activate again, else the one active now.
+    fn generalist(&self) -> Result<(PathBuf, Vec<u8>), ConsoleError> {
+        let run_dir = self.instance.run_dir();
+        let named = [RESTORE_FILE, ar3n_msg::ACTIVE_POLICY_FILE]
+            .into_iter()
+            .find_map(|f| {
+                let t = std::fs::read_to_string(run_dir.join(f)).ok()?;
+                (!t.trim().is_empty()).then(|| PathBuf::from(t.trim()))
+            })
+            .ok_or_else(|| {
+                ConsoleError::Refused(
+                    "no policy is active on this instance: the session's policy is chosen \
+                     against the active one (the generalist); activate one first"
+                        .into(),
+                )
+            })?;
+        let bytes = std::fs::read(&named).map_err(|e| {
+            ConsoleError::Refused(format!(
+                "cannot read the active policy {}: {e}; activate a policy file that exists",
+                named.display()
+            ))
+        })?;
+        Ok((named, bytes))
+    }
+
+    fn limits(&self) -> ar3n_policy::Limits {
+        ar3n_policy::Limits {
+            max_file_bytes: self.cfg.policy.max_file_bytes,
+            max_inference_us: self.cfg.policy.max_inference_us,
+        }
+    }
+
+    /// Writes `bytes` into the run directory as `name` and activates it on the policy daemon
+    /// (before the session starts: its answer is waited for).
+    fn activate_for_session(&self, name: &str, bytes: &[u8]) -> Result<PathBuf, ConsoleError> {
+        let file = self.instance.run_dir().join(name);
+        ar3n_policy::write_file(&file, bytes)
+            .with_context(|| format!("cannot write the session's policy {}", file.display()))?;
+        ar3n_daemon::request_activation(&file, &self.instance, Duration::from_secs(10)).map_err(
+            |e| {
+                let _ = std::fs::remove_file(&file);
+                ConsoleError::Refused(format!("the session's policy: {e:#}"))
+            },
+        )?;
+        Ok(file)
+    }
+
+    /// A subject of a study with a `personalised` arm: the break that prepares the arm's
+    /// phase (every subject's, so that the console shows the same for every arm), and for a
+    /// personalised subject the preparation itself, or (resumed at or after the break) the
+    /// decision recorded then, or made now, activated before the session starts.
+    fn personalised_study(&self, p: &SubjectSession) -> Result<SessionPolicy, ConsoleError> {
+        let arm_from = p.session.runs.iter().position(|r| r.blinded);
+        let prepares_after = arm_from.filter(|&k| k > 0 && p.first < k).map(|k| k as u64);
+        let mut sp = SessionPolicy {
+            subject: p.subject.key.0 as u64,
+            code: p.subject.code.clone(),
+            study: p.study.key,
+            db: self.db.clone().expect("prepared from the database"),
+            prepares_after,
+            brk: None,
+            restore: None,
+            installed: Vec::new(),
+        };
+        let Some(k) = p.personalise_before() else {
+            return Ok(sp);
+        };
+        let (generalist_file, generalist) = self.generalist()?;
+        let model = self.cfg.model();
+        sp.restore = Some(generalist_file);
+        if p.first < k {
+            let policy_dir = self.instance.policy_dir(&self.cfg.policy.dir);
+            sp.brk = Some(ar3n_study::personal::LiveBreak::new(
+                &std::path::absolute(&sp.db).context("resolving the study database")?,
+                p.study.clone(),
+                p.subject.clone(),
+                k,
+                p.session.runs[k - 1].break_after_s,
+                &policy_dir,
+                self.limits(),
+                generalist,
+                (*self.settings).clone(),
+                model,
+            ));
+            return Ok(sp);
+        }
+        let mut store = self.store()?;
+        let personaliser = ar3n_study::personal::Personaliser {
+            generalist: &generalist,
+            settings: &self.settings,
+            cfg: &model,
+        };
+        let (bytes, _) = ar3n_study::personal::at_break(
+            &mut store,
+            &p.study,
+            &p.subject,
+            k,
+            &personaliser,
+            unix_ms(),
+        )
+        .map_err(|e| ConsoleError::Internal(e.into()))?;
+        // Under one name for every resumed subject.
+        sp.installed
+            .push(self.activate_for_session("console-session-policy.onnx", &bytes)?);
+        Ok(sp)
     }
 
     /// Today's patients (a session scheduled today, and what became of it) and every
@@ -272,21 +391,53 @@ impl Console {
         let v = course::view(&store, code, today, &model).map_err(course_error)?;
         let slot = v.session_slot(today, None).map_err(course_error)?.clone();
         // Refused before the session is begun (nothing recorded as begun).
-        if matches!(
-            v.patient.course.assistance,
-            ar3n_study::Arm::Personalised | ar3n_study::Arm::Teach
-        ) {
+        if v.patient.course.assistance == ar3n_study::Arm::Teach {
             return Err(ConsoleError::Refused(format!(
-                "{code}'s course runs its own policy file ({}), which the console cannot \
-                 prepare or load: run the session with `ar3n patient session`",
-                v.patient.course.assistance
+                "{code}'s course runs the learning-aware policy file, which the console does \
+                 not load: run the session with `ar3n patient session`"
             )));
         }
-        let (_, p) = course::begin_session(&mut store, &v, &slot, today, unix_ms(), &model)
+        let generalist = match v.patient.course.assistance == ar3n_study::Arm::Personalised {
+            true => Some(self.generalist()?),
+            false => None,
+        };
+        let (row, p) = course::begin_session(&mut store, &v, &slot, today, unix_ms(), &model)
             .map_err(course_error)?;
         let total = p.session.runs.len();
         mapping_for(&p.protocol, &self.cfg, &v.patient.course.plan)
             .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
+        // A personalised course: this session's policy, chosen from the sessions before
+        // (recorded once; a session gone on with runs the decision it began with).
+        let policy = match generalist {
+            Some((generalist_file, generalist)) if p.course_refit => {
+                let personaliser = ar3n_study::personal::Personaliser {
+                    generalist: &generalist,
+                    settings: &self.settings,
+                    cfg: &model,
+                };
+                let (bytes, _) = ar3n_study::refit::before_session(
+                    &mut store,
+                    &v,
+                    &row,
+                    &p,
+                    &personaliser,
+                    unix_ms(),
+                )
+                .map_err(|e| ConsoleError::Internal(e.into()))?;
+                let name = format!("course-{}-s{:02}.onnx", v.patient.code, slot.index + 1);
+                Some(SessionPolicy {
+                    subject: p.subject.key.0 as u64,
+                    code: p.subject.code.clone(),
+                    study: p.study.key,
+                    db: self.db.clone().expect("prepared from the database"),
+                    prepares_after: None,
+                    brk: None,
+                    installed: vec![self.activate_for_session(&name, &bytes)?],
+                    restore: Some(generalist_file),
+                })
+            }
+            _ => None,
+        };
         let file = self.write_session_file(&p)?;
         Ok(Prepared {
             file,
@@ -300,6 +451,7 @@ impl Console {
                 p.first + 1,
                 v.patient.course.assistance
             ),
+            policy,
         })
     }
 
@@ -395,11 +547,11 @@ mod tests {
     use ar3n_config::DeviceKind;
 
     #[test]
-    fn a_study_with_a_personalised_arm_is_sent_to_the_runner_without_naming_the_arm() {
+    fn a_study_with_a_teach_arm_is_sent_to_the_runner_without_naming_the_arm() {
         runnable_here(false, "s").unwrap();
         let e = format!("{:#}", runnable_here(true, "s").unwrap_err());
         assert!(e.contains("ar3n study run"), "{e}");
-        assert!(!e.contains("personalis"), "the refusal names the arm: {e}");
+        assert!(!e.contains("teach"), "the refusal names the arm: {e}");
     }
 
     #[test]

@@ -26,6 +26,8 @@ pub struct App {
     pub commands: std::sync::Mutex<Sender<OperatorCommand>>,
     pub access: Access,
     pub console: console::Console,
+    /// Sessions whose policy the keeper follows (`session_policy`).
+    pub plans: std::sync::Mutex<Sender<crate::session_policy::SessionPolicy>>,
     /// Shutdown: the screens' streams end, so the server can.
     pub signals: ar3n_rt::Signals,
 }
@@ -301,7 +303,17 @@ fn ready_to_start(app: &App) -> Result<(), ApiError> {
     Ok(())
 }
 
-fn start_prepared(app: &App, p: console::Prepared) -> Result<Json<Value>, ApiError> {
+fn start_prepared(app: &App, mut p: console::Prepared) -> Result<Json<Value>, ApiError> {
+    // The keeper follows the session from before it starts.
+    if let Some(sp) = p.policy.take() {
+        app.plans
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .send(sp)
+            .map_err(|_| {
+                ConsoleError::Unavailable("the session-policy thread has stopped".into())
+            })?;
+    }
     let mut cmd = OperatorCommand::new(Command::Start);
     cmd.session = Text::new(&p.file.display().to_string());
     cmd.start_at = p.first as u32;

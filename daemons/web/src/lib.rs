@@ -7,6 +7,7 @@ pub mod access;
 pub mod bridge;
 mod console;
 mod http;
+mod session_policy;
 pub mod view;
 
 use anyhow::Context;
@@ -77,9 +78,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         signals: s.signals.clone(),
         heartbeat: s.heartbeat.clone(),
     };
+    let settings = match web.personalisation.as_str() {
+        "" => ar3n_personal::Settings::default(),
+        f => ar3n_personal::Settings::load(Some(std::path::Path::new(f))).with_context(|| {
+            format!("web.personalisation = \"{f}\" (the console's personalisation settings)")
+        })?,
+    };
     let bridge = std::thread::Builder::new()
         .name("web-bridge".into())
         .spawn(move || bridge.run())?;
+    let (plans_tx, plans) = std::sync::mpsc::channel();
+    {
+        let (shared, instance, signals) = (shared.clone(), s.instance.clone(), s.signals.clone());
+        std::thread::Builder::new()
+            .name("session-policy".into())
+            .spawn(move || session_policy::keep(shared, instance, plans, signals))?;
+    }
     let app = Arc::new(http::App {
         shared,
         commands: std::sync::Mutex::new(tx),
@@ -93,7 +107,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .unwrap_or_else(|| PathBuf::from(&web.policies_dir)),
             cfg: s.cfg.clone(),
             instance: s.instance.clone(),
+            settings: Arc::new(settings),
         },
+        plans: std::sync::Mutex::new(plans_tx),
         signals: s.signals.clone(),
     });
     let rt = tokio::runtime::Builder::new_current_thread()

@@ -1,6 +1,8 @@
 //! A course's session started from the console's start page (issue 25): the patient scheduled
 //! today is listed with a start, the session runs live on the simulated device and is recorded
-//! as the course's, and the patient's page shows it done with its figures.
+//! as the course's, and the patient's page shows it done with its figures. A personalised
+//! course's session (issue 36) runs the policy chosen before it, recorded once and shown on
+//! the patient's page, and leaves the generalist active.
 
 use super::{PROTOCOL, console_phase, stop, up_console};
 use ar3n_system_tests::browser::Browser;
@@ -54,7 +56,25 @@ fn today_s_patient_is_started_from_the_console_and_their_page_shows_the_session(
         "--start",
         &today.to_string(),
     ]);
-    let (up, addr) = up_console(&sys, &db, "127.0.0.1:0", &[]);
+    // A second patient on a personalised course: its session's policy chosen before it.
+    ar3n_ok(&[
+        "patient",
+        "add",
+        db.to_str().unwrap(),
+        "P02",
+        "--plan",
+        plan.to_str().unwrap(),
+        "--assistance",
+        "personalised",
+        "--weekdays",
+        &weekday,
+        "--weeks",
+        "2",
+        "--start",
+        &today.to_string(),
+    ]);
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../policies/ar3n-default.onnx");
+    let (up, addr) = up_console(&sys, &db, "127.0.0.1:0", &["--policy", shipped]);
     let b = Browser::new(1280, 800);
     b.goto(&format!("http://{addr}/console"));
     // Listed today, with its start once the task is idle and operated.
@@ -133,5 +153,61 @@ fn today_s_patient_is_started_from_the_console_and_their_page_shows_the_session(
         let t = b.js("return document.getElementById('patients').textContent");
         t.as_str().is_some_and(|t| t.contains(shown)).then_some(())
     });
+
+    // The personalised course's first session: nothing earlier to fit, so the generalist,
+    // recorded once and run as the session's own file; the generalist active again after.
+    let run_dir = sys.instance.run_dir().to_path_buf();
+    let active = || {
+        std::fs::read_to_string(run_dir.join(ar3n_msg::ACTIVE_POLICY_FILE))
+            .ok()
+            .map(|t| t.trim().to_owned())
+    };
+    let generalist = std::fs::canonicalize(shipped).unwrap();
+    wait_for(10.0, "P02 startable", || {
+        let v = b.js(
+            "const x = document.querySelector('#patients button[data-patient=\"P02\"]'); \
+             return !!x && !x.disabled",
+        );
+        (v == true).then_some(())
+    });
+    b.click("#patients button[data-patient=\"P02\"]");
+    wait_for(30.0, "P02's session policy active", || {
+        active()
+            .is_some_and(|a| a.ends_with("course-P02-s01.onnx"))
+            .then_some(())
+    });
+    wait_for(60.0, "P02's session to end in the console", || {
+        (console_phase(&b) == "done").then_some(())
+    });
+    wait_for(
+        30.0,
+        "the generalist active again after P02's session",
+        || (active().map(std::path::PathBuf::from) == Some(generalist.clone())).then_some(()),
+    );
+    assert!(!run_dir.join("course-P02-s01.onnx").exists());
+    let store = ar3n_store::Store::open(&db).unwrap();
+    let p2 = store.patient("P02").unwrap();
+    let sessions = store.course_sessions(&p2).unwrap();
+    assert_eq!(sessions.len(), 1);
+    let d = store
+        .personalisation_for(sessions[0].subject, 0)
+        .unwrap()
+        .expect("the session's decision recorded");
+    assert!(!d.personalised);
+    assert_eq!(
+        d.reason.as_deref(),
+        Some("the course's first session: no earlier session to fit")
+    );
+    b.goto(&format!("http://{addr}/patients/P02"));
+    let page = b
+        .js("return document.body.textContent")
+        .as_str()
+        .unwrap()
+        .to_owned();
+    assert!(
+        page.contains("Policy by session") && page.contains("no earlier session to fit"),
+        "{}",
+        &page[..page.len().min(800)]
+    );
     stop(up);
 }

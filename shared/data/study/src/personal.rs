@@ -444,6 +444,22 @@ impl LiveBreak {
 }
 
 impl LiveBreak {
+    /// The break is over before a decision was in place (the operator ended it early, or
+    /// the next trial began before the preparation was done): the generalist stays for the
+    /// rest of the session, recorded with `reason`. A preparation still running goes on
+    /// on its own thread to its end and its result is dropped (the trainer has no way to be
+    /// stopped part way); nothing is installed. Returns whether a decision was recorded
+    /// now (none when the break's decision was already in).
+    pub fn break_over(&mut self, store: &mut Store, reason: &str) -> Result<bool, BreakError> {
+        if self.done() {
+            return Ok(false);
+        }
+        self.state = BreakState::Done;
+        let d = Personalised::kept(&self.subject, self.run, &self.generalist, reason.to_owned());
+        store.put_personalisation(&d.row)?;
+        Ok(true)
+    }
+
     /// At the session's end: a preparation still running is waited for and recorded as
     /// the generalist staying (the session ended first); the installed file is removed (the
     /// decision and the file are in the database).

@@ -16,6 +16,10 @@ pub struct WebParams {
     pub token: String,
     /// Where the console lists policy files (`*.onnx`) to activate.
     pub policies_dir: String,
+    /// How the console's sessions personalise: a settings file as `ar3n study run
+    /// --personalisation` reads (a `personalised` arm's break, a personalised course's refit
+    /// before each session); empty: the built-in settings, sized for a release build.
+    pub personalisation: String,
 }
 
 impl Default for WebParams {
@@ -24,6 +28,7 @@ impl Default for WebParams {
             listen: "127.0.0.1:8350".into(),
             token: String::new(),
             policies_dir: "policies".into(),
+            personalisation: String::new(),
         }
     }
 }
