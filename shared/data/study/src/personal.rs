@@ -683,6 +683,66 @@ mod tests {
     }
 
     #[test]
+    fn a_break_over_before_its_decision_keeps_the_generalist_once() {
+        let dir = std::env::temp_dir().join(format!("ar3n-break-over-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let db = dir.join("study.sqlite");
+        create_study(
+            &db,
+            &NewStudyRequest {
+                name: "b",
+                protocol: "paper-short",
+                arms: "personalised,er",
+                seed: Some(4),
+                block_size: Some(2),
+                created_unix_ms: 1,
+            },
+        )
+        .unwrap();
+        let mut store = open_existing(&db).unwrap();
+        let study = find_study(&store, None).unwrap();
+        for code in ["S01", "S02"] {
+            enroll(&mut store, &study, code, 2).unwrap();
+        }
+        let me = subject_in(&store, &study, "personalised");
+        let cfg = Config::default();
+        let s = crate::SubjectSession::prepare(&store, study.clone(), &me.code, &cfg).unwrap();
+        let k = s.personalise_before().unwrap();
+        let mut b = LiveBreak::new(
+            &db,
+            study.clone(),
+            me.clone(),
+            k,
+            30.0,
+            &dir.join("policies"),
+            ar3n_policy::Limits::default(),
+            generalist(),
+            small(),
+            cfg,
+        );
+        // Nothing recorded yet: the break waits for the trials before it.
+        assert_eq!(b.poll(&mut store).unwrap(), None);
+        assert!(b.break_over(&mut store, "the operator ended the break early").unwrap());
+        // Once: a second end, a poll and the session's end record nothing more.
+        assert!(!b.break_over(&mut store, "again").unwrap());
+        assert_eq!(b.poll(&mut store).unwrap(), None);
+        let file = b.file();
+        b.finish(&mut store).unwrap();
+        let rows = store.personalisations(me.key).unwrap();
+        assert_eq!(rows.len(), 1, "{rows:?}");
+        assert!(!rows[0].personalised);
+        assert_eq!(rows[0].before_run as usize, k);
+        assert_eq!(
+            rows[0].reason.as_deref(),
+            Some("the operator ended the break early")
+        );
+        assert_eq!(rows[0].policy_sha256, ar3n_policy::sha256_hex(&generalist()));
+        assert!(!file.exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn too_little_tracing_keeps_the_generalist_and_says_why() {
         // The shortened protocol's T0 and T1 are 12 s: too few wind draws to fit.
         let (dir, store, study) = study("short", "paper-short");
