@@ -397,3 +397,121 @@ fn live_until_interrupted(sys: &System, db_s: &str, cfg_s: &str, pol: &str) -> V
     }
     best.concat()
 }
+
+/// The online layer live (issue 36): with `policy.online_scale` on, the policy daemon scales
+/// the policy's gains by the bandit's choice, every gain's factor is recorded, and a policy
+/// subject's live trials agree with the same subject's offline run under the same
+/// configuration (mean error within 10 %, as the other arms; mean κ of the policy trial
+/// within 15 %), while the same subject offline without the layer runs a gain a quarter or more
+/// above both.
+#[test]
+fn the_online_layer_runs_live_and_agrees_with_the_offline_run() {
+    let _alone = ar3n_system_tests::machine_alone();
+    let sys = System::new("online-live");
+    let db = sys.dir.path().join("o.sqlite");
+    let db_s = db.to_str().unwrap();
+    let cfg = sys.dir.path().join("online.toml");
+    // Scales well below 1 and short blocks: the layer's effect is plain in one trial, and
+    // the choice between the two scales it may make changes the gain by a sixth at most.
+    std::fs::write(
+        &cfg,
+        "[policy]\nonline_scale = true\n[online]\nscales = [0.5, 0.6]\nblock_decisions = 50\n",
+    )
+    .unwrap();
+    let cfg_s = cfg.to_str().unwrap();
+    let pol = policy();
+    for study in ["offline", "plain", "live"] {
+        init(db_s, study, "paper-short", "policy");
+    }
+    for (study, config) in [("offline", Some(cfg_s)), ("plain", None)] {
+        let mut args = vec![
+            "study",
+            "run",
+            db_s,
+            "--study",
+            study,
+            "--offline",
+            "--cohort",
+            "1",
+            "--policy",
+            &pol,
+        ];
+        if let Some(c) = config {
+            args.extend(["--config", c]);
+        }
+        ar3n(&args);
+    }
+    ar3n(&["study", "enroll", db_s, "--study", "live", "--cohort", "1"]);
+    ar3n(&[
+        "study",
+        "run",
+        db_s,
+        "--study",
+        "live",
+        "V001-A",
+        "--config",
+        cfg_s,
+        "--policy",
+        &pol,
+        "--web-listen",
+        "127.0.0.1:0",
+        "--instance",
+        sys.instance.name(),
+    ]);
+    let (live, off, plain) = (
+        summaries(&db, "live"),
+        summaries(&db, "offline"),
+        summaries(&db, "plain"),
+    );
+    assert_eq!(live.len(), 4, "{live:?}");
+    let kappa = |v: &Value| v["metrics"]["mean_kappa"].as_f64().unwrap();
+    for (l, (o, p)) in live.iter().zip(off.iter().zip(&plain)) {
+        assert_eq!((&l.1, &l.2), (&o.1, &o.2), "the same trials");
+        if l.3["interrupted"] == true {
+            // A host stall cut it (docs/realtime.md): nothing to compare.
+            assert!(ar3n_system_tests::is_stall(
+                ar3n_system_tests::interruption(&l.3).as_ref()
+            ));
+            continue;
+        }
+        let (a, b) = (mean_error(&l.3), mean_error(&o.3));
+        assert!(
+            (a - b).abs() <= 0.10 * b,
+            "{}: live {a} vs offline {b}",
+            l.1
+        );
+        if l.1 == "T2" {
+            let (kl, ko, kp) = (kappa(&l.3), kappa(&o.3), kappa(&p.3));
+            assert!(
+                (kl - ko).abs() <= 0.15 * ko,
+                "T2 κ: live {kl} vs offline {ko}"
+            );
+            // (Less help, more error, a higher proposed gain: the layer's 0.5–0.6 ends as
+            // a third less κ, 0.23 against 0.31 on 2026-12-24, not half.)
+            assert!(kp > 1.25 * ko, "T2 κ without the layer {kp} vs with {ko}");
+        }
+    }
+    // Every gain of the live run carries its factor: 1 outside the policy's trial, one of
+    // the scales in it, and the bandit's choice recorded as it changed.
+    let c = rusqlite::Connection::open(&db).unwrap();
+    let scales: Vec<f64> = c
+        .prepare(
+            "SELECT g.scale FROM gains g JOIN runs r ON g.run = r.id JOIN subjects s ON r.subject = s.id
+             JOIN studies st ON s.study = st.id WHERE st.name = 'live' ORDER BY g.run, g.seq",
+        )
+        .unwrap()
+        .query_map([], |r| r.get(0))
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
+    assert!(!scales.is_empty());
+    assert!(
+        scales.iter().all(|s| [0.5, 0.6, 1.0].contains(s)),
+        "{:?}",
+        scales
+            .iter()
+            .filter(|s| ![0.5, 0.6, 1.0].contains(*s))
+            .collect::<Vec<_>>()
+    );
+    assert!(scales.iter().any(|s| *s < 1.0), "no gain scaled");
+}

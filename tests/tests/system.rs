@@ -494,7 +494,9 @@ impl Injector {
                 trial_id: 1,
                 block: seq,
                 errors: [0.0; 25],
-                _reserved: 0,
+                policy_trial: 1,
+                reward: 0.0,
+                layer_seed: 0,
             })
             .unwrap();
     }

@@ -25,6 +25,53 @@ pub struct Inference {
     gain_seq: u64,
     last_kappa: f64,
     prewarm: Prewarm,
+    /// The online layer over the policy's gain, when `policy.online_scale` is on.
+    pub online: Option<OnlineLayer>,
+}
+
+/// The online layer live (`ar3n_core::online`, as the offline runner applies it): one
+/// bandit per session (a new session is a new `layer_seed`), fed the reward of every
+/// decision of the trials that run the policy, told when such a trial ends, and scaling
+/// every gain it answers in them. It allocates only when a session begins.
+pub struct OnlineLayer {
+    params: ar3n_core::online::OnlineParams,
+    session: Option<(u64, ar3n_core::online::OnlineScale)>,
+    /// The policy trial whose decisions it is counting.
+    trial: Option<u64>,
+}
+
+impl OnlineLayer {
+    pub fn new(params: ar3n_core::online::OnlineParams) -> OnlineLayer {
+        OnlineLayer {
+            params,
+            session: None,
+            trial: None,
+        }
+    }
+
+    /// The gain to run for `raw` (the policy's answer to `h`), and the factor applied.
+    pub fn gain(&mut self, h: &ErrorHistory, raw: f64) -> (f64, f64) {
+        if h.policy_trial == 0 {
+            if let (Some((_, s)), Some(_)) = (self.session.as_mut(), self.trial.take()) {
+                s.end_trial();
+            }
+            return (raw, 1.0);
+        }
+        if self.session.as_ref().map(|(seed, _)| *seed) != Some(h.layer_seed) {
+            let fresh = ar3n_core::online::OnlineScale::new(self.params.clone(), h.layer_seed);
+            self.session = Some((h.layer_seed, fresh));
+            self.trial = None;
+        }
+        let Some((_, s)) = self.session.as_mut() else {
+            return (raw, 1.0);
+        };
+        if self.trial.is_some_and(|t| t != h.trial_id) {
+            s.end_trial();
+        }
+        self.trial = Some(h.trial_id);
+        s.observe(h.reward);
+        (s.apply(raw), s.scale())
+    }
 }
 
 /// The throw-away inference before each expected history (`policy.prewarm_us`).
@@ -109,6 +156,7 @@ impl Inference {
             gain_seq: 0,
             last_kappa: 0.0,
             prewarm,
+            online: None,
         }
     }
 
@@ -244,6 +292,10 @@ impl Inference {
                 self.last_kappa
             }
         };
+        let (kappa, scale) = match self.online.as_mut() {
+            Some(layer) => layer.gain(h, kappa),
+            None => (kappa, 1.0),
+        };
         let t1 = monotonic_ns();
         self.prewarm.pending = Some(*h);
         self.last_kappa = kappa;
@@ -255,6 +307,7 @@ impl Inference {
             history_t_ns: h.t_ns,
             kappa,
             policy_id: p.id(),
+            scale,
         });
         let t = &mut self.stats.timing;
         self.stats.cycles += 1;
@@ -280,7 +333,9 @@ mod tests {
             trial_id: 1,
             block: 1,
             errors: [0.3; ar3n_msg::HISTORY_LEN],
-            _reserved: 0,
+            policy_trial: 1,
+            reward: 0.0,
+            layer_seed: 0,
         }
     }
 
@@ -303,6 +358,74 @@ mod tests {
         assert_eq!(off.wait(110_000_000, idle), idle);
     }
 
+    /// The layer fed live (one history per decision, the reward of the decision that ended
+    /// with it) makes the same choices as the offline runner's (apply, step, observe, and
+    /// the trial's end), from the same seed and rewards; trials without the policy pass
+    /// through unscaled and teach it nothing.
+    #[test]
+    fn the_online_layer_live_chooses_as_offline_from_the_same_rewards() {
+        let params = ar3n_core::online::OnlineParams {
+            scales: vec![0.5, 0.8, 1.0],
+            block_decisions: 10,
+            ..Default::default()
+        };
+        let reward = |trial: u64, k: u64| -0.01 * ((trial * 37 + k * 11) % 7) as f64;
+        let mut offline = ar3n_core::online::OnlineScale::new(params.clone(), 42);
+        let mut expected = Vec::new();
+        for trial in [2u64, 3] {
+            for k in 1..=27 {
+                expected.push(offline.scale());
+                offline.observe(reward(trial, k));
+            }
+            offline.end_trial();
+        }
+        let mut live = OnlineLayer::new(params);
+        let h = |trial_id, k, policy| ErrorHistory {
+            seq: k,
+            t_ns: 0,
+            trial_id,
+            block: k,
+            errors: [0.3; ar3n_msg::HISTORY_LEN],
+            policy_trial: policy,
+            reward: if policy == 1 {
+                reward(trial_id, k)
+            } else {
+                -9.0
+            },
+            layer_seed: 42,
+        };
+        // An unassisted trial first: unscaled, not counted.
+        for k in 1..=30 {
+            assert_eq!(live.gain(&h(1, k, 0), 0.4), (0.4, 1.0));
+        }
+        // The gain answering history k runs in decision k + 1, under the scale chosen after
+        // decision k's reward: offline's `scale()` before decision k + 1's `observe`. (A
+        // trial's first decision runs before any history: the servo's gain then.)
+        let mut got = Vec::new();
+        let mut want = Vec::new();
+        for (t, trial) in [2u64, 3].into_iter().enumerate() {
+            for k in 1..=27 {
+                let (kappa, scale) = live.gain(&h(trial, k, 1), 0.4);
+                assert!((kappa - (0.4 * scale).min(1.0)).abs() < 1e-12);
+                if k < 27 {
+                    got.push(scale);
+                    want.push(expected[t * 27 + k as usize]);
+                }
+            }
+        }
+        assert_eq!(got, want);
+        assert!(
+            expected.iter().any(|s| *s != 1.0),
+            "the test chose nothing: {expected:?}"
+        );
+        // A new session (a new seed) starts the bandit afresh.
+        let before = live.session.as_ref().map(|(seed, _)| *seed);
+        let mut next = h(1, 1, 1);
+        next.layer_seed = 7;
+        let (_, scale) = live.gain(&next, 0.4);
+        assert_eq!((before, scale), (Some(42), 1.0));
+    }
+
     #[test]
     fn only_finite_distances_are_answered() {
         let mut h = ErrorHistory {
@@ -311,7 +434,9 @@ mod tests {
             trial_id: 1,
             block: 1,
             errors: [0.3; ar3n_msg::HISTORY_LEN],
-            _reserved: 0,
+            policy_trial: 1,
+            reward: 0.0,
+            layer_seed: 0,
         };
         assert!(usable(&h));
         for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.1] {

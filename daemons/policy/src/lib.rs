@@ -164,9 +164,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (cfg.policy.prewarm_us * 1e3) as u64,
         1_000_000_000 / u64::from(cfg.env.control_hz),
     );
-    let inference = infer::Inference::new(
+    let mut inference = infer::Inference::new(
         listener, hist_sub, gain_pub, state_pub, status, rx, trash_tx, prewarm,
     );
+    if cfg.policy.online_scale {
+        tracing::info!(
+            "the online layer scales the policy's gains (policy.online_scale): scales {:?}, \
+             blocks of {} decisions",
+            cfg.online.scales,
+            cfg.online.block_decisions
+        );
+        inference.online = Some(infer::OnlineLayer::new(cfg.online.clone()));
+    }
     ar3n_rt::notify_ready("policy ready");
     tracing::info!(
         "policy daemon on instance `{}`, watching {}",

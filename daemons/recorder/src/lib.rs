@@ -204,6 +204,7 @@ impl Ports {
                 t_ns: g.t_ns,
                 kappa: g.kappa,
                 policy_id: g.policy_id,
+                scale: g.scale,
             }));
         }
         while let Ok(Some(p)) = self.policy.receive() {

@@ -252,6 +252,7 @@ mod tests {
             history_t_ns: 0,
             kappa,
             policy_id: 1,
+            scale: 1.0,
         };
         assert!(c.check_gain(g(0.5)).is_some());
         assert!(c.check_gain(g(f64::NAN)).is_none());

@@ -181,6 +181,7 @@ fn bad_gain_and_bad_path_fault() {
         history_t_ns: 0,
         kappa: f64::NAN,
         policy_id: 9,
+        scale: 1.0,
     });
     let (_, tel) = step(&mut s, &state(1, [5.4, 0.0], 7), 1_000_000);
     assert_eq!(tel.fault().unwrap(), Some(Fault::NonFiniteGain));
@@ -205,6 +206,7 @@ fn stale_gain_ramps_kappa_to_zero() {
         history_t_ns: 0,
         kappa: 0.8,
         policy_id: 9,
+        scale: 1.0,
     });
     let (_, tel) = step(&mut s, &state(1, [5.4, 0.0], 7), 10_000_000);
     assert_eq!(tel.kappa, 0.8);

@@ -77,7 +77,9 @@ fn steady_state_cycle_allocates_only_iceoryx2s_per_sample_state() {
                     trial_id: 1,
                     block: seq / 20,
                     errors: [0.0; 25],
-                    _reserved: 0,
+                    policy_trial: 1,
+                    reward: 0.0,
+                    layer_seed: 0,
                 })
                 .unwrap();
         }

@@ -308,6 +308,9 @@ impl Task {
             monotonic_ns(),
         );
         let mut hist_seq = 0u64;
+        let runs_policy = run.assistance == ar3n_msg::Assistance::Policy;
+        // The online layer's seed for the session, as the offline runner's.
+        let layer_seed = session.runs.first().map_or(0, |r| r.seed);
         while !tracker.done() && watch.interruption.is_none() {
             if s.signals.stop_requested() {
                 watch.interruption = Some(Interruption::Stopped);
@@ -339,7 +342,7 @@ impl Task {
                 if !watch.sample(&t) {
                     continue;
                 }
-                if let Some(errors) = tracker.on_telemetry(&t) {
+                if let Some((errors, reward)) = tracker.on_telemetry(&t) {
                     hist_seq += 1;
                     let _ = self.hist_pub.send_copy(ErrorHistory {
                         seq: hist_seq,
@@ -347,7 +350,9 @@ impl Task {
                         trial_id,
                         block: hist_seq,
                         errors,
-                        _reserved: 0,
+                        policy_trial: runs_policy as u32,
+                        reward,
+                        layer_seed,
                     });
                     let _ = self.hist_event.notify();
                 }

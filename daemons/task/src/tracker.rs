@@ -43,8 +43,8 @@ impl TrialTracker {
     }
 
     /// Feeds one telemetry sample of this trial; returns the history to publish at the
-    /// end of each control period.
-    pub fn on_telemetry(&mut self, t: &ServoTelemetry) -> Option<[f32; HISTORY_LEN]> {
+    /// end of each control period, and the reward of the decision that ended there.
+    pub fn on_telemetry(&mut self, t: &ServoTelemetry) -> Option<([f32; HISTORY_LEN], f64)> {
         if self.done || t.state_seq < t.trial_start_seq {
             return None;
         }
@@ -74,7 +74,7 @@ impl TrialTracker {
         for (dst, e) in h.iter_mut().zip(self.window.observation()) {
             *dst = *e as f32;
         }
-        Some(h)
+        Some((h, d.terms.total))
     }
 
     pub fn summary(

@@ -41,12 +41,21 @@ pub struct RunArgs {
     /// An experiment (docs/personalisation.md): over every policy run of the cohort, a gain
     /// scale chosen within each session by Thompson sampling over blocks of decisions
     /// (`ar3n_core::online`); its settings from FILE (TOML: scales, block_decisions, …) or
-    /// the defaults. Not used by live runs.
+    /// the configuration's `[online]`. The configuration's `policy.online_scale = true` turns
+    /// it on for every run, live (in the policy daemon) and offline, without this flag.
     #[arg(long, value_name = "FILE", requires = "cohort")]
     online_scale: Option<Option<std::path::PathBuf>>,
 }
 
 pub(super) type Prepared = ar3n_study::SubjectSession;
+
+/// The online layer the configuration turns on (`policy.online_scale`), as the live policy
+/// daemon runs it.
+pub(crate) fn online_of(
+    sys_cfg: &ar3n_config::SystemConfig,
+) -> Option<ar3n_core::online::OnlineParams> {
+    sys_cfg.policy.online_scale.then(|| sys_cfg.online.clone())
+}
 
 fn prepare(
     store: &Store,
@@ -90,8 +99,9 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             clock: super::cohort::CLOCK,
             personalisation: &settings,
             online: match &a.online_scale {
-                None => None,
-                Some(f) => Some(ar3n_core::online::OnlineParams::load(f.as_deref())?),
+                None => online_of(&sys_cfg),
+                Some(None) => Some(sys_cfg.online.clone()),
+                Some(Some(f)) => Some(ar3n_core::online::OnlineParams::load(Some(f))?),
             },
         };
         return super::cohort::run(&a.study.db, a.study.study.as_deref(), plan);

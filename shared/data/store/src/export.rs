@@ -70,7 +70,7 @@ fn column_type(decl: Option<&str>, name: &str) -> ColumnType {
         Some("REAL") => ColumnType::Real,
         Some(_) => ColumnType::Text,
         None => match name {
-            "kappa" => ColumnType::Real,
+            "kappa" | "scale" => ColumnType::Real,
             "policy_id" | "session" => ColumnType::Integer,
             _ => ColumnType::Text,
         },
@@ -106,8 +106,10 @@ fn plain_queries(blinded: bool) -> Vec<(&'static str, String)> {
         (
             "gains",
             format!(
-                "SELECT run, seq, t_ns, kappa, {} AS policy_id FROM gains",
-                if blinded { "NULL" } else { "policy_id" }
+                "SELECT run, seq, t_ns, kappa, {} AS policy_id, {} AS scale FROM gains",
+                if blinded { "NULL" } else { "policy_id" },
+                // The online layer runs in the policy's trials only: its factor tells them.
+                if blinded { "NULL" } else { "scale" }
             ),
         ),
         (

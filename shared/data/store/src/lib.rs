@@ -282,14 +282,15 @@ impl Store {
                 ])?;
             }
             let mut g =
-                tx.prepare_cached("INSERT OR IGNORE INTO gains VALUES (?1, ?2, ?3, ?4, ?5)")?;
+                tx.prepare_cached("INSERT OR IGNORE INTO gains (run, seq, t_ns, kappa, policy_id, scale) VALUES (?1, ?2, ?3, ?4, ?5, ?6)")?;
             for (r, x) in &b.gains {
                 g.execute(params![
                     r.0,
                     x.seq as i64,
                     x.t_ns as i64,
                     x.kappa,
-                    x.policy_id as i64
+                    x.policy_id as i64,
+                    x.scale
                 ])?;
             }
             let mut gap = tx.prepare_cached(

@@ -43,6 +43,8 @@ pub struct Gain {
     pub t_ns: u64,
     pub kappa: f64,
     pub policy_id: u64,
+    /// The online layer's factor on the policy's gain (1: off).
+    pub scale: f64,
 }
 
 /// A trial's end.

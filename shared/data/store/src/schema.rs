@@ -252,6 +252,9 @@ pub const MIGRATIONS: &[Migration] = &[
     // 8: an arm's assistance as its kind and parameters (issue 34), the labels of versions
     // 1–7 read back; a course's assistance is its study's one arm (no second copy).
     Migration::Rust(typed_arms),
+    // 9: the online layer's factor on each gain (issue 36; 1 where it was off, and in
+    // every file before it).
+    Migration::Sql("ALTER TABLE gains ADD COLUMN scale REAL NOT NULL DEFAULT 1.0;"),
 ];
 
 /// Version 8: each arm's label (`er`, `const:0.25`, `personalised`, …) read back as its

@@ -723,7 +723,10 @@ mod tests {
         );
         // Nothing recorded yet: the break waits for the trials before it.
         assert_eq!(b.poll(&mut store).unwrap(), None);
-        assert!(b.break_over(&mut store, "the operator ended the break early").unwrap());
+        assert!(
+            b.break_over(&mut store, "the operator ended the break early")
+                .unwrap()
+        );
         // Once: a second end, a poll and the session's end record nothing more.
         assert!(!b.break_over(&mut store, "again").unwrap());
         assert_eq!(b.poll(&mut store).unwrap(), None);
@@ -737,7 +740,10 @@ mod tests {
             rows[0].reason.as_deref(),
             Some("the operator ended the break early")
         );
-        assert_eq!(rows[0].policy_sha256, ar3n_policy::sha256_hex(&generalist()));
+        assert_eq!(
+            rows[0].policy_sha256,
+            ar3n_policy::sha256_hex(&generalist())
+        );
         assert!(!file.exists());
         std::fs::remove_dir_all(&dir).unwrap();
     }

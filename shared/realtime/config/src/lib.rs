@@ -198,6 +198,11 @@ pub struct PolicyParams {
     /// out of the core's caches and an inference costs 270 µs instead of 8–11 µs; one just
     /// before brings it to 16–19 µs (docs/PERFORMANCE.md).
     pub prewarm_us: f64,
+    /// The online layer (an experiment, issue 36): the daemon scales the policy's gain by a
+    /// factor chosen within the session by Thompson sampling over blocks of decisions
+    /// (`[online]`, `ar3n_core::online`), as `ar3n study run --offline --online-scale` does.
+    /// Off unless asked for; every gain's factor is recorded (`gains.scale`).
+    pub online_scale: bool,
 }
 
 impl Default for PolicyParams {
@@ -207,6 +212,7 @@ impl Default for PolicyParams {
             max_file_bytes: 16 << 20,
             max_inference_us: 2000.0,
             prewarm_us: 1000.0,
+            online_scale: false,
         }
     }
 }
@@ -255,6 +261,9 @@ pub struct SystemConfig {
     pub recorder: RecorderParams,
     pub web: WebParams,
     pub supervisor: SupervisorParams,
+    /// The online layer's scales and blocks (used when `policy.online_scale` is on, and by
+    /// the offline `--online-scale` without a file).
+    pub online: ar3n_core::online::OnlineParams,
 }
 
 impl SystemConfig {
@@ -378,6 +387,16 @@ impl SystemConfig {
         self.touch.validate(origin)?;
         self.dhd.validate(origin)?;
         self.web.validate(origin)?;
+        if let Err(ar3n_core::online::OnlineParamsError::Invalid { key, reason }) =
+            self.online.validate()
+        {
+            return Err(ConfigError::Invalid {
+                origin: origin.to_owned(),
+                key: format!("online.{key}").into(),
+                value: "(as given)".into(),
+                reason,
+            });
+        }
         for (key, rt) in [
             ("device.rt.fifo_priority", d.rt),
             ("servo.rt.fifo_priority", s.rt),

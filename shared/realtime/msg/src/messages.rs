@@ -310,7 +310,13 @@ pub struct ErrorHistory {
     pub block: u64,
     /// cm, newest first.
     pub errors: [f32; HISTORY_LEN],
-    pub _reserved: u32,
+    /// 1: the trial runs the policy (the online layer learns only from such trials).
+    pub policy_trial: u32,
+    /// The reward of the decision that ended with this history (the paper's eq. 5 over its
+    /// window, as `Env::step` returns it): the online layer's outcome.
+    pub reward: f64,
+    /// The online layer's seed for the session: its first run's seed, as offline.
+    pub layer_seed: u64,
 }
 
 /// A gain from the policy, answering one error history.
@@ -322,8 +328,11 @@ pub struct PolicyGain {
     pub t_ns: u64,
     pub history_seq: u64,
     pub history_t_ns: u64,
+    /// The gain to run: the policy's, times `scale`, within [0, 1].
     pub kappa: f64,
     pub policy_id: u64,
+    /// The online layer's factor on the policy's gain (1: the layer is off).
+    pub scale: f64,
 }
 
 /// Longest trial summary a [`TrialEnd`] carries, bytes of JSON (a summary with its
