@@ -167,14 +167,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut inference = infer::Inference::new(
         listener, hist_sub, gain_pub, state_pub, status, rx, trash_tx, prewarm,
     );
-    if cfg.policy.online_scale {
+    if let Some(online) = cfg.online_layer() {
         tracing::info!(
             "the online layer scales the policy's gains (policy.online_scale): scales {:?}, \
              blocks of {} decisions",
-            cfg.online.scales,
-            cfg.online.block_decisions
+            online.scales,
+            online.block_decisions
         );
-        inference.online = Some(infer::OnlineLayer::new(cfg.online.clone()));
+        inference.online = Some(infer::OnlineLayer::new(online));
     }
     ar3n_rt::notify_ready("policy ready");
     tracing::info!(

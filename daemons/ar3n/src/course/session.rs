@@ -118,7 +118,7 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
     }
     let policy = a.system.subject_policy(&s)?;
     let mut controllers = ar3n_study::offline::simulate::Controllers::new(policy.as_deref())?
-        .with_online(crate::study::run::online_of(&sys_cfg));
+        .with_online(sys_cfg.online_layer());
     if let Some(bytes) = &refitted {
         controllers.swap_policy(bytes)?;
     }

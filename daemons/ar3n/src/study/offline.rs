@@ -27,8 +27,7 @@ pub(super) fn subject(
     let run = begin_offline_run(&mut store, &sys_cfg.to_toml(), p.subject.key, unix_ms())?;
     let session_id = unix_ms() as u64;
     let policy = a.system.subject_policy(p)?;
-    let mut controllers =
-        Controllers::new(policy.as_deref())?.with_online(super::run::online_of(sys_cfg));
+    let mut controllers = Controllers::new(policy.as_deref())?.with_online(sys_cfg.online_layer());
     let base = cfg;
     let cfg = subject_model(cfg, &p.subject);
     let every = a.sample_every.unwrap_or(1);

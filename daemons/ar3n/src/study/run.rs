@@ -49,14 +49,6 @@ pub struct RunArgs {
 
 pub(super) type Prepared = ar3n_study::SubjectSession;
 
-/// The online layer the configuration turns on (`policy.online_scale`), as the live policy
-/// daemon runs it.
-pub(crate) fn online_of(
-    sys_cfg: &ar3n_config::SystemConfig,
-) -> Option<ar3n_core::online::OnlineParams> {
-    sys_cfg.policy.online_scale.then(|| sys_cfg.online.clone())
-}
-
 fn prepare(
     store: &Store,
     a: &RunArgs,
@@ -99,7 +91,7 @@ pub fn run(a: RunArgs) -> anyhow::Result<()> {
             clock: super::cohort::CLOCK,
             personalisation: &settings,
             online: match &a.online_scale {
-                None => online_of(&sys_cfg),
+                None => sys_cfg.online_layer(),
                 Some(None) => Some(sys_cfg.online.clone()),
                 Some(Some(f)) => Some(ar3n_core::online::OnlineParams::load(Some(f))?),
             },

@@ -301,6 +301,12 @@ impl SystemConfig {
         file.map_or(Ok(SystemConfig::default()), SystemConfig::load)
     }
 
+    /// The online layer the configuration turns on (`policy.online_scale`): the policy
+    /// daemon runs it live, the offline runners over every policy run, with these settings.
+    pub fn online_layer(&self) -> Option<ar3n_core::online::OnlineParams> {
+        self.policy.online_scale.then(|| self.online.clone())
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("the configuration always serialises")
     }
