@@ -17,6 +17,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "docs", "person
 from paired import per_subject, t_quantile  # noqa: E402
 
 CONDITIONS = [
+    ("the fine-tune found nothing that validated better", "no candidate (nothing validated better than the generalist)"),
     ("not better than the generalist on the fitted patient", "not better than the generalist (fitted)"),
     ("not better than the generalist on the uncertainty draws", "not better than the generalist (draws)"),
     ("does not beat ER on the standard population", "does not beat ER (population)"),
@@ -49,6 +50,15 @@ def main(bounded, opened):
         alone = [r for r in hit if sum(w in r for w, _ in CONDITIONS) == 1]
         print(f"| {name} | {len(hit)} | {len(alone)} |")
     sb, so = per_subject(bounded), per_subject(opened)
+    changed = sorted(c for c in db if c in do and db[c][0] != do[c][0])
+    if changed:
+        print("\nThe subjects whose decision the envelope changed (opened − bounded, the same patient):\n")
+        print("| subject | bounded | opened | T1->T3, points | T2 reward per decision |")
+        print("|---|---|---|---:|---:|")
+        for c in changed:
+            i = int(c[1:].split("-")[0])
+            d = [so[(i, "personalised")][k] - sb[(i, "personalised")][k] for k in (0, 1)]
+            print(f"| {c} | {db[c][0]} | {do[c][0]} | {d[0]:+.3f} | {d[1]:+.5f} |")
     print("\nPaired on the patients (personalised arm):\n")
     for k, what in [(0, "T1->T3 change, points"), (1, "T2 reward per decision")]:
         print(f"- {what}:")
