@@ -35,7 +35,7 @@ pub struct Prepared {
     pub policy: Option<SessionPolicy>,
 }
 
-use crate::session_policy::{RESTORE_FILE, SessionPolicy};
+use crate::session_policy::{Persisted, SessionPolicy};
 use ar3n_rt::unix_ms;
 
 /// The console starts sessions on the daemons as they run, so it cannot set the device's
@@ -241,10 +241,10 @@ impl Console {
     /// is to activate again, else the one active now.
     fn generalist(&self) -> Result<(PathBuf, Vec<u8>), ConsoleError> {
         let run_dir = self.instance.run_dir();
-        let named = [RESTORE_FILE, ar3n_msg::ACTIVE_POLICY_FILE]
-            .into_iter()
-            .find_map(|f| {
-                let t = std::fs::read_to_string(run_dir.join(f)).ok()?;
+        let pending = Persisted::read(&self.instance).and_then(|p| p.restore);
+        let named = pending
+            .or_else(|| {
+                let t = std::fs::read_to_string(run_dir.join(ar3n_msg::ACTIVE_POLICY_FILE)).ok()?;
                 (!t.trim().is_empty()).then(|| PathBuf::from(t.trim()))
             })
             .ok_or_else(|| {
@@ -285,6 +285,67 @@ impl Console {
         Ok(file)
     }
 
+    fn live_break(
+        &self,
+        db: &std::path::Path,
+        study: ar3n_store::StudyRow,
+        subject: ar3n_store::SubjectRow,
+        k: usize,
+        break_s: f64,
+        generalist: Vec<u8>,
+    ) -> Result<ar3n_study::personal::LiveBreak, ConsoleError> {
+        Ok(ar3n_study::personal::LiveBreak::new(
+            &std::path::absolute(db).context("resolving the study database")?,
+            study,
+            subject,
+            k,
+            break_s,
+            &self.instance.policy_dir(&self.cfg.policy.dir),
+            self.limits(),
+            generalist,
+            (*self.settings).clone(),
+            self.cfg.model(),
+        ))
+    }
+
+    /// A session's break taken up again after a restart (`session_policy`): none when the
+    /// session has none or its decision is already recorded; with the study's key.
+    pub fn break_again(
+        &self,
+        p: &Persisted,
+        left_s: Option<f64>,
+    ) -> anyhow::Result<(
+        Option<ar3n_study::personal::LiveBreak>,
+        Option<ar3n_store::StudyKey>,
+    )> {
+        let store = Store::open(&p.db)?;
+        let study = store.study(&p.study)?;
+        let key = study.key;
+        let Some((k, break_s)) = p.brk else {
+            return Ok((None, Some(key)));
+        };
+        let subject = store
+            .subjects(&study)?
+            .into_iter()
+            .find(|s| s.code == p.code)
+            .with_context(|| format!("no subject {} in `{}`", p.code, p.study))?;
+        if store.personalisation_for(subject.key, k as u32)?.is_some() {
+            return Ok((None, Some(key)));
+        }
+        let generalist_file = p
+            .restore
+            .clone()
+            .context("a personalised session without the generalist to restore")?;
+        let generalist = std::fs::read(&generalist_file)
+            .with_context(|| format!("reading the generalist {}", generalist_file.display()))?;
+        // In the break already: what is left of it is the preparation's time.
+        let break_s = left_s.unwrap_or(break_s);
+        let b = self
+            .live_break(&p.db, study, subject, k, break_s, generalist)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok((Some(b), Some(key)))
+    }
+
     /// A subject of a study with a `personalised` arm: the break that prepares the arm's
     /// phase (every subject's, so that the console shows the same for every arm), and for a
     /// personalised subject the preparation itself, or (resumed at or after the break) the
@@ -296,9 +357,11 @@ impl Console {
             subject: p.subject.key.0 as u64,
             code: p.subject.code.clone(),
             study: p.study.key,
+            study_name: p.study.name.clone(),
             db: self.db.clone().expect("prepared from the database"),
             prepares_after,
             brk: None,
+            brk_at: None,
             restore: None,
             installed: Vec::new(),
         };
@@ -309,19 +372,16 @@ impl Console {
         let model = self.cfg.model();
         sp.restore = Some(generalist_file);
         if p.first < k {
-            let policy_dir = self.instance.policy_dir(&self.cfg.policy.dir);
-            sp.brk = Some(ar3n_study::personal::LiveBreak::new(
-                &std::path::absolute(&sp.db).context("resolving the study database")?,
+            let break_s = p.session.runs[k - 1].break_after_s;
+            sp.brk = Some(self.live_break(
+                &sp.db,
                 p.study.clone(),
                 p.subject.clone(),
                 k,
-                p.session.runs[k - 1].break_after_s,
-                &policy_dir,
-                self.limits(),
+                break_s,
                 generalist,
-                (*self.settings).clone(),
-                model,
-            ));
+            )?);
+            sp.brk_at = Some((k, break_s));
             return Ok(sp);
         }
         let mut store = self.store()?;
@@ -429,9 +489,11 @@ impl Console {
                     subject: p.subject.key.0 as u64,
                     code: p.subject.code.clone(),
                     study: p.study.key,
+                    study_name: p.study.name.clone(),
                     db: self.db.clone().expect("prepared from the database"),
                     prepares_after: None,
                     brk: None,
+                    brk_at: None,
                     installed: vec![self.activate_for_session(&name, &bytes)?],
                     restore: Some(generalist_file),
                 })

@@ -5,7 +5,7 @@
 
 pub mod access;
 pub mod bridge;
-mod console;
+pub(crate) mod console;
 mod http;
 mod session_policy;
 pub mod view;
@@ -88,27 +88,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .name("web-bridge".into())
         .spawn(move || bridge.run())?;
     let (plans_tx, plans) = std::sync::mpsc::channel();
+    let console = console::Console {
+        db: args.db.clone(),
+        run_dir: s.instance.run_dir().to_path_buf(),
+        policies_dir: args
+            .policies
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(&web.policies_dir)),
+        cfg: s.cfg.clone(),
+        instance: s.instance.clone(),
+        settings: Arc::new(settings),
+    };
     {
         let (shared, instance, signals) = (shared.clone(), s.instance.clone(), s.signals.clone());
+        let console = console.clone();
         std::thread::Builder::new()
             .name("session-policy".into())
-            .spawn(move || session_policy::keep(shared, instance, plans, signals))?;
+            .spawn(move || session_policy::keep(shared, instance, plans, signals, console))?;
     }
     let app = Arc::new(http::App {
         shared,
         commands: std::sync::Mutex::new(tx),
         access: access::Access::new(&web.token),
-        console: console::Console {
-            db: args.db.clone(),
-            run_dir: s.instance.run_dir().to_path_buf(),
-            policies_dir: args
-                .policies
-                .clone()
-                .unwrap_or_else(|| PathBuf::from(&web.policies_dir)),
-            cfg: s.cfg.clone(),
-            instance: s.instance.clone(),
-            settings: Arc::new(settings),
-        },
+        console,
         plans: std::sync::Mutex::new(plans_tx),
         signals: s.signals.clone(),
     });

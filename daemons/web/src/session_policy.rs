@@ -7,6 +7,11 @@
 //! early, or it ran out), and when the session ends it records what is left and activates
 //! the generalist again, so that the next subject starts where every subject starts.
 //!
+//! The session is written to `<run dir>/console-session.json` while it is followed, so that
+//! a web daemon killed or restarted part way takes it up again at start: a break not yet
+//! decided is prepared again (or, the session past it, recorded as the generalist staying),
+//! and the generalist is activated again only once the session is over.
+//!
 //! Blinding: the console shows every break as "break · preparing the next phase"
 //! (console.js), whatever the arm and whatever the preparation is doing; only the record in
 //! the database says more.
@@ -24,10 +29,53 @@ use crate::bridge::Shared;
 /// What the console shows in the break that prepares the next phase.
 pub const PREPARING: &str = "preparing the next phase";
 
-/// The file in the run directory naming the policy to activate again after a console
-/// session that activated another (kept until it is done: a web daemon restarted part way
-/// activates it at start).
-pub const RESTORE_FILE: &str = "console-restore-policy";
+/// The file in the run directory holding the session the keeper follows ([`Persisted`]).
+pub const SESSION_FILE: &str = "console-session.json";
+
+/// What a restarted keeper needs to take its session up again.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Persisted {
+    pub subject: u64,
+    pub code: String,
+    pub study: String,
+    pub db: PathBuf,
+    pub prepares_after: Option<u64>,
+    /// The personalised subject's break: the run it comes before, and its length, s.
+    pub brk: Option<(usize, f64)>,
+    pub restore: Option<PathBuf>,
+    pub installed: Vec<PathBuf>,
+}
+
+impl Persisted {
+    /// The session a keeper was following when its daemon stopped, if any.
+    pub fn read(instance: &ar3n_msg::Instance) -> Option<Persisted> {
+        let file = instance.run_dir().join(SESSION_FILE);
+        let text = std::fs::read_to_string(&file).ok()?;
+        match serde_json::from_str(&text) {
+            Ok(p) => Some(p),
+            Err(e) => {
+                tracing::error!(
+                    "{} cannot be read ({e}); the console's last session is not taken up again",
+                    file.display()
+                );
+                None
+            }
+        }
+    }
+
+    fn write(&self, instance: &ar3n_msg::Instance) {
+        let file = instance.run_dir().join(SESSION_FILE);
+        let tmp = file.with_extension("tmp");
+        let text = serde_json::to_string(self).expect("a session serialises");
+        if let Err(e) = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, &file)) {
+            tracing::warn!(
+                "cannot note the console's session in {}: {e}; a web daemon restarted before \
+                 it ends would not take it up again",
+                file.display()
+            );
+        }
+    }
+}
 
 /// A session's policy beside the generalist, handed to the keeper before the session starts.
 pub struct SessionPolicy {
@@ -36,12 +84,15 @@ pub struct SessionPolicy {
     /// The subject's code and study, for the study's log.
     pub code: String,
     pub study: StudyKey,
+    pub study_name: String,
     pub db: PathBuf,
     /// The trial (1-based id) after which the break prepares the next phase: set for every
     /// subject of a study with a `personalised` arm, whatever their arm.
     pub prepares_after: Option<u64>,
-    /// The personalised subject's break, to prepare while the session runs.
+    /// The personalised subject's break, to prepare while the session runs, with the run
+    /// it comes before and its length (s).
     pub brk: Option<LiveBreak>,
+    pub brk_at: Option<(usize, f64)>,
     /// The policy to activate again when the session ends (the generalist), if the session
     /// may run another.
     pub restore: Option<PathBuf>,
@@ -107,6 +158,15 @@ impl Tracker {
         }
     }
 
+    /// A session taken up again part way, the task seen at `trial_id`.
+    pub fn adopted(subject: u64, prepares_after: Option<u64>, trial_id: u64) -> Tracker {
+        Tracker {
+            began: true,
+            past_break: prepares_after.is_some_and(|k| trial_id > k),
+            ..Tracker::new(subject, prepares_after, Instant::now())
+        }
+    }
+
     /// One look at the task (none: no task seen) at `now` (monotonic ns, the task's clock).
     pub fn observe(&mut self, task: Option<TaskView>, now_ns: u64, at: Instant) -> Option<Seen> {
         let ended = |t: &TaskView| {
@@ -151,11 +211,23 @@ pub fn keep(
     instance: ar3n_msg::Instance,
     plans: Receiver<SessionPolicy>,
     signals: ar3n_rt::Signals,
+    console: crate::console::Console,
 ) {
-    restore_left_over(&instance, &signals);
     let mut current: Option<Kept> = None;
+    // A session followed before a restart: taken up once the task's state is seen (the
+    // bridge's first drain), or after 5 s without a task.
+    let mut left: Option<(Persisted, Instant)> =
+        Persisted::read(&instance).map(|p| (p, Instant::now()));
     let mut last_poll = Instant::now();
     while !signals.stop_requested() {
+        if let Some((p, since)) = left.take() {
+            let task = shared.live().task.as_ref().map(TaskView::of);
+            if task.is_none() && since.elapsed() < Duration::from_secs(5) {
+                left = Some((p, since));
+            } else {
+                current = Kept::adopt(p, task, &instance, &signals, &console);
+            }
+        }
         while let Ok(p) = plans.try_recv() {
             if let Some(k) = current.take() {
                 k.end(&instance, &signals);
@@ -185,9 +257,8 @@ pub fn keep(
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    if let Some(k) = current.take() {
-        k.end(&instance, &signals);
-    }
+    // Stopping is not the session's end: the session file stays for the next start (the
+    // break's preparation, on a thread of this process, goes with it).
 }
 
 /// A session the keeper follows.
@@ -199,20 +270,17 @@ struct Kept {
 
 impl Kept {
     fn new(p: SessionPolicy, instance: &ar3n_msg::Instance) -> Kept {
-        if let Some(g) = &p.restore {
-            let file = instance.run_dir().join(RESTORE_FILE);
-            let tmp = file.with_extension("tmp");
-            if let Err(e) = std::fs::write(&tmp, g.display().to_string())
-                .and_then(|()| std::fs::rename(&tmp, &file))
-            {
-                tracing::warn!(
-                    "cannot note the policy to activate after the session in {}: {e}; a web \
-                     daemon restarted before the session ends would leave the session's policy \
-                     active",
-                    file.display()
-                );
-            }
+        Persisted {
+            subject: p.subject,
+            code: p.code.clone(),
+            study: p.study_name.clone(),
+            db: p.db.clone(),
+            prepares_after: p.prepares_after,
+            brk: p.brk_at,
+            restore: p.restore.clone(),
+            installed: p.installed.clone(),
         }
+        .write(instance);
         let store = match Store::open(&p.db) {
             Ok(s) => Some(s),
             Err(e) => {
@@ -230,6 +298,85 @@ impl Kept {
             p,
             store,
         }
+    }
+
+    /// The session `p` a stopped keeper was following, taken up again: followed on if the
+    /// task is still in it (its break prepared again if not yet decided), else ended.
+    fn adopt(
+        p: Persisted,
+        task: Option<TaskView>,
+        instance: &ar3n_msg::Instance,
+        signals: &ar3n_rt::Signals,
+        console: &crate::console::Console,
+    ) -> Option<Kept> {
+        let running = task.filter(|t| {
+            t.subject == p.subject
+                && !matches!(
+                    t.phase,
+                    None | Some(SessionPhase::Idle | SessionPhase::Done)
+                )
+        });
+        tracing::info!(
+            "taking up the console's session of {} again ({})",
+            p.code,
+            if running.is_some() {
+                "still running"
+            } else {
+                "over"
+            }
+        );
+        let left_s = running
+            .filter(|t| {
+                t.phase == Some(SessionPhase::Break) && Some(t.trial_id) == p.prepares_after
+            })
+            .map(|t| t.until_ns.saturating_sub(ar3n_rt::monotonic_ns()) as f64 / 1e9);
+        let (brk, study) = match console.break_again(&p, left_s) {
+            Ok(b) => b,
+            Err(e) => {
+                tracing::error!(
+                    "the console's session of {}: {e:#}; its break is not taken up",
+                    p.code
+                );
+                (None, None)
+            }
+        };
+        let mut k = Kept {
+            tracker: Tracker::adopted(
+                p.subject,
+                p.prepares_after,
+                running.map_or(0, |t| t.trial_id),
+            ),
+            store: Store::open(&p.db).ok(),
+            p: SessionPolicy {
+                subject: p.subject,
+                code: p.code.clone(),
+                study: study.unwrap_or(StudyKey(0)),
+                study_name: p.study.clone(),
+                db: p.db.clone(),
+                prepares_after: p.prepares_after,
+                brk,
+                brk_at: p.brk,
+                restore: p.restore.clone(),
+                installed: p.installed.clone(),
+            },
+        };
+        let past = k.tracker.past_break;
+        if running.is_none() || past {
+            let why = match running {
+                None => "the session ended while the console's web daemon was down",
+                Some(_) => "the break ended while the console's web daemon was down",
+            };
+            if let (Some(b), Some(store)) = (k.p.brk.as_mut(), k.store.as_mut())
+                && let Err(e) = b.break_over(store, why)
+            {
+                tracing::error!("cannot record the break's end: {e}");
+            }
+        }
+        if running.is_none() {
+            k.end(instance, signals);
+            return None;
+        }
+        Some(k)
     }
 
     fn log(&self, what: &str) {
@@ -285,35 +432,35 @@ impl Kept {
         {
             tracing::error!("cannot record the break at the session's end: {e}");
         }
+        if let Some(g) = &self.p.restore {
+            restore(instance, signals, g);
+        }
         for f in &self.p.installed {
             let _ = std::fs::remove_file(f);
         }
-        if self.p.restore.is_some() {
-            restore_left_over(instance, signals);
-        }
+        let _ = std::fs::remove_file(instance.run_dir().join(SESSION_FILE));
     }
 }
 
-/// Activates the policy [`RESTORE_FILE`] names, if it is not active (a session's own
-/// policy activated and the session over, or a web daemon that stopped part way).
-fn restore_left_over(instance: &ar3n_msg::Instance, signals: &ar3n_rt::Signals) {
-    let file = instance.run_dir().join(RESTORE_FILE);
-    let Ok(text) = std::fs::read_to_string(&file) else {
-        return;
-    };
-    let generalist = PathBuf::from(text.trim());
+/// Activates `generalist` if it is not the active policy (a session's own policy activated
+/// and the session over).
+fn restore(
+    instance: &ar3n_msg::Instance,
+    signals: &ar3n_rt::Signals,
+    generalist: &std::path::Path,
+) {
     let active = std::fs::read_to_string(instance.run_dir().join(ar3n_msg::ACTIVE_POLICY_FILE))
         .map(|t| PathBuf::from(t.trim()))
         .ok();
     let same = active
         .as_deref()
         .and_then(|a| std::fs::canonicalize(a).ok())
-        == std::fs::canonicalize(&generalist).ok();
+        == std::fs::canonicalize(generalist).ok();
     if !same {
         // The policy daemon may be starting with the system: asked again for up to 30 s.
         let until = Instant::now() + Duration::from_secs(30);
         loop {
-            match ar3n_daemon::request_activation(&generalist, instance, Duration::from_secs(10)) {
+            match ar3n_daemon::request_activation(generalist, instance, Duration::from_secs(10)) {
                 Ok(_) => {
                     tracing::info!(
                         "console: the generalist {} active again",
@@ -334,7 +481,6 @@ fn restore_left_over(instance: &ar3n_msg::Instance, signals: &ar3n_rt::Signals) 
             }
         }
     }
-    let _ = std::fs::remove_file(&file);
 }
 
 #[cfg(test)]

@@ -10,7 +10,7 @@ use ar3n_system_tests::{Interruption, System, wait_for};
 use std::time::Duration;
 
 /// The pid of `instance`'s web daemon, from /proc.
-fn web_pid(instance: &str) -> Option<u32> {
+pub(super) fn web_pid(instance: &str) -> Option<u32> {
     std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
         let pid: u32 = e.file_name().to_str()?.parse().ok()?;
         let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
@@ -23,7 +23,7 @@ fn web_pid(instance: &str) -> Option<u32> {
     })
 }
 
-fn signal(pid: u32, sig: i32) {
+pub(super) fn signal(pid: u32, sig: i32) {
     // SAFETY: signalling the web daemon of this test's own instance.
     assert_eq!(
         unsafe { libc::kill(pid as i32, sig) },
@@ -34,7 +34,7 @@ fn signal(pid: u32, sig: i32) {
 
 /// A free port for the console: the pages must find it again at the same address after
 /// the daemon's restart.
-fn free_port() -> u16 {
+pub(super) fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()

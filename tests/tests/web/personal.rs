@@ -2,8 +2,9 @@
 //! the real daemons: every subject's break reads "break · preparing the next phase" with the
 //! time left and offers to end it; the operator ends one subject's break early (recorded in
 //! the study's log); the personalised subject's break is prepared by the web daemon's own
-//! thread while the session runs, its decision recorded once, and the generalist is active
-//! again when the session ends.
+//! thread while the session runs — the web daemon killed in the break and the break taken up
+//! again by its restart —, its decision recorded once, and the generalist is active again
+//! when the session ends.
 
 use super::{choose_subject, console_phase, stop, up_console};
 use ar3n_system_tests::browser::Browser;
@@ -157,10 +158,12 @@ fn a_personalised_study_runs_from_the_console_with_its_break_prepared_and_ended_
     };
     let (personalised, other) = (arm_of("personalised"), arm_of("er"));
     let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../policies/ar3n-default.onnx");
+    // A fixed port: the console is found again at the same address after its restart.
+    let listen = format!("127.0.0.1:{}", super::outage::free_port());
     let (up, addr) = up_console(
         &sys,
         &db,
-        "127.0.0.1:0",
+        &listen,
         &["--config", config.to_str().unwrap(), "--policy", shipped],
     );
     let run_dir = sys.instance.run_dir().to_path_buf();
@@ -208,18 +211,32 @@ fn a_personalised_study_runs_from_the_console_with_its_break_prepared_and_ended_
         "the er arm has no decision"
     );
 
-    // The personalised subject: the break prepared while the session runs, to its end.
+    // The personalised subject: the break prepared while the session runs, to its end,
+    // with the web daemon (which prepares it) killed two seconds into the break. The
+    // restarted daemon takes the session up again and prepares the break in what is left.
     choose_subject(&b, &personalised);
     b.click("#start");
     wait_for(150.0, "the personalised subject's break", || {
         in_the_break(&b).then_some(())
     });
     assert_eq!(text(&b, "skip"), "End the break");
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let name = sys.instance.name().to_owned();
+    let pid = wait_for(10.0, "the web daemon's pid", || {
+        super::outage::web_pid(&name)
+    });
+    super::outage::signal(pid, libc::SIGKILL);
+    wait_for(30.0, "the web daemon restarted", || {
+        super::outage::web_pid(&name).filter(|p| *p != pid)
+    });
+    wait_for(30.0, "the console reconnected", || {
+        (b.js("return AR3N.connected") == true).then_some(())
+    });
     wait_for(120.0, "the personalised subject's session to end", || {
         (console_phase(&b) == "done").then_some(())
     });
-    // Recorded once, before T2 (run 4); personalised or not, as the gate decided (the
-    // statistics have their own tests), but not for want of time: the break was long enough.
+    // Recorded once, before T2 (run 4): personalised or not, as the gate decided (the
+    // statistics have their own tests), in time or not (the restart took some of the break).
     let d = poll(30.0, std::time::Duration::from_millis(200), || {
         let d = decisions(&db, &personalised);
         (!d.is_empty()).then_some(d)
@@ -228,10 +245,19 @@ fn a_personalised_study_runs_from_the_console_with_its_break_prepared_and_ended_
     assert_eq!(d.len(), 1, "{d:?}");
     assert_eq!(d[0].0, 4, "{d:?}");
     let reason = d[0].2.clone().unwrap_or_default();
-    assert!(
-        !reason.contains("ended early") && !reason.contains("began before"),
-        "{reason}"
-    );
+    eprintln!("the decision: {} ({reason})", d[0].1);
+    assert!(!reason.contains("ended early"), "{reason}");
+    // Every trial of the session recorded, none lost to the restart.
+    let trials: i64 = rusqlite::Connection::open(&db)
+        .unwrap()
+        .query_row(
+            "SELECT COUNT(*) FROM trials t JOIN runs r ON t.run = r.id JOIN subjects s
+             ON r.subject = s.id WHERE s.code = ?1",
+            [&personalised],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert_eq!(trials, 6);
     // The generalist active again for the next subject, and the break's file removed.
     wait_for(30.0, "the generalist active again", || {
         (active() == Some(generalist.clone())).then_some(())
@@ -248,8 +274,15 @@ fn a_personalised_study_runs_from_the_console_with_its_break_prepared_and_ended_
         })
         .unwrap_or_default();
     assert!(left.is_empty(), "left in the policy directory: {left:?}");
-    // Nothing the console or the daemons wrote names the arm.
+    // Nothing the console or the daemons wrote names the arm; the restarted web daemon
+    // took the session up again.
     let log = std::fs::read_to_string(dir.join("up.log")).unwrap_or_default();
+    assert!(
+        log.contains(&format!(
+            "taking up the console's session of {personalised} again (still running)"
+        )),
+        "the restarted web daemon did not take the session up"
+    );
     for word in ["personalis", "Personalis"] {
         assert!(
             !log.lines()
