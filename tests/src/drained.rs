@@ -108,6 +108,15 @@ impl Drained {
 }
 
 impl Drained {
+    /// SIGKILL: no chance to stop anything itself (its daemons go by their parent-death
+    /// signal); its whole output.
+    pub fn kill9(mut self) -> Output {
+        let _ = self.child.kill();
+        self.wait()
+    }
+}
+
+impl Drained {
     /// SIGTERM, so that `ar3n up` stops its daemons; SIGKILL if it has not ended in 10 s
     /// ([`ar3n_system::process::stop`]).
     fn stop(&mut self) {

@@ -352,6 +352,11 @@ impl LiveBreak {
                 let spawned = std::thread::Builder::new()
                     .name("personalise".into())
                     .spawn(move || {
+                        // Fault injection for the soak (tests/tests/soak_study.rs): the
+                        // preparation's thread dies as a bug in it would.
+                        if std::env::var_os("AR3N_INJECT_PREPARATION_PANIC").is_some() {
+                            panic!("AR3N_INJECT_PREPARATION_PANIC: the preparation dies");
+                        }
                         let p = Personaliser {
                             generalist: &generalist,
                             settings: &settings,

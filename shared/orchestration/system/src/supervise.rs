@@ -183,6 +183,26 @@ impl Supervisor {
         if restart {
             cmd.args(&spec.restart_args);
         }
+        // A launcher killed (-9, or its terminal gone) takes its daemons with it: each gets
+        // SIGTERM and stops as it would on a stop (the servo ramps the force to zero), and
+        // no orphan runs on beside the next launch on the instance. The signal follows the
+        // thread that spawned: the supervisor spawns from the launcher's main thread, which
+        // lives as long as it does.
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid, raise).
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The launcher died before the prctl: no signal would come.
+                if libc::getppid() != parent {
+                    libc::raise(libc::SIGTERM);
+                }
+                Ok(())
+            });
+        }
         let child = cmd
             .env("NOTIFY_SOCKET", &sock_path)
             .env("WATCHDOG_USEC", self.watchdog().as_micros().to_string())
