@@ -168,6 +168,12 @@ struct Soak<'a> {
 type Row = (i64, bool, Option<String>, i64, i64);
 
 impl Soak<'_> {
+    /// A session that held every invariant, as it happens (a long soak shows its progress).
+    fn note(&mut self, line: String) {
+        eprintln!("{line}");
+        self.log.push(line);
+    }
+
     fn conn(&self) -> rusqlite::Connection {
         rusqlite::Connection::open(self.db).unwrap()
     }
@@ -304,7 +310,7 @@ impl Soak<'_> {
             Fault::KillRunnerInRefit => unreachable!("a course's fault"),
         }
         self.check_subject(code, personalised, fault, 4);
-        self.log.push(format!(
+        self.note(format!(
             "{code} ({}): {fault:?}, {:.0} s",
             if personalised {
                 "personalised"
@@ -387,7 +393,7 @@ impl Soak<'_> {
             d = self.runner(&args, false);
         }
         self.ran(d, "the course's session");
-        self.log.push(format!(
+        self.note(format!(
             "P01 {date}: {fault:?}, {:.0} s",
             t0.elapsed().as_secs_f64()
         ));
@@ -486,7 +492,6 @@ fn decisions_are_recorded_once_and_run_through_faults_in_the_break_and_the_refit
             .find(|c| arm_of(c) == "personalised")
             .unwrap();
         soak.subject(code, true, Fault::KillRunner);
-        eprintln!("{}", soak.log.join("\n"));
         return;
     }
     ar3n(&[
