@@ -5,7 +5,7 @@
 
 pub mod access;
 pub mod bridge;
-pub(crate) mod console;
+mod console;
 mod http;
 mod session_policy;
 pub mod view;
@@ -102,9 +102,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     {
         let (shared, instance, signals) = (shared.clone(), s.instance.clone(), s.signals.clone());
         let console = console.clone();
+        let again: session_policy::BreakAgain =
+            Box::new(move |p, left| console.break_again(p, left));
         std::thread::Builder::new()
             .name("session-policy".into())
-            .spawn(move || session_policy::keep(shared, instance, plans, signals, console))?;
+            .spawn(move || session_policy::keep(shared, instance, plans, signals, again))?;
     }
     let app = Arc::new(http::App {
         shared,

@@ -204,6 +204,13 @@ impl Tracker {
     }
 }
 
+/// How a session's break is made again after a restart, from what was persisted and what
+/// is left of the break (s): the break (none when decided already) and the study's key
+/// (the console's `break_again`).
+pub type BreakAgain = Box<
+    dyn Fn(&Persisted, Option<f64>) -> anyhow::Result<(Option<LiveBreak>, Option<StudyKey>)> + Send,
+>;
+
 /// The keeper's thread: takes sessions from `plans`, one at a time (a new one ends the
 /// last), until the daemon stops.
 pub fn keep(
@@ -211,7 +218,7 @@ pub fn keep(
     instance: ar3n_msg::Instance,
     plans: Receiver<SessionPolicy>,
     signals: ar3n_rt::Signals,
-    console: crate::console::Console,
+    again: BreakAgain,
 ) {
     let mut current: Option<Kept> = None;
     // A session followed before a restart: taken up once the task's state is seen (the
@@ -225,7 +232,7 @@ pub fn keep(
             if task.is_none() && since.elapsed() < Duration::from_secs(5) {
                 left = Some((p, since));
             } else {
-                current = Kept::adopt(p, task, &instance, &signals, &console);
+                current = Kept::adopt(p, task, &instance, &signals, &again);
             }
         }
         while let Ok(p) = plans.try_recv() {
@@ -307,7 +314,7 @@ impl Kept {
         task: Option<TaskView>,
         instance: &ar3n_msg::Instance,
         signals: &ar3n_rt::Signals,
-        console: &crate::console::Console,
+        again: &BreakAgain,
     ) -> Option<Kept> {
         let running = task.filter(|t| {
             t.subject == p.subject
@@ -330,7 +337,7 @@ impl Kept {
                 t.phase == Some(SessionPhase::Break) && Some(t.trial_id) == p.prepares_after
             })
             .map(|t| t.until_ns.saturating_sub(ar3n_rt::monotonic_ns()) as f64 / 1e9);
-        let (brk, study) = match console.break_again(&p, left_s) {
+        let (brk, study) = match again(&p, left_s) {
             Ok(b) => b,
             Err(e) => {
                 tracing::error!(
