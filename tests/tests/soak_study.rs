@@ -6,7 +6,8 @@
 //! the session (resumed where it was cut) ran the recorded decision, and every trial of the
 //! protocol is recorded, accounted tick by tick, and marked if interrupted.
 //!
-//! The short form (CI) runs one personalised subject whose runner is killed in its break.
+//! The short form (CI) runs one personalised subject of a short protocol whose runner is
+//! killed in its break, after the decision, and resumed.
 //! `AR3N_SOAK_STUDY_MINUTES=60` runs the long form; `AR3N_SOAK_STUDY_REPORT=FILE` writes
 //! what it ran and saw (`.ci/soak-study`).
 
@@ -38,6 +39,37 @@ name = "T2"
 shapes = "triangle"
 assistance = "arm"
 time_limit_s = 6
+break_s = 0.5
+[[phase]]
+name = "T3"
+shapes = "triangle"
+assistance = "none"
+time_limit_s = 4
+"#;
+
+/// The short form's (CI's) protocol: too little tracing to fit (the decision, the generalist
+/// kept, comes at once), so that the runner is killed in the break after its decision and the
+/// resumed session must run it. (Killed while the preparation runs: the long form.)
+const SHORT: &str = r#"
+name = "T0–T3, short, with a break after T1"
+countdown_s = 1
+[[phase]]
+name = "T0"
+shapes = "circle"
+assistance = "none"
+time_limit_s = 5
+break_s = 0.5
+[[phase]]
+name = "T1"
+shapes = "triangle"
+assistance = "none"
+time_limit_s = 5
+break_s = 12
+[[phase]]
+name = "T2"
+shapes = "triangle"
+assistance = "arm"
+time_limit_s = 4
 break_s = 0.5
 [[phase]]
 name = "T3"
@@ -158,13 +190,18 @@ fn kill9(binary: &str, instance: &str) {
 
 struct Soak<'a> {
     sys: &'a System,
+    /// The protocol's trials, and the run (0-based) its break comes before.
+    trials: i64,
+    arm_from: i64,
     db: &'a Path,
     settings: &'a Path,
     policy: &'a str,
     log: Vec<String>,
 }
 
-/// One recorded trial: trial id, interrupted, interruption kind, samples + gap ticks, ticks.
+/// One recorded trial: trial id, interrupted, interruption kind, samples + gap ticks before
+/// its last tick (as tests/tests/study.rs counts them: the recorder may keep a tick past
+/// the end), ticks.
 type Row = (i64, bool, Option<String>, i64, i64);
 
 impl Soak<'_> {
@@ -183,8 +220,9 @@ impl Soak<'_> {
         let mut q = c
             .prepare(
                 "SELECT t.trial_id, COALESCE(s.interrupted, 0), s.interruption_kind,
-                        (SELECT COUNT(*) FROM samples x WHERE x.trial = t.id)
-                        + (SELECT COALESCE(SUM(g.ticks), 0) FROM gaps g WHERE g.trial = t.id),
+                        (SELECT COUNT(*) FROM samples x WHERE x.trial = t.id AND x.tick < s.ticks)
+                        + (SELECT COALESCE(SUM(MIN(g.ticks, s.ticks - g.first_tick)), 0)
+                           FROM gaps g WHERE g.trial = t.id AND g.first_tick < s.ticks),
                         COALESCE(s.ticks, -1)
                  FROM trials t JOIN runs r ON t.run = r.id JOIN subjects sub ON r.subject = sub.id
                  LEFT JOIN summaries s ON s.trial = t.id WHERE sub.code = ?1 ORDER BY t.trial_id",
@@ -281,9 +319,10 @@ impl Soak<'_> {
         let args = ["study", "run", &db, code];
         let mut d = self.runner(&args, fault == Fault::PreparationDies);
         // The break has begun once T1's two trials are recorded with their ends.
+        let k = self.arm_from;
         d.wait_for(240.0, "T1 recorded", || {
             let t = self.trials(code);
-            (t.iter().filter(|r| r.0 <= 4 && r.4 >= 0).count() >= 4).then_some(())
+            (t.iter().filter(|r| r.0 <= k && r.4 >= 0).count() as i64 >= k).then_some(())
         });
         std::thread::sleep(Duration::from_secs(2));
         let inst = self.sys.instance.name().to_owned();
@@ -309,7 +348,7 @@ impl Soak<'_> {
             Fault::PreparationDies | Fault::Clean => self.ran(d, "the session"),
             Fault::KillRunnerInRefit => unreachable!("a course's fault"),
         }
-        self.check_subject(code, personalised, fault, 4);
+        self.check_subject(code, personalised, fault, self.arm_from);
         self.note(format!(
             "{code} ({}): {fault:?}, {:.0} s",
             if personalised {
@@ -326,7 +365,7 @@ impl Soak<'_> {
         let ids: std::collections::BTreeSet<i64> = rows.iter().map(|r| r.0).collect();
         assert_eq!(
             ids,
-            (1..=6).collect(),
+            (1..=self.trials).collect(),
             "{code} ({fault:?}): a trial not recorded: {rows:?}"
         );
         for r in &rows {
@@ -439,7 +478,8 @@ fn decisions_are_recorded_once_and_run_through_faults_in_the_break_and_the_refit
         dir.join("plan.toml"),
         dir.join("personal.toml"),
     );
-    std::fs::write(&protocol, PROTOCOL).unwrap();
+    let short = minutes <= 0.0;
+    std::fs::write(&protocol, if short { SHORT } else { PROTOCOL }).unwrap();
     std::fs::write(&plan, PLAN).unwrap();
     std::fs::write(&settings, SETTINGS).unwrap();
     let policy = ar3n_system_tests::repo()
@@ -464,6 +504,8 @@ fn decisions_are_recorded_once_and_run_through_faults_in_the_break_and_the_refit
     ]);
     let mut soak = Soak {
         sys: &sys,
+        trials: if short { 4 } else { 6 },
+        arm_from: if short { 2 } else { 4 },
         db: &db,
         settings: &settings,
         policy: &policy,
@@ -481,9 +523,9 @@ fn decisions_are_recorded_once_and_run_through_faults_in_the_break_and_the_refit
             .unwrap()
     };
     let started = Instant::now();
-    if minutes <= 0.0 {
+    if short {
         // The short form: the personalised subject of the first block, its runner killed in
-        // the break and the session resumed.
+        // the break (after its decision) and the session resumed.
         for code in ["S001", "S002"] {
             ar3n(&["study", "enroll", db_s, code]);
         }
