@@ -292,13 +292,14 @@ impl Inference {
                 self.last_kappa
             }
         };
+        // The policy's own gain is what a failed inference repeats; the layer scales it.
+        self.last_kappa = kappa;
         let (kappa, scale) = match self.online.as_mut() {
             Some(layer) => layer.gain(h, kappa),
             None => (kappa, 1.0),
         };
         let t1 = monotonic_ns();
         self.prewarm.pending = Some(*h);
-        self.last_kappa = kappa;
         self.gain_seq += 1;
         let _ = self.gain_pub.send_copy(PolicyGain {
             seq: self.gain_seq,

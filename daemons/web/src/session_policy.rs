@@ -236,8 +236,10 @@ pub fn keep(
             }
         }
         while let Ok(p) = plans.try_recv() {
+            // The new session's policy is already the one it runs (its start activated
+            // it): the old one ends without activating the generalist over it.
             if let Some(k) = current.take() {
-                k.end(&instance, &signals);
+                k.end(&instance, &signals, false);
             }
             current = Some(Kept::new(p, &instance));
         }
@@ -250,7 +252,7 @@ pub fn keep(
                 Some(Seen::BreakOver { early }) => k.break_over(early),
                 Some(Seen::Over) => {
                     if let Some(k) = current.take() {
-                        k.end(&instance, &signals);
+                        k.end(&instance, &signals, true);
                     }
                 }
                 None => {}
@@ -380,7 +382,7 @@ impl Kept {
             }
         }
         if running.is_none() {
-            k.end(instance, signals);
+            k.end(instance, signals, true);
             return None;
         }
         Some(k)
@@ -433,13 +435,13 @@ impl Kept {
         }
     }
 
-    fn end(mut self, instance: &ar3n_msg::Instance, signals: &ar3n_rt::Signals) {
+    fn end(mut self, instance: &ar3n_msg::Instance, signals: &ar3n_rt::Signals, restoring: bool) {
         if let (Some(b), Some(store)) = (self.p.brk.take(), self.store.as_mut())
             && let Err(e) = b.finish(store)
         {
             tracing::error!("cannot record the break at the session's end: {e}");
         }
-        if let Some(g) = &self.p.restore {
+        if let Some(g) = self.p.restore.as_ref().filter(|_| restoring) {
             restore(instance, signals, g);
         }
         for f in &self.p.installed {

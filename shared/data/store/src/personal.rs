@@ -62,13 +62,17 @@ pub struct Personalisation {
 }
 
 impl Store {
-    pub fn put_personalisation(&mut self, p: &Personalisation) -> Result<(), WriteError> {
+    /// Records the decision for `p.subject` before `p.before_run`, unless one is recorded
+    /// already: a decision is made once, and whichever was recorded first (the one the
+    /// subject ran) stands. Returns whether this one was recorded.
+    pub fn put_personalisation(&mut self, p: &Personalisation) -> Result<bool, WriteError> {
         let trials = serde_json::to_string(&p.fitted_trials).expect("integers serialise");
         self.conn
             .execute(
                 "INSERT INTO personalisations (subject, created_unix_ms, before_run, fitted_trials_json,
                  data_sha256, seed, decision, reason, generalist_sha256, policy_sha256, profile_json,
-                 card_json, policy) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+                 card_json, policy) SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13
+                 WHERE NOT EXISTS (SELECT 1 FROM personalisations WHERE subject = ?1 AND before_run = ?3)",
                 params![
                     p.subject.0,
                     p.created_unix_ms,
@@ -85,7 +89,7 @@ impl Store {
                     p.policy,
                 ],
             )
-            .map(drop)
+            .map(|n| n == 1)
             .map_err(|e| self.write_err("a personalisation", e))
     }
 

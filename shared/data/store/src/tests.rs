@@ -701,8 +701,11 @@ fn personalisations_round_trip_and_stay_out_of_a_blinded_export() {
         policy: personalised.then(|| vec![1, 2, 3]),
     };
     assert_eq!(s.personalisation_for(subject.key, 9).unwrap(), None);
-    s.put_personalisation(&row(2, false)).unwrap();
-    s.put_personalisation(&row(6, true)).unwrap();
+    assert!(s.put_personalisation(&row(2, false)).unwrap());
+    assert!(s.put_personalisation(&row(6, true)).unwrap());
+    // Once per break: a second decision for the same run (a session's end racing its
+    // resumption) is not recorded, and the first stands.
+    assert!(!s.put_personalisation(&row(6, false)).unwrap());
     assert_eq!(
         s.personalisations(subject.key).unwrap(),
         vec![row(2, false), row(6, true)]

@@ -431,9 +431,10 @@ impl LiveBreak {
                         format!("the policy daemon's limits refuse the personalised file: {e}"),
                     );
                 }
-                // Recorded first: a file the daemon swaps to always has its row.
-                store.put_personalisation(&d.row)?;
-                if d.row.personalised {
+                // Recorded first: a file the daemon swaps to always has its row; and only a
+                // decision that is the one recorded is installed.
+                let recorded = store.put_personalisation(&d.row)?;
+                if d.row.personalised && recorded {
                     std::fs::create_dir_all(&self.policy_dir)
                         .and_then(|()| ar3n_policy::write_file(&self.file(), &d.policy))
                         .map_err(|e| BreakError::Install(self.file().display().to_string(), e))?;
@@ -461,19 +462,23 @@ impl LiveBreak {
         }
         self.state = BreakState::Done;
         let d = Personalised::kept(&self.subject, self.run, &self.generalist, reason.to_owned());
-        store.put_personalisation(&d.row)?;
-        Ok(true)
+        Ok(store.put_personalisation(&d.row)?)
     }
 
-    /// At the session's end: a preparation still running is waited for and recorded as
-    /// the generalist staying (the session ended first); the installed file is removed (the
+    /// At the session's end: a preparation still running is recorded at once as the
+    /// generalist staying, the session having ended first — not waited for: it goes on on
+    /// its thread and its result is dropped, so that the session's end (and the console's
+    /// next subject) never waits on the trainer. A break still waiting for its trials records
+    /// nothing (the session resumed comes to it again). The installed file is removed (the
     /// decision and the file are in the database).
     pub fn finish(mut self, store: &mut Store) -> Result<(), BreakError> {
-        if let BreakState::Preparing { job, .. } =
-            std::mem::replace(&mut self.state, BreakState::Done)
-            && let Ok(d) = job.join()
-        {
-            let d = d.overruled(
+        if matches!(
+            std::mem::replace(&mut self.state, BreakState::Done),
+            BreakState::Preparing { .. }
+        ) {
+            let d = Personalised::kept(
+                &self.subject,
+                self.run,
                 &self.generalist,
                 "the session ended before the preparation did".into(),
             );

@@ -330,7 +330,9 @@ fn write_all(
                 })?;
                 means.entry(i).or_default().add(&r.trial, &rec);
             }
-            Msg::Personalised(row) => store.put_personalisation(&row)?,
+            Msg::Personalised(row) => {
+                store.put_personalisation(&row)?;
+            }
             Msg::Done(i, Some(e)) => {
                 // Stop the workers at their next subject; what was written stays.
                 next.store(usize::MAX / 2, Ordering::Relaxed);
