@@ -350,7 +350,7 @@ fn a_personalised_course_refits_before_each_session_and_a_resumed_session_keeps_
         &settings,
         "train_draws = 2\n[sac]\nsteps = 400\nactor_delay = 200\nvalidate_every = 200\n\
          validation_episodes = 2\n[gate]\nfitted_episodes = 4\ndraws = 2\ner_episodes = 4\n\
-         resamples = 200\n",
+         resamples = 200\n[learning]\nsessions = 4\ntracings = 3\nresamples = 200\n",
     )
     .unwrap();
     let settings = settings.to_str().unwrap();
@@ -381,6 +381,7 @@ fn a_personalised_course_refits_before_each_session_and_a_resumed_session_keeps_
         "1",
     ]);
     let p = policy();
+    let teach = p.replace("ar3n-default.onnx", "ar3n-teach.onnx");
     let session = |date: &str, extra: &[&str]| {
         let mut args = vec![
             "patient",
@@ -392,6 +393,8 @@ fn a_personalised_course_refits_before_each_session_and_a_resumed_session_keeps_
             date,
             "--policy",
             &p,
+            "--teach-policy",
+            &teach,
             "--personalisation",
             settings,
         ];
@@ -469,6 +472,15 @@ fn a_personalised_course_refits_before_each_session_and_a_resumed_session_keeps_
         "{}",
         policies[1]
     );
+    // The learning gate was asked of the learning-aware policy under each learning model,
+    // and on the paper's patient it leaves more learned than the reward's choice (the
+    // frontier's finding): the second session ran it.
+    let learning = policies[1]["learning"].as_array().unwrap();
+    assert_eq!(learning.len(), 3, "{}", policies[1]);
+    assert_eq!(policies[1]["chosen"], "learning-aware", "{}", policies[1]);
+    assert_eq!(policies[0]["chosen"], "generalist");
+    let teach_sha = ar3n_policy::sha256_hex(&std::fs::read(&teach).unwrap());
+    assert!(teach_sha.starts_with(policies[1]["policy_sha256"].as_str().unwrap()));
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert!(html.contains("Policy by session"));
+    assert!(html.contains("Policy by session") && html.contains("learning-aware"));
 }

@@ -59,6 +59,21 @@ impl SystemArgs {
         Ok(ar3n_system::policy_or_shipped(self.policy.as_deref())?)
     }
 
+    /// The learning-aware policy's bytes where it exists (a course's refit asks it the
+    /// learning gate): `--teach-policy`, which must be readable, or the shipped file if it is
+    /// there.
+    pub fn teach_if_any(&self) -> anyhow::Result<Option<Vec<u8>>> {
+        use anyhow::Context;
+        match &self.teach_policy {
+            Some(f) => std::fs::read(f)
+                .map(Some)
+                .with_context(|| format!("--teach-policy {}: cannot read it", f.display())),
+            None => Ok(
+                std::fs::read(ar3n_system::shipped_policy(ar3n_session::PolicyKind::Teach)).ok(),
+            ),
+        }
+    }
+
     /// The policy file a study subject's or a course session's runs start with, if any
     /// (`SubjectSession::policy_file`).
     pub fn subject_policy(

@@ -73,6 +73,13 @@ fn runnable_here(needs_runner: bool, study: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The learning-aware policy shipped beside `generalist` (`policies/ar3n-teach.onnx` beside
+/// `policies/ar3n-default.onnx`), if it is there.
+fn teach_beside(generalist: &std::path::Path) -> Option<Vec<u8>> {
+    let name = std::path::Path::new(ar3n_study::PolicyKind::Teach.shipped()).file_name()?;
+    std::fs::read(generalist.parent()?.join(name)).ok()
+}
+
 /// What a console request can fail on, by kind: the API answers each with its own status
 /// (`http::ApiError`).
 #[derive(Debug, thiserror::Error)]
@@ -211,11 +218,12 @@ impl Console {
         mapping_for(&p.protocol, &self.cfg, study)
             .and_then(|()| runnable_here(p.uses_teach, study))
             .map_err(|e| ConsoleError::Refused(format!("{e:#}")))?;
+        let file = self.write_session_file(&p)?;
+        // Last before the start: a policy it activates is never left behind by a failure.
         let policy = match p.study_personalised {
             true => Some(self.personalised_study(&p)?),
             false => None,
         };
-        let file = self.write_session_file(&p)?;
         store
             .log_event(
                 p.study.key,
@@ -475,12 +483,15 @@ impl Console {
                     settings: &self.settings,
                     cfg: &model,
                 };
+                // The learning-aware policy where it exists: shipped beside the generalist.
+                let teach = teach_beside(&generalist_file);
                 let (bytes, _) = ar3n_study::refit::before_session(
                     &mut store,
                     &v,
                     &row,
                     &p,
                     &personaliser,
+                    teach.as_deref(),
                     unix_ms(),
                 )
                 .map_err(|e| ConsoleError::Internal(e.into()))?;

@@ -184,7 +184,10 @@ fn today_s_patient_is_started_from_the_console_and_their_page_shows_the_session(
         "the generalist active again after P02's session",
         || (active().map(std::path::PathBuf::from) == Some(generalist.clone())).then_some(()),
     );
-    assert!(!run_dir.join("course-P02-s01.onnx").exists());
+    // Removed after the generalist's activation returns (the order the keeper takes).
+    wait_for(10.0, "the session's policy file removed", || {
+        (!run_dir.join("course-P02-s01.onnx").exists()).then_some(())
+    });
     let store = ar3n_store::Store::open(&db).unwrap();
     let p2 = store.patient("P02").unwrap();
     let sessions = store.course_sessions(&p2).unwrap();

@@ -34,6 +34,7 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
             let settings = ar3n_personal::Settings::load(a.personalisation.as_deref())?;
             let generalist_file = a.system.policy_or_shipped()?;
             let generalist = std::fs::read(&generalist_file)?;
+            let teach = a.system.teach_if_any()?;
             let p = ar3n_study::personal::Personaliser {
                 generalist: &generalist,
                 settings: &settings,
@@ -46,6 +47,7 @@ pub fn session(a: SessionArgs) -> anyhow::Result<()> {
                 &row,
                 &s,
                 &p,
+                teach.as_deref(),
                 ar3n_rt::unix_ms(),
             )?;
             let d = store

@@ -131,6 +131,12 @@ pub struct SessionPoint {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SessionPolicy {
     pub personalised: bool,
+    /// What ran: `generalist`, `personalised` (the fine-tune) or `learning-aware` (the
+    /// refit's learning gate chose `ar3n-teach`).
+    pub chosen: String,
+    /// The learning gate's skill kept, learning-aware − the policy otherwise run, per
+    /// learning model (its name, mean, 95 % interval); empty when it was not asked.
+    pub learning: Vec<(String, f64, f64, f64)>,
     /// Why the generalist stayed, or the personalised decision's caveat.
     pub reason: Option<String>,
     /// How many unassisted trials of the earlier sessions were fitted.
@@ -156,8 +162,32 @@ impl SessionPolicy {
                 c["ci"]["high"].as_f64()?,
             ))
         };
+        let learning = card["learning_gate"]["models"]
+            .as_array()
+            .map(|models| {
+                models
+                    .iter()
+                    .filter_map(|m| {
+                        let l = &m["learned"];
+                        Some((
+                            m["response"].as_str()?.to_owned(),
+                            l["mean_difference"].as_f64()?,
+                            l["ci"]["low"].as_f64()?,
+                            l["ci"]["high"].as_f64()?,
+                        ))
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let chosen = match (card["chosen"].as_str(), p.personalised) {
+            (Some(c), _) => c.to_owned(),
+            (None, true) => "personalised".to_owned(),
+            (None, false) => "generalist".to_owned(),
+        };
         SessionPolicy {
             personalised: p.personalised,
+            chosen,
+            learning,
             reason: p.reason,
             fitted_trials: p.fitted_trials.len(),
             over_generalist: cmp("fitted"),

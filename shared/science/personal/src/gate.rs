@@ -62,6 +62,12 @@ impl Default for GateSettings {
 #[error("gate: {0}")]
 pub struct GateSettingsError(&'static str);
 
+impl GateSettingsError {
+    pub(crate) fn new(what: &'static str) -> GateSettingsError {
+        GateSettingsError(what)
+    }
+}
+
 impl GateSettings {
     pub fn validate(&self) -> Result<(), GateSettingsError> {
         if self.fitted_episodes < 3

@@ -6,8 +6,10 @@
 //! session.
 
 pub mod gate;
+pub mod learning;
 
 pub use gate::{GateReport, GateSettings, Patients, gate};
+pub use learning::{LearningGateSettings, LearningReport, learning_gate};
 
 use ar3n_core::{Config, PatientParams, Shape};
 use ar3n_ident::Profile;
@@ -30,6 +32,8 @@ pub struct Settings {
     /// Draws of the fit's uncertainty the episodes cycle through, besides the fitted patient.
     pub train_draws: usize,
     pub gate: GateSettings,
+    /// The learning gate a course's refit asks of the learning-aware policy ([`learning`]).
+    pub learning: LearningGateSettings,
 }
 
 impl Default for Settings {
@@ -57,6 +61,7 @@ impl Default for Settings {
             initial_log_std: -2.0,
             train_draws: 16,
             gate: GateSettings::default(),
+            learning: LearningGateSettings::default(),
         }
     }
 }
@@ -114,6 +119,7 @@ impl Settings {
             ar3n_trainer::finetune::validate(a, self.initial_log_std, &self.sac)
                 .map_err(|e| SettingsError::FineTune(e.to_string()))?;
         }
+        self.learning.validate()?;
         Ok(self.gate.validate()?)
     }
 }

@@ -285,10 +285,13 @@ fn policy_by_session(h: &mut String, p: &Progress) {
          unassisted trials of every session before it, the generalist fine-tuned to the fit and \
          gated; the session ran what the gate decided. The gate's figures are reward per \
          decision, paired on the fitted patient's episodes, with their 95 % intervals (the \
-         candidate: the fine-tuned policy the gate judged).</p>\
+         candidate: the fine-tuned policy the gate judged). Where the learning-aware policy \
+         exists, the learning gate then asked whether it leaves the fitted patient more \
+         learned than the policy otherwise run, under each learning model: its figures are \
+         the skill kept after a virtual session, paired, Holm-corrected.</p>\
          <table><tr><th>session</th><th>policy run</th><th>trials fitted</th>\
          <th>candidate over the generalist</th><th>candidate over ER</th><th>generalist over ER</th>\
-         <th>why</th><th>file</th></tr>",
+         <th>learning-aware over it, skill kept</th><th>why</th><th>file</th></tr>",
     );
     let cmp = |c: Option<(f64, f64, f64)>| {
         c.map_or_else(
@@ -300,17 +303,22 @@ fn policy_by_session(h: &mut String, p: &Progress) {
         let Some(d) = &s.policy else { continue };
         let _ = write!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td style=\"text-align:left\">{}</td><td><code>{}</code></td></tr>",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td style=\"text-align:left\">{}</td><td><code>{}</code></td></tr>",
             s.session,
-            if d.personalised {
-                "personalised"
-            } else {
-                "generalist"
-            },
+            esc(&d.chosen),
             d.fitted_trials,
             cmp(d.over_generalist),
             cmp(d.over_er_fitted),
             cmp(d.generalist_over_er_fitted),
+            match d.learning.is_empty() {
+                true => "–".to_owned(),
+                false => d
+                    .learning
+                    .iter()
+                    .map(|(m, v, lo, hi)| format!("{}: {v:+.4} [{lo:+.4}, {hi:+.4}]", esc(m)))
+                    .collect::<Vec<_>>()
+                    .join("<br>"),
+            },
             esc(d.reason.as_deref().unwrap_or("the gate passed it")),
             esc(&d.policy_sha256),
         );
