@@ -30,7 +30,11 @@ def course(path):
         "assistance_ns": sum(x["values"][f] or 0.0 for x in s),
         "sessions": len(s),
         "personalised": sum(d["personalised"] for d in decisions),
+        # What ran, by the card's `chosen`: generalist, personalised (the fine-tune) or
+        # learning-aware (the learning gate chose ar3n-teach).
+        "chosen": [d.get("chosen", "personalised" if d["personalised"] else "generalist") for d in decisions],
         "refusals": [d["reason"] for d in decisions if not d["personalised"]],
+        "learning_not_chosen": [d["reason"] for d in decisions if "was not chosen" in (d["reason"] or "")],
         # What the candidates refused by the safety envelope alone would have scored over
         # the generalist on the fitted patient (the envelope's cost).
         "envelope_only": [d["over_generalist"][0] for d in decisions
@@ -39,6 +43,8 @@ def course(path):
                           and set(refusal_kind(d["reason"] or ""))],
     }
 
+
+ASSISTANCES = ["personalised", "teach", "policy", "er"]
 
 ENVELOPE = {"κ̇² envelope", "peak force envelope", "onset envelope"}
 
@@ -52,6 +58,8 @@ def refusal_kind(reason):
         ("peak force envelope", "peak force"),
         ("onset envelope", "switches on"),
         ("ER, standard population", "does not beat ER"),
+        ("learning-aware: not more learned", "does not leave more learned"),
+        ("learning-aware: burden", "of practice above"),
     ]:
         if words in reason:
             yield key
@@ -62,7 +70,7 @@ def main(out, cohorts):
     rows, paired = [], []
     for cohort in cohorts or ["typical", "weak", "one-sided"]:
         by = {}
-        for a in ["personalised", "policy", "er"]:
+        for a in ASSISTANCES:
             runs = {p.parent.name: course(p) for p in sorted((out / f"{cohort}-{a}").glob("*/progress.json"))}
             by[a] = runs
             kinds = {}
@@ -75,11 +83,13 @@ def main(out, cohorts):
                 "cohort": cohort, "assistance": a, "patients": len(runs),
                 "last_error_cm": le, "assistance_ns": ci([c["assistance_ns"] for c in runs.values()]),
                 "sessions_personalised": sum(c["personalised"] for c in runs.values()),
+                "chosen": {k: sum(x == k for c in runs.values() for x in c["chosen"])
+                           for k in ["generalist", "personalised", "learning-aware"]},
                 "envelope_only": [x for c in runs.values() for x in c["envelope_only"]],
                 "sessions": sum(c["sessions"] for c in runs.values()),
                 "refusals": kinds,
             })
-        for other in ["policy", "er"]:
+        for other in [a for a in ASSISTANCES if a != "personalised"]:
             common = sorted(set(by["personalised"]) & set(by[other]))
             d_err = [by["personalised"][k]["last_error_cm"] - by[other][k]["last_error_cm"] for k in common]
             d_ast = [by["personalised"][k]["assistance_ns"] - by[other][k]["assistance_ns"] for k in common]
@@ -89,12 +99,15 @@ def main(out, cohorts):
     f3 = lambda t: f"{t[0]:.3f} [{t[1]:.3f}, {t[2]:.3f}]"
     f1 = lambda t: f"{t[0]:.1f} [{t[1]:.1f}, {t[2]:.1f}]"
     md = ["| cohort | course | patients | last session's unassisted error, cm | assistance over the course, N·s "
-          "| sessions personalised | the generalist kept because (sessions) "
-          "| refused by the envelope alone: n, their mean reward over the generalist |", "|" + " --- |" * 8]
+          "| sessions not the generalist | ran: generalist / fine-tune / learning-aware "
+          "| the fine-tune refused because (sessions) "
+          "| refused by the envelope alone: n, their mean reward over the generalist |", "|" + " --- |" * 9]
     for r in rows:
         why = ", ".join(f"{k} {n}" for k, n in sorted(r["refusals"].items())) or "–"
         md.append(f"| {r['cohort']} | {r['assistance']} | {r['patients']} | {f3(r['last_error_cm'])} "
-                  f"| {f1(r['assistance_ns'])} | {r['sessions_personalised']}/{r['sessions']} | {why} "
+                  f"| {f1(r['assistance_ns'])} | {r['sessions_personalised']}/{r['sessions']} "
+                  f"| {' / '.join(str(r['chosen'][k]) for k in ['generalist', 'personalised', 'learning-aware']) if r['assistance'] == 'personalised' else '–'} "
+                  f"| {why} "
                   f"| {len(r['envelope_only'])}"
                   f"{', ' + format(statistics.fmean(r['envelope_only']), '+.4f') if r['envelope_only'] else ''} |")
     md += ["", "| cohort | personalised − | patients | last error, cm [95 % CI] | assistance, N·s [95 % CI] |",
