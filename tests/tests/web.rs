@@ -577,3 +577,78 @@ fn requests_without_the_token_from_another_origin_or_malformed_are_refused_and_c
     assert!(!log().contains(token), "the token is in the log");
     stop(up);
 }
+
+/// Two starts at once (two operators, or a double click): one session and one clear refusal.
+/// Then the other subject started in the pause after that session's last trial (the console
+/// shows the session done; the task still waits out `task.inter_trial_s`): the start is not
+/// dropped, the pause ends and the next session runs.
+#[test]
+fn two_starts_at_once_give_one_session_and_a_start_in_the_last_pause_runs_the_next() {
+    let sys = System::new("web-next");
+    let db = study(sys.dir.path(), 2);
+    let token = "a-long-operator-token-7782";
+    let config = sys.dir.path().join("ar3n.toml");
+    // A 6 s pause after every trial, the last one's included: the window the start lands in.
+    std::fs::write(
+        &config,
+        format!("[web]\ntoken = \"{token}\"\n[task]\ninter_trial_s = 6.0\n"),
+    )
+    .unwrap();
+    let (up, addr) = up_console(
+        &sys,
+        &db,
+        "127.0.0.1:0",
+        &["--config", config.to_str().unwrap()],
+    );
+    let url = format!("http://{addr}/api/start");
+    let origin = format!("http://{addr}");
+    let bearer = format!("Bearer {token}");
+    let start = |code: &str| {
+        let h = [
+            ("Authorization", bearer.as_str()),
+            ("Origin", origin.as_str()),
+            ("Content-Type", "application/json"),
+        ];
+        http(
+            "POST",
+            &url,
+            &h,
+            &format!(r#"{{"study": "pilot", "subject": "{code}"}}"#),
+        )
+    };
+    // The console sees the task once a start's refusal no longer names a missing one (asked
+    // of a subject the study does not have, so that nothing starts).
+    wait_for(30.0, "the console to see the task", || {
+        (!start("S99").1.contains("no task daemon")).then_some(())
+    });
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(|| start("S01"));
+        let b = s.spawn(|| start("S02"));
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    let (first, other) = match (a.0, b.0) {
+        (200, 409) => ("S01", "S02"),
+        (409, 200) => ("S02", "S01"),
+        _ => panic!("two starts at once: {a:?} {b:?}"),
+    };
+    let refusal = if a.0 == 409 { &a.1 } else { &b.1 };
+    assert!(
+        refusal.contains("another session is being started")
+            || refusal.contains("a session is running"),
+        "{refusal}"
+    );
+    // The first's last trial recorded: the task is in the pause after it.
+    // (About 40 s: three trials, each with its countdown and a 6 s pause.)
+    let ran = try_recorded(&db, first, 3, 120.0)
+        .unwrap_or_else(|| panic!("{first}'s session did not end: {:?}", trials(&db, first)));
+    assert_eq!(trials(&db, other).len(), 0, "the refused start ran");
+    let (status, body) = start(other);
+    assert_eq!(status, 200, "{body}");
+    let log = || std::fs::read_to_string(sys.dir.path().join("up.log")).unwrap();
+    // A start the task dropped would leave the other with no trial, ever.
+    let next = try_recorded(&db, other, 3, 120.0)
+        .unwrap_or_else(|| panic!("{other}'s session did not run: {}", log()));
+    assert_eq!((ran.len(), next.len()), (3, 3));
+    assert!(!log().contains("start: nothing to do"), "{}", log());
+    stop(up);
+}

@@ -48,6 +48,11 @@ impl Operator {
         self.queue.pop_front()
     }
 
+    /// Puts `c` back to be the next command (one that ends a wait and is for what follows).
+    pub fn put_back(&mut self, c: OperatorCommand) {
+        self.queue.push_front(c);
+    }
+
     /// Changes the state and publishes it now.
     pub fn set(&mut self, phase: SessionPhase, until_ns: u64) {
         self.state.phase = phase as u32;

@@ -43,8 +43,16 @@ impl Task {
             if held_left.is_none() && now >= until {
                 return Waited::Done;
             }
-            match self.op.next_command().and_then(|c| c.command()) {
+            let next = self.op.next_command();
+            match next.and_then(|c| c.command()) {
                 Some(Command::Stop) => return Waited::Stop,
+                // The next session's start, in the pause after a session's last trial: the
+                // pause ends and the start is the next command (the console's next subject
+                // would otherwise be dropped as ignored).
+                Some(Command::Start) if phase == SessionPhase::Done => {
+                    self.op.put_back(next.expect("a command was read"));
+                    return Waited::Done;
+                }
                 Some(Command::Skip) => return Waited::Done,
                 // Held after a paused trial: resuming goes on with the next.
                 Some(Command::Resume) if phase == SessionPhase::Paused => return Waited::Done,
@@ -145,7 +153,7 @@ impl Task {
             if operator(OperatorAction::Skipped) {
                 continue;
             }
-            let pause_s = s.cfg.task.inter_trial_s.max(run.break_after_s);
+            let pause_s = s.cfg.task.pause_after_s(run.break_after_s);
             // After the last trial the pause still comes (a daemon that failed at the end is
             // seen before the session counts as complete), shown as the end.
             let phase = match (run.index + 1 == session.runs.len(), run.break_after_s > 0.0) {

@@ -30,6 +30,72 @@ pub struct App {
     pub plans: std::sync::Mutex<Sender<crate::session_policy::SessionPolicy>>,
     /// Shutdown: the screens' streams end, so the server can.
     pub signals: ar3n_rt::Signals,
+    /// The start in flight, if any: one at a time (`StartGate`).
+    pub starting: std::sync::Mutex<StartGate>,
+}
+
+/// Starts one at a time: from the request's check to the task showing the new session, a
+/// second start is refused (two operators pressing start at once get one session and one
+/// clear refusal; a course's refit can take many seconds in between).
+#[derive(Debug, Default)]
+pub enum StartGate {
+    #[default]
+    Open,
+    /// Being prepared (the refit, the session file).
+    Preparing,
+    /// Sent to the task, which showed session `before` then: closed until it shows another,
+    /// or for `START_SETTLE` at most (a start the task refused).
+    Sent { at: std::time::Instant, before: u64 },
+}
+
+/// How long a sent start keeps the gate closed without the task showing its session.
+const START_SETTLE: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Closes the gate for this start, or says why not; `Gate::release` opens it on failure.
+fn take_start(app: &App) -> Result<u64, ApiError> {
+    let session = app.shared.live().task.map_or(0, |t| t.session_id);
+    let mut g = app.starting.lock().unwrap_or_else(|e| e.into_inner());
+    let busy = match *g {
+        StartGate::Open => false,
+        StartGate::Preparing => true,
+        StartGate::Sent { at, before } => before == session && at.elapsed() < START_SETTLE,
+    };
+    if busy {
+        return Err(ConsoleError::Refused(
+            "another session is being started: wait for it to begin".into(),
+        )
+        .into());
+    }
+    *g = StartGate::Preparing;
+    Ok(session)
+}
+
+/// The gate after this start: sent (closed until the task shows it) or open again.
+fn settle_start(app: &App, sent_over: Option<u64>) {
+    *app.starting.lock().unwrap_or_else(|e| e.into_inner()) = match sent_over {
+        Some(before) => StartGate::Sent {
+            at: std::time::Instant::now(),
+            before,
+        },
+        None => StartGate::Open,
+    };
+}
+
+/// Runs a start through the gate: checked, prepared by `prepare` (blocking), sent.
+async fn gated_start(
+    app: &Arc<App>,
+    prepare: impl FnOnce(console::Console) -> Result<console::Prepared, ConsoleError> + Send + 'static,
+) -> Result<Json<Value>, ApiError> {
+    ready_to_start(app)?;
+    let before = take_start(app)?;
+    let c = app.console.clone();
+    let r = match tokio::task::spawn_blocking(move || prepare(c)).await {
+        Ok(Ok(p)) => start_prepared(app, p),
+        Ok(Err(e)) => Err(e.into()),
+        Err(e) => Err(internal(e)),
+    };
+    settle_start(app, r.is_ok().then_some(before));
+    r
 }
 
 type AppState = State<Arc<App>>;
@@ -242,12 +308,7 @@ async fn start_course(
     State(app): AppState,
     Path(code): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    ready_to_start(&app)?;
-    let c = app.console.clone();
-    let p = tokio::task::spawn_blocking(move || c.prepare_course(&code))
-        .await
-        .map_err(internal)??;
-    start_prepared(&app, p)
+    gated_start(&app, move |c| c.prepare_course(&code)).await
 }
 
 async fn policies(State(app): AppState) -> Result<Json<Value>, ApiError> {
@@ -272,12 +333,7 @@ fn send(app: &App, c: OperatorCommand) -> Result<(), ApiError> {
 }
 
 async fn start(State(app): AppState, Json(r): Json<StartRequest>) -> Result<Json<Value>, ApiError> {
-    ready_to_start(&app)?;
-    let c = app.console.clone();
-    let p = tokio::task::spawn_blocking(move || c.prepare(&r.study, &r.subject))
-        .await
-        .map_err(internal)??;
-    start_prepared(&app, p)
+    gated_start(&app, move |c| c.prepare(&r.study, &r.subject)).await
 }
 
 /// A session can be started from the console: a task runs, operated, and idle.

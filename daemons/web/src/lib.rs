@@ -115,6 +115,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         console,
         plans: std::sync::Mutex::new(plans_tx),
         signals: s.signals.clone(),
+        starting: Default::default(),
     });
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -204,7 +204,9 @@ impl LiveSession<'_> {
             p.study.clone(),
             p.subject.clone(),
             k,
-            p.session.runs[k.saturating_sub(1)].break_after_s,
+            sys_cfg
+                .task
+                .pause_after_s(p.session.runs[k.saturating_sub(1)].break_after_s),
             &policy_dir,
             ar3n_policy::Limits {
                 max_file_bytes: sys_cfg.policy.max_file_bytes,

@@ -139,6 +139,14 @@ pub struct TaskParams {
     pub policy_outage_ms: f64,
 }
 
+impl TaskParams {
+    /// The pause after a trial whose protocol asks for a break of `break_after_s`: the
+    /// longer of the two (the task waits it; a break's preparation has it).
+    pub fn pause_after_s(&self, break_after_s: f64) -> f64 {
+        self.inter_trial_s.max(break_after_s)
+    }
+}
+
 impl Default for TaskParams {
     fn default() -> Self {
         TaskParams {
