@@ -205,7 +205,17 @@ impl Console {
         Ok(file)
     }
 
+    /// A session's own policy may still be the active one (`session_policy::Pending`): no
+    /// subject starts on it.
+    fn refuse_while_restore_pending(&self) -> Result<(), ConsoleError> {
+        match crate::session_policy::Pending::read(&self.instance) {
+            Some(p) => Err(ConsoleError::Refused(p.refusal())),
+            None => Ok(()),
+        }
+    }
+
     pub fn prepare(&self, study: &str, code: &str) -> Result<Prepared, ConsoleError> {
+        self.refuse_while_restore_pending()?;
         let store = self.store()?;
         let row = store.study(study)?;
         let p = SubjectSession::prepare(&store, row, code, &self.cfg.model())?;
@@ -380,7 +390,10 @@ impl Console {
         let model = self.cfg.model();
         sp.restore = Some(generalist_file);
         if p.first < k {
-            let break_s = p.session.runs[k - 1].break_after_s;
+            let break_s = self
+                .cfg
+                .task
+                .pause_after_s(p.session.runs[k - 1].break_after_s);
             sp.brk = Some(self.live_break(
                 &sp.db,
                 p.study.clone(),
@@ -452,6 +465,7 @@ impl Console {
     /// Patient `code`'s session of today, begun (or gone on with), written to the run
     /// directory.
     pub fn prepare_course(&self, code: &str) -> Result<Prepared, ConsoleError> {
+        self.refuse_while_restore_pending()?;
         use ar3n_study::course;
         let mut store = self.store()?;
         let model = self.cfg.model();

@@ -211,6 +211,62 @@ pub type BreakAgain = Box<
     dyn Fn(&Persisted, Option<f64>) -> anyhow::Result<(Option<LiveBreak>, Option<StudyKey>)> + Send,
 >;
 
+/// The file noting a generalist the keeper could not activate again after a session
+/// ([`Pending`]).
+pub const RESTORE_PENDING_FILE: &str = "console-restore-pending.json";
+
+/// A generalist not active again after a console session: the policy daemon refused it for
+/// the whole of [`RESTORE_PATIENCE`]. The daemon may still run the session's own file (a
+/// personalised or course policy), so the console starts nothing until the keeper, retrying,
+/// gets it active again (or the operator activates it); the session's files stay till then.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Pending {
+    pub generalist: PathBuf,
+    pub installed: Vec<PathBuf>,
+    pub error: String,
+}
+
+impl Pending {
+    pub fn read(instance: &ar3n_msg::Instance) -> Option<Pending> {
+        let text = std::fs::read_to_string(instance.run_dir().join(RESTORE_PENDING_FILE)).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+
+    fn write(&self, instance: &ar3n_msg::Instance) {
+        let file = instance.run_dir().join(RESTORE_PENDING_FILE);
+        let text = serde_json::to_string(self).expect("a pending restore serialises");
+        if let Err(e) = std::fs::write(&file, text) {
+            tracing::error!("cannot note the pending restore in {}: {e}", file.display());
+        }
+    }
+
+    /// Once: the generalist active again, the session's files removed and the note with them.
+    fn retry(&self, instance: &ar3n_msg::Instance, signals: &ar3n_rt::Signals) -> bool {
+        if restore(instance, signals, &self.generalist, Duration::ZERO).is_err() {
+            return false;
+        }
+        for f in &self.installed {
+            let _ = std::fs::remove_file(f);
+        }
+        let _ = std::fs::remove_file(instance.run_dir().join(RESTORE_PENDING_FILE));
+        true
+    }
+
+    /// What the console answers a start with while this is pending.
+    pub fn refusal(&self) -> String {
+        format!(
+            "the generalist {} is not active again after the last console session ({}); the \
+             console retries every 5 s: activate it from the policy list or with `ar3n policy \
+             activate`, then start",
+            self.generalist.display(),
+            self.error
+        )
+    }
+}
+
+/// How long a generalist is asked for at a session's end before it is pending.
+const RESTORE_PATIENCE: Duration = Duration::from_secs(30);
+
 /// The keeper's thread: takes sessions from `plans`, one at a time (a new one ends the
 /// last), until the daemon stops.
 pub fn keep(
@@ -226,7 +282,16 @@ pub fn keep(
     let mut left: Option<(Persisted, Instant)> =
         Persisted::read(&instance).map(|p| (p, Instant::now()));
     let mut last_poll = Instant::now();
+    let mut last_retry = Instant::now();
     while !signals.stop_requested() {
+        if current.is_none() && last_retry.elapsed() >= Duration::from_secs(5) {
+            last_retry = Instant::now();
+            if let Some(p) = Pending::read(&instance)
+                && p.retry(&instance, &signals)
+            {
+                tracing::info!("console: the pending generalist is active again");
+            }
+        }
         if let Some((p, since)) = left.take() {
             let task = shared.live().task.as_ref().map(TaskView::of);
             if task.is_none() && since.elapsed() < Duration::from_secs(5) {
@@ -294,8 +359,9 @@ impl Kept {
             Ok(s) => Some(s),
             Err(e) => {
                 tracing::error!(
-                    "the console's session of {}: cannot open the study database {}: {e}; the \
-                     break cannot be prepared and the generalist stays",
+                    "the console's session of {}: cannot open the study database {}: {e}; \
+                     tried again every second: until it opens, the break cannot be prepared \
+                     (the generalist stays) and nothing of it is recorded",
                     p.code,
                     p.db.display()
                 );
@@ -397,6 +463,17 @@ impl Kept {
     }
 
     fn poll(&mut self) {
+        // A database that could not be opened (a lock held, a disk full) is tried again: its
+        // break is prepared and recorded once it opens.
+        if self.store.is_none() && self.p.brk.is_some() {
+            self.store = Store::open(&self.p.db).ok();
+            if self.store.is_some() {
+                tracing::info!(
+                    "the console's session of {}: the study database is open",
+                    self.p.code
+                );
+            }
+        }
         let (Some(b), Some(store)) = (self.p.brk.as_mut(), self.store.as_mut()) else {
             return;
         };
@@ -441,8 +518,17 @@ impl Kept {
         {
             tracing::error!("cannot record the break at the session's end: {e}");
         }
-        if let Some(g) = self.p.restore.as_ref().filter(|_| restoring) {
-            restore(instance, signals, g);
+        if let Some(g) = self.p.restore.as_ref().filter(|_| restoring)
+            && let Err(error) = restore(instance, signals, g, RESTORE_PATIENCE)
+        {
+            Pending {
+                generalist: g.clone(),
+                installed: self.p.installed.clone(),
+                error,
+            }
+            .write(instance);
+            let _ = std::fs::remove_file(instance.run_dir().join(SESSION_FILE));
+            return;
         }
         for f in &self.p.installed {
             let _ = std::fs::remove_file(f);
@@ -457,7 +543,8 @@ fn restore(
     instance: &ar3n_msg::Instance,
     signals: &ar3n_rt::Signals,
     generalist: &std::path::Path,
-) {
+    patience: Duration,
+) -> Result<(), String> {
     let active = std::fs::read_to_string(instance.run_dir().join(ar3n_msg::ACTIVE_POLICY_FILE))
         .map(|t| PathBuf::from(t.trim()))
         .ok();
@@ -465,29 +552,33 @@ fn restore(
         .as_deref()
         .and_then(|a| std::fs::canonicalize(a).ok())
         == std::fs::canonicalize(generalist).ok();
-    if !same {
-        // The policy daemon may be starting with the system: asked again for up to 30 s.
-        let until = Instant::now() + Duration::from_secs(30);
-        loop {
-            match ar3n_daemon::request_activation(generalist, instance, Duration::from_secs(10)) {
-                Ok(_) => {
-                    tracing::info!(
-                        "console: the generalist {} active again",
-                        generalist.display()
-                    );
-                    break;
-                }
-                Err(e) if Instant::now() >= until || signals.stop_requested() => {
+    if same {
+        return Ok(());
+    }
+    // The policy daemon may be starting with the system: asked again for `patience`.
+    let until = Instant::now() + patience;
+    loop {
+        match ar3n_daemon::request_activation(generalist, instance, Duration::from_secs(10)) {
+            Ok(_) => {
+                tracing::info!(
+                    "console: the generalist {} active again",
+                    generalist.display()
+                );
+                return Ok(());
+            }
+            Err(e) if Instant::now() >= until || signals.stop_requested() => {
+                if !patience.is_zero() {
                     tracing::error!(
                         "cannot activate the generalist {} again after the console's session: \
-                         {e:#}; activate it from the console's policy list or with `ar3n policy \
+                         {e:#}; the console starts nothing until it is active (retried every \
+                         5 s): activate it from the console's policy list or with `ar3n policy \
                          activate`",
                         generalist.display()
                     );
-                    return;
                 }
-                Err(_) => std::thread::sleep(Duration::from_millis(500)),
+                return Err(format!("{e:#}"));
             }
+            Err(_) => std::thread::sleep(Duration::from_millis(500)),
         }
     }
 }

@@ -2,7 +2,8 @@
 //! today is listed with a start, the session runs live on the simulated device and is recorded
 //! as the course's, and the patient's page shows it done with its figures. A personalised
 //! course's session (issue 36) runs the policy chosen before it, recorded once and shown on
-//! the patient's page, and leaves the generalist active.
+//! the patient's page, and leaves the generalist active — after a fault that keeps the
+//! policy daemon from activating it, once it can again, with no session started meanwhile.
 
 use super::{PROTOCOL, console_phase, stop, up_console};
 use ar3n_system_tests::browser::Browser;
@@ -73,7 +74,14 @@ fn today_s_patient_is_started_from_the_console_and_their_page_shows_the_session(
         "--start",
         &today.to_string(),
     ]);
-    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../policies/ar3n-default.onnx");
+    // The generalist a copy of the shipped policy, so that it can be taken away (below).
+    let shipped = dir.join("generalist.onnx");
+    std::fs::copy(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../policies/ar3n-default.onnx"),
+        &shipped,
+    )
+    .unwrap();
+    let shipped = shipped.to_str().unwrap();
     let (up, addr) = up_console(&sys, &db, "127.0.0.1:0", &["--policy", shipped]);
     let b = Browser::new(1280, 800);
     b.goto(&format!("http://{addr}/console"));
@@ -176,8 +184,33 @@ fn today_s_patient_is_started_from_the_console_and_their_page_shows_the_session(
             .is_some_and(|a| a.ends_with("course-P02-s01.onnx"))
             .then_some(())
     });
+    // Fault: the generalist taken away during the session, so that the policy daemon refuses
+    // it at the session's end. The session's own file stays active: the console must start
+    // nothing on it until the generalist is active again.
+    let away = dir.join("generalist.away");
+    std::fs::rename(shipped, &away).unwrap();
     wait_for(60.0, "P02's session to end in the console", || {
         (console_phase(&b) == "done").then_some(())
+    });
+    let pending = run_dir.join("console-restore-pending.json");
+    wait_for(60.0, "the restore noted pending", || {
+        pending.exists().then_some(())
+    });
+    assert!(run_dir.join("course-P02-s01.onnx").exists());
+    let (code, body) = super::http(
+        "POST",
+        &format!("http://{addr}/api/patients/P01/start"),
+        &[("Origin", &format!("http://{addr}"))],
+        "",
+    );
+    assert!(
+        code == 409 && body.contains("is not active again"),
+        "{code} {body}"
+    );
+    // Back: the keeper's next retry makes it active and clears the note.
+    std::fs::rename(&away, shipped).unwrap();
+    wait_for(20.0, "the pending restore cleared", || {
+        (!pending.exists()).then_some(())
     });
     wait_for(
         30.0,
