@@ -130,6 +130,10 @@ episodes_per_draw = 2
 er_episodes = 12
 resamples = 1000
 alpha = 0.4
+[learning]
+sessions = 4
+tracings = 3
+resamples = 200
 "#;
 
 /// A fault, and where it falls.
@@ -196,6 +200,8 @@ struct Soak<'a> {
     db: &'a Path,
     settings: &'a Path,
     policy: &'a str,
+    /// The learning-aware policy a course's refit asks the learning gate.
+    teach: &'a str,
     log: Vec<String>,
 }
 
@@ -270,6 +276,8 @@ impl Soak<'_> {
         c.args(args).args([
             "--policy",
             self.policy,
+            "--teach-policy",
+            self.teach,
             "--personalisation",
             self.settings.to_str().unwrap(),
             "--web-listen",
@@ -432,8 +440,21 @@ impl Soak<'_> {
             d = self.runner(&args, false);
         }
         self.ran(d, "the course's session");
+        // What the refit chose (the card's `chosen`; none in the first session).
+        let chosen: String = self
+            .conn()
+            .query_row(
+                "SELECT p.card_json FROM personalisations p JOIN course_sessions c
+                 ON c.subject = p.subject WHERE c.held_date = ?1 AND p.before_run = 0",
+                [date],
+                |r| r.get::<_, String>(0),
+            )
+            .ok()
+            .and_then(|j| serde_json::from_str::<serde_json::Value>(&j).ok())
+            .and_then(|v| v["chosen"].as_str().map(str::to_owned))
+            .unwrap_or_else(|| "generalist".into());
         self.note(format!(
-            "P01 {date}: {fault:?}, {:.0} s",
+            "P01 {date}: {fault:?}, ran {chosen}, {:.0} s",
             t0.elapsed().as_secs_f64()
         ));
     }
@@ -453,6 +474,15 @@ impl Soak<'_> {
             .collect();
         for (code, n) in &rows {
             assert_eq!(*n, 1, "{code}: {n} decisions before the session");
+            // The session ran what was decided (the generalist, a fine-tune or the
+            // learning-aware policy): its last gains came from that file.
+            let d = self.decisions(code);
+            let id = u64::from_str_radix(&d[0].1[..16], 16).unwrap();
+            assert_eq!(
+                self.last_gain_policy(code),
+                Some(id),
+                "{code}: the session's last gains are not the recorded decision's"
+            );
             let t = self.trials(code);
             assert_eq!(t.len(), 6, "{code}: {t:?}");
             for r in &t {
@@ -486,6 +516,7 @@ fn decisions_are_recorded_once_and_run_through_faults_in_the_break_and_the_refit
         .join("policies/ar3n-default.onnx")
         .display()
         .to_string();
+    let teach = policy.replace("ar3n-default.onnx", "ar3n-teach.onnx");
     let db_s = db.to_str().unwrap();
     ar3n(&[
         "study",
@@ -509,6 +540,7 @@ fn decisions_are_recorded_once_and_run_through_faults_in_the_break_and_the_refit
         db: &db,
         settings: &settings,
         policy: &policy,
+        teach: &teach,
         log: Vec::new(),
     };
     let arm_of = |code: &str| -> String {
