@@ -219,10 +219,15 @@ mod tests {
         running_blinded_trial(&mut live);
         let mut cur = Cursor::default();
         let m = message(&live, Screen::Patient, &mut cur).unwrap();
-        for hidden in ["0.35", "const", "blinded", "assistance", "0.5", "health"] {
-            assert!(!m.contains(hidden), "`{hidden}` in {m}");
-        }
         let v: Value = serde_json::from_str(&m).unwrap();
+        // Read without the clock, whose times may hold any digits ("mono_ms": 9469840.579…
+        // holds "0.5").
+        let mut rest = v.clone();
+        rest.as_object_mut().unwrap().remove("clock");
+        let rest = rest.to_string();
+        for hidden in ["0.35", "const", "blinded", "assistance", "0.5", "health"] {
+            assert!(!rest.contains(hidden), "`{hidden}` in {m}");
+        }
         assert_eq!(v["samples"].as_array().unwrap().len(), 5);
         assert_eq!(v["trial"]["points"].as_array().unwrap().len(), 10);
         // Nothing new: nothing sent.
