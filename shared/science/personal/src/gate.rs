@@ -154,7 +154,7 @@ pub enum GateError {
     },
 }
 
-fn load(bytes: &[u8], which: &'static str) -> Result<PolicyController, GateError> {
+pub(crate) fn load(bytes: &[u8], which: &'static str) -> Result<PolicyController, GateError> {
     Policy::load_bytes(bytes, which, &Limits::default())
         .map(PolicyController::new)
         .map_err(|source| GateError::Load { which, source })

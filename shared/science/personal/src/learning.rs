@@ -18,11 +18,10 @@
 //! ER on the same tracings is reported beside it, and a chosen policy resolved to leave less
 //! learned than ER is said in the warnings.
 
-use crate::gate::{Bound, GateError};
+use crate::gate::{Bound, GateError, load};
 use ar3n_core::learning::{ErrorResponse, LearningModel};
 use ar3n_core::{Assistance, Config, Env, LearnerState, PatientParams, Shape};
-use ar3n_policy::{Limits, Policy};
-use ar3n_sim::{Controller, PolicyController, Rule, SeedStream};
+use ar3n_sim::{Controller, Rule, SeedStream};
 use ar3n_stats::PairedComparison;
 use serde::{Deserialize, Serialize};
 
@@ -173,12 +172,6 @@ pub fn learner(cfg: &Config, fitted: &PatientParams, response: ErrorResponse) ->
     }
     c.patient.learning.response = response;
     c
-}
-
-fn load(bytes: &[u8], which: &'static str) -> Result<PolicyController, GateError> {
-    Policy::load_bytes(bytes, which, &Limits::default())
-        .map(PolicyController::new)
-        .map_err(|source| GateError::Load { which, source })
 }
 
 /// Asks whether `candidate` (the learning-aware policy's file) leaves `fitted` more learned
